@@ -4,7 +4,9 @@ A :class:`GSBM` is a drop-in replacement for the reference model (the step proto
 :mod:`surrosim.system._model`): same ``dt``, external inputs and output columns.  Each
 :class:`Stage` is one submodel's StepMap, fed external inputs and earlier stages' outputs of
 the same step, and torn couplings from the previous step (paper Figures 7 and 8).  Assumes
-every StepMap is fitted with ``stride=1`` on data at the GSBM's ``dt``.
+every StepMap is fitted on data at the GSBM's ``dt``; a map with ``stride`` s > 1 runs at
+every step on histories ``s`` steps apart (s interleaved free runs), so the cascade keeps the
+data step and torn couplings stay one data step old, as in the training rows.
 """
 
 from __future__ import annotations
@@ -37,8 +39,8 @@ class Stage:
     name : str
         Stage name (e.g. the decomposition's ``submodel_1``), used in messages and files.
     step_map : StepMap
-        Fitted with ``stride=1``; its exogenous input columns are ``inputs`` in this order and
-        its targets are ``outputs`` in this order.
+        Fitted on data at the GSBM's ``dt`` (any ``stride``); its exogenous input columns are
+        ``inputs`` in this order and its targets are ``outputs`` in this order.
     inputs : tuple of str
         Signal columns the step map reads: external inputs of the GSBM, outputs of earlier
         stages (same step), or names listed in ``torn``.
@@ -78,9 +80,6 @@ def _check_stage(who: str, st: Stage, problems: list[str]) -> bool:
         return False
     if not hasattr(sm, "estimator_"):
         raise NotFittedError(f"{who}: the StepMap of stage {st.name!r} is not fitted; call fit first.")
-    if int(sm.stride) != 1:
-        problems.append(f"stage {st.name!r}: StepMap stride = {sm.stride}, expected 1 (a strided map needs "
-                        f"look-ahead in a 1-step loop); refit with stride=1 on data at the GSBM's dt.")
     if not hasattr(sm.estimator_, "fast_spec"):
         problems.append(f"stage {st.name!r}: inner {type(sm.estimator_).__name__} has no fast_spec; use a surrosim family.")
     if sm.n_inputs_ != len(st.inputs):
@@ -183,9 +182,11 @@ class GSBM:
             plan = {"estimator": sm.estimator_, "gi": np.array([self._index[c] for c in st.inputs], dtype=np.int64),
                     "gt": np.array([c in st.torn for c in st.inputs], dtype=np.int8),
                     "si": np.array([self._index[c] for c in st.outputs], dtype=np.int64),
-                    "il": tuple(sm.input_lags_), "ol": tuple(sm.output_lags_), "increment": sm.target == "increment"}
+                    "il": tuple(sm.input_lags_), "ol": tuple(sm.output_lags_), "increment": sm.target == "increment",
+                    "stride": int(sm.stride)}
             self._plan.append(plan)
-            specs.append((fn, arrays, plan["gi"], plan["gt"], plan["si"], plan["il"], plan["ol"], plan["increment"]))
+            specs.append((fn, arrays, plan["gi"], plan["gt"], plan["si"], plan["il"], plan["ol"], plan["increment"],
+                          plan["stride"]))
         self._c = CompiledCascade(specs, len(self.input_names), len(self.signal_names), self._oi)
         self.reset()
 

@@ -33,7 +33,7 @@ from ..vehicle.road import (
     default_wheelbase,
 )
 from ..vehicle.scenario import DRIVER_COLUMNS, Scenario
-from .fit import load_fitted, load_training, restride
+from .fit import load_fitted, load_training
 
 __all__ = ["assemble_vehicle", "VehicleGSBM", "VehicleGSBMState", "simulate_gsbm", "compare_to_reference",
            "format_comparison", "GSBM_FILE", "ROAD_MODES"]
@@ -73,38 +73,37 @@ def assemble_vehicle(study_dir: str | Path) -> Path:
     ModelFileError
         If a submodel of the decomposition has no fitted model file.
     ValidationError
-        If the study has no training sets, or the models advance different internal steps.
+        If the study has no training sets, or the models were fitted on data at different steps.
 
     Notes
     -----
-    ``fit_vehicle`` fits every map with ``stride=1`` on data decimated by its ``stride`` and
-    re-declares it (``restride``); the cascade takes the maps back at ``stride=1`` and runs
-    at ``dt = stride * data dt`` (10 ms by default).  A torn input is then the producing
-    stage's output one cascade step earlier (the training rows held it one data step earlier).
+    The cascade runs at the data step (1 ms, the reference's): a map fitted with ``stride``
+    s (10 by default) predicts every step from histories s steps back, as s interleaved
+    free runs.  A torn input is the producing stage's output one step earlier, as in the
+    training rows.
     External inputs are the driver and road columns; the envelope boxes every training row's.
     """
     root = Path(study_dir)
     subs = _decomposition(root)
-    stages, strides, dts, runs = [], set(), set(), {}
+    stages, dts, runs = [], set(), {}
     for s in subs:
         path = root / "models" / f"{s['name']}.npz"
         if not path.is_file():
             raise ModelFileError(f"assemble_vehicle: submodel {s['name']!r} ({', '.join(s['members'])}) has no fitted "
                                  f"model {str(path)!r}; run `surrosim fit {root}` first.")
         model, fit = load_fitted(path)
-        strides.add(int(model.stride))
         dts.add(float(fit["dt"]))
-        stages.append(Stage(s["name"], restride(model, 1), inputs=tuple(fit["inputs"]), outputs=tuple(fit["outputs"]),
+        stages.append(Stage(s["name"], model, inputs=tuple(fit["inputs"]), outputs=tuple(fit["outputs"]),
                             torn=tuple(fit["torn"])))
         for name, cols in load_training(root / "training" / f"{s['name']}.parquet").runs.items():
             runs.setdefault(name, {}).update({c: v for c, v in cols.items() if c in _EXTERNAL})
-    if len(strides) != 1 or len(dts) != 1:
-        raise ValidationError(f"assemble_vehicle: the models of {str(root)!r} advance different steps (strides "
-                              f"{sorted(strides)}, data dt {sorted(dts)} s); refit them with one configuration.")
+    if len(dts) != 1:
+        raise ValidationError(f"assemble_vehicle: the models of {str(root)!r} were fitted on data at different steps "
+                              f"({sorted(dts)} s); refit them from one sampling.")
     missing = sorted({c for cols in runs.values() for c in _EXTERNAL if c not in cols})
     if missing:
         raise ValidationError(f"assemble_vehicle: the training sets of {str(root)!r} lack external columns {missing}.")
-    dt = strides.pop() * dts.pop()
+    dt = dts.pop()
     envelope = Envelope.from_data(_EXTERNAL, [np.column_stack([cols[c] for c in _EXTERNAL]) for cols in runs.values()])
     produced = {c for st in stages for c in st.outputs}
     outputs = tuple(c for c in OUTPUT_COLUMNS + EXTRA_COLUMNS if c in produced)

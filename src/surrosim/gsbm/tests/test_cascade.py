@@ -152,13 +152,30 @@ def test_wiring_errors_name_stage_and_column():
              input_names=("u1", "u2"), output_names=("y2",))
 
 
-def test_refuses_unfitted_strided_and_bad_arguments(cascade):
+def test_strided_map_runs_every_step_on_rows_stride_apart():
+    """A stride-3 map in the cascade: y_k = y_{k-3} + f(u_k, u_{k-3}, y_{k-3}), every step (3 interleaved runs)."""
+    U = [inputs(600, s) for s in range(3)]
+    sm = StepMap(Polynomial(degree=1, alpha=1e-12), stride=3).fit([u[:, :1] for u in U],
+                                                                   [system(u)[:, :1] for u in U])
+    g = GSBM([Stage("s", sm, ("u1",), ("y1",))], dt=DT, input_names=("u1",), output_names=("y1",))
+    u = inputs(200, 42)[:, :1]
+    y0 = float(u[0, 0])   # at rest before t0: the history before the first step is the start
+    Y = g.simulate(u, initial={"y1": y0})
+    est = sm.estimator_
+    ref = np.full(200, y0)
+    for k in range(1, 200):
+        a = max(k - 3, 0)
+        ref[k] = ref[a] + est.predict(np.array([[u[k, 0], u[a, 0], ref[a]]]))[0, 0]
+    np.testing.assert_allclose(Y[:, 0], ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(g.simulate(np.stack([u, u]), initial={"y1": y0})[1], Y, rtol=1e-12, atol=1e-12)
+    # the stride-3 map of a 1-step system (it cannot see u between its rows) tracks it at every step
+    np.testing.assert_allclose(Y[:, 0], system(np.c_[u, u], y0=(y0, 0.0))[:, 0], atol=0.06)
+
+
+def test_refuses_unfitted_and_bad_arguments(cascade):
     s1, s2 = fit_stages()
     with pytest.raises(NotFittedError, match="stage 'x'"):
         GSBM([Stage("x", StepMap(Polynomial()), ("u1",), ("y1",))], dt=DT, input_names=("u1",), output_names=("y1",))
-    strided = StepMap(Polynomial(degree=1), stride=2).fit(inputs(100, 0)[:, :1], system(inputs(100, 0))[:, :1])
-    with pytest.raises(WiringError, match="stride = 2, expected 1"):
-        GSBM([Stage("s", strided, ("u1",), ("y1",))], dt=DT, input_names=("u1",), output_names=("y1",))
     with pytest.raises(ValidationError, match="initial sets \\['y3'\\]"):
         cascade.reset(initial={"y3": 1.0})
     with pytest.raises(ValidationError, match="u has shape \\(3,\\), expected \\(2,\\)"):

@@ -48,7 +48,7 @@ def test_the_saved_cascade_follows_the_decomposition_and_reloads_exactly(study):
     order = [s["name"] for s in load_training(root / "training" / "submodel_1.parquet").meta["decomposition"]["submodels"]]
     assert [st.name for st in g.stages] == order
     assert g.input_names == DRIVER_COLUMNS + ROAD_COLUMNS and g.envelope is not None
-    assert g.dt == pytest.approx(0.01)
+    assert g.dt == pytest.approx(1e-3)   # the data step: strided maps run interleaved
     assert {"longitudinal_velocity", "yaw_rate", "bounce", "roll", "pitch"} <= set(g.output_names)
     # torn columns are read from the previous step, coupled ones within it
     first = g.stages[0]
@@ -57,7 +57,7 @@ def test_the_saved_cascade_follows_the_decomposition_and_reloads_exactly(study):
     run = next(iter(load_training(root / "training" / "submodel_2.parquet").runs.values()))
     ext = {**next(iter(load_training(root / "training" / "submodel_1.parquet").runs.values())),
            **run, **next(iter(load_training(root / "training" / "submodel_3.parquet").runs.values()))}
-    U = np.column_stack([ext[c] for c in g.input_names])[::10]
+    U = np.column_stack([ext[c] for c in g.input_names])
     initial = {c: 0.1 * k for k, c in enumerate(g.state_names)}
     a = g.simulate(U, initial=initial)
     b = load_gsbm(path).simulate(U, initial=initial)
@@ -86,7 +86,7 @@ def test_vehicle_gsbm_meets_the_model_protocol_and_runs_a_bundled_scenario(study
     np.testing.assert_array_equal(np.vstack([m.step(u) for _ in range(20)]), ahead)
     df = simulate_gsbm(root, "sine-steer")
     assert list(df.columns) == ["time", *m.output_names]
-    assert len(df) == 1000 and np.all(np.isfinite(df.to_numpy()))
+    assert len(df) == 10000 and np.all(np.isfinite(df.to_numpy()))
     assert df["travelled_distance"].iloc[-1] > 100.0  # ~60 km/h for 10 s
 
 

@@ -32,6 +32,7 @@ from .step_map import (
     load_step_map,
     save_step_map,
 )
+from .symmetric import Symmetric
 
 __all__ = [
     "Surrogate", "Polynomial", "Kriging", "RBF", "MARS", "ANN", "FAMILIES",
@@ -39,5 +40,5 @@ __all__ = [
     "save_surrogate", "load_surrogate", "select_subset",
     "StepMap", "StepMapEvaluator", "lagged_matrix", "as_trajectories", "save_step_map", "load_step_map",
     "select", "select_step_map", "SelectionReport", "Candidate", "grouped_folds", "percentage_relative_error",
-    "measure_latency", "FAMILY_NAMES",
+    "measure_latency", "FAMILY_NAMES", "Symmetric",
 ]

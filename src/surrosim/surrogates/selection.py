@@ -26,6 +26,7 @@ from ..errors import ValidationError
 from ._base import Surrogate
 from .polynomial import Polynomial
 from .step_map import _FAMILIES, StepMap, _lags
+from .symmetric import Symmetric
 
 __all__ = ["select", "select_step_map", "SelectionReport", "Candidate", "grouped_folds",
            "percentage_relative_error", "measure_latency", "FAMILY_NAMES"]
@@ -192,6 +193,8 @@ def _bases(who: str, families: Sequence[Any]) -> list[tuple[str, Any]]:
 
 def _fixed(base: Any) -> dict[str, Any]:
     """Parameters the caller set away from the class defaults: they are not searched."""
+    if isinstance(base, Symmetric):   # the mirror maps are structure, not hyperparameters
+        return {f"estimator__{k}": v for k, v in _fixed(base.estimator).items()}
     if not isinstance(base, Surrogate):
         return base.get_params()
     defaults = type(base)().get_params()
@@ -216,11 +219,15 @@ def _search(who, bases, n_trials, timeout, seed, outputs, n_train, n_features,
     cands: list[Candidate] = []
     for k, (name, base) in enumerate(bases):
         fixed = _fixed(base)
-        searchable = isinstance(base, Surrogate)
+        wrapped = isinstance(base, Symmetric)
+        inner = base.estimator if wrapped else base
+        searchable = isinstance(inner, Surrogate)
+        prefix = "estimator__" if wrapped else ""
 
-        def objective(trial: optuna.Trial, name=name, base=base, fixed=fixed, searchable=searchable) -> float:
-            params = _suggest(name, trial, n_train, n_features) if searchable else {}
-            params = {p: v for p, v in params.items() if p not in fixed}
+        def objective(trial: optuna.Trial, name=name, inner=inner, base=base, fixed=fixed, searchable=searchable,
+                      prefix=prefix) -> float:
+            params = _suggest(inner.family, trial, n_train, n_features) if searchable else {}
+            params = {prefix + p: v for p, v in params.items() if prefix + p not in fixed}
             est = clone(base).set_params(**params)
             try:
                 fields = evaluate(est)
@@ -424,7 +431,7 @@ def select_step_map(trajectories: Sequence[tuple[Any, Any]], groups: Any = None,
     cands = _search(who, _bases(who, families), n_trials, timeout, seed, tuple(range(n_y)), n_rows, n_feat, evaluate)
     best = _choose(who, cands, latency_budget_us, latency_weight)
     base = dict(_bases(who, families))[best.family]
-    inner = clone(base).set_params(**{k: v for k, v in best.params.items() if k in base.get_params()})
+    inner = clone(base).set_params(**{k: v for k, v in best.params.items() if k in base.get_params(deep=True)})
     model = clone(template).set_params(estimator=inner, random_state=seed).fit(us, ys)
     return SelectionReport(tuple(cands), (best,), (model,), len(folds), latency_budget_us, latency_weight,
                            n_y, tuple(folds))

@@ -30,12 +30,15 @@ from .kriging import Kriging
 from .mars import MARS
 from .polynomial import Polynomial
 from .rbf import RBF
+from .symmetric import Symmetric
 
 __all__ = ["StepMap", "StepMapEvaluator", "lagged_matrix", "as_trajectories",
            "save_step_map", "load_step_map"]
 
 log = logging.getLogger(__name__)
 _FAMILIES: dict[str, type[Surrogate]] = {c.family: c for c in (Polynomial, Kriging, RBF, MARS, ANN)}
+#: Inner models a StepMap file may hold: the five families and their symmetric wrapper.
+_SAVEABLE: dict[str, Any] = {**_FAMILIES, "Symmetric": Symmetric}
 _KIND = "surrogate/StepMap"
 _DIVERGED = 100.0   # free run stops (NaN) beyond this many half-ranges of the training outputs
 _REFINE_CLIP = 3.0  # refinement keeps simulated rows until the error exceeds this many std
@@ -102,6 +105,10 @@ def as_trajectories(who: str, inputs: Any, outputs: Any = None) -> tuple[list[np
 
 def _batch_predict(est: Any, X: np.ndarray, n_y: int) -> np.ndarray:
     """2-D prediction; a surrosim Surrogate goes straight to its array path (no validation)."""
+    if isinstance(est, Symmetric):
+        a = _batch_predict(est.estimator_, X, n_y)
+        b = _batch_predict(est.estimator_, X[:, est._xp] * est._xs, n_y)
+        return 0.5 * (a + b[:, est._yp] * est._ys)
     if isinstance(est, Surrogate):
         return est._predict((X - est.x_mean_) / est.x_scale_) * est.y_scale_ + est.y_mean_
     return np.asarray(est.predict(X), dtype=float).reshape(X.shape[0], n_y)
@@ -381,7 +388,7 @@ class StepMap(BaseEstimator):
     def to_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """JSON metadata and named arrays (the inner model's under ``estimator.<name>``)."""
         check_is_fitted(self, "estimator_")
-        if not isinstance(self.estimator_, Surrogate):
+        if not isinstance(self.estimator_, Surrogate | Symmetric):
             raise ValidationError(f"StepMap.to_arrays: inner {type(self.estimator_).__name__} is not a surrosim family; it cannot be saved safely.")
         inner_meta, inner_arrays = self.estimator_.to_arrays()
         params = {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.get_params(deep=False).items() if k != "estimator"}
@@ -396,10 +403,10 @@ class StepMap(BaseEstimator):
     def from_arrays(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> StepMap:
         """Rebuild a fitted StepMap from :meth:`to_arrays` output (no refit)."""
         try:
-            inner_cls = _FAMILIES[meta["estimator"]["family"]]
+            inner_cls = _SAVEABLE[meta["estimator"]["family"]]
             inner_arrays = {k[len("estimator."):]: v for k, v in arrays.items() if k.startswith("estimator.")}
             inner = inner_cls.from_arrays(meta["estimator"], inner_arrays)
-            sm = cls(inner_cls(**inner.get_params()), **meta["params"])
+            sm = cls(clone(inner), **meta["params"])
             learned = meta["learned"]
             sm._setup(int(learned["n_inputs"]), int(learned["n_outputs"]))
             sm.y_lo_, sm.y_hi_, sm.y_std_ = arrays["y_lo"], arrays["y_hi"], arrays["y_std"]

@@ -33,7 +33,7 @@ from ..vehicle.road import (
     default_wheelbase,
 )
 from ..vehicle.scenario import DRIVER_COLUMNS, Scenario
-from .fit import load_fitted, load_training
+from .fit import load_fitted, load_training, map_file, submodel_maps
 
 __all__ = ["assemble_vehicle", "VehicleGSBM", "VehicleGSBMState", "simulate_gsbm", "compare_to_reference",
            "format_comparison", "GSBM_FILE", "ROAD_MODES"]
@@ -87,14 +87,15 @@ def assemble_vehicle(study_dir: str | Path) -> Path:
     subs = _decomposition(root)
     stages, dts, runs = [], set(), {}
     for s in subs:
-        path = root / "models" / f"{s['name']}.npz"
-        if not path.is_file():
+        paths = submodel_maps(root, s["name"])
+        if not paths:
             raise ModelFileError(f"assemble_vehicle: submodel {s['name']!r} ({', '.join(s['members'])}) has no fitted "
-                                 f"model {str(path)!r}; run `surrosim fit {root}` first.")
-        model, fit = load_fitted(path)
-        dts.add(float(fit["dt"]))
-        stages.append(Stage(s["name"], model, inputs=tuple(fit["inputs"]), outputs=tuple(fit["outputs"]),
-                            torn=tuple(fit["torn"])))
+                                 f"model {str(root / 'models' / map_file(s['name'], 0))!r}; run `surrosim fit {root}` first.")
+        for path in paths:   # the dynamic map, then its static maps (same step)
+            model, fit = load_fitted(path)
+            dts.add(float(fit["dt"]))
+            stages.append(Stage(path.stem, model, inputs=tuple(fit["inputs"]), outputs=tuple(fit["outputs"]),
+                                torn=tuple(fit["torn"])))
         for name, cols in load_training(root / "training" / f"{s['name']}.parquet").runs.items():
             runs.setdefault(name, {}).update({c: v for c, v in cols.items() if c in _EXTERNAL})
     if len(dts) != 1:

@@ -26,27 +26,41 @@ from ..errors import ModelFileError, ValidationError
 from ..surrogates.polynomial import Polynomial
 from ..surrogates.selection import measure_latency, select_step_map
 from ..surrogates.step_map import StepMap, load_step_map
+from ..surrogates.symmetric import Symmetric
 from ..vehicle.model import PAPER_OUTPUTS
+from .mirror import mirror_maps, stack_maps
 
 __all__ = ["fit_vehicle", "FitResult", "STEP_CONFIGS", "SubmodelData", "load_training", "submodel_signals",
-           "trajectories", "free_run", "bench_fit_latency", "restride", "load_fitted"]
+           "trajectories", "free_run", "bench_fit_latency", "restride", "load_fitted", "map_columns", "map_file",
+           "submodel_maps", "spin_outs", "MAX_BODY_SLIP"]
 
 log = logging.getLogger(__name__)
 _KIND = "surrogate/StepMap"
 _FORMAT = 1
-#: StepMap configuration per submodel (keyed by its sorted members), from docs/free-run-study.md:
-#: ``state`` "outputs" feeds back the outputs other submodels read (and the paper's outputs);
-#: "full" adds the members' dynamic states.  Lags count internal steps of ``stride`` data rows.
+#: Step-map configuration per submodel (keyed by its sorted members), from docs/free-run-study.md.
+#: Each submodel is a list of ``maps`` run in order within its cascade stage: a ``dynamic`` map
+#: (a StepMap fed back its own ``outputs``) then optional ``static`` maps ``g(u(t), y(t))`` of the
+#: submodel's inputs and the earlier maps' outputs (accelerations, forces: algebraic given the
+#: states; feeding them back only adds loops).  ``outputs="default"``: the columns other
+#: submodels read and the paper's outputs (``state="full"`` adds the members' states);
+#: ``symmetric``: wrap the family in :class:`~surrosim.surrogates.Symmetric` with the vehicle's
+#: left-right mirror; ``families``: candidates (None: the budget's).  Lags count map steps of
+#: ``stride`` data rows.
+_DYN = {"kind": "dynamic", "input_lags": 1, "output_lags": 1, "stride": 10, "target": "increment", "noise": 0.0,
+        "symmetric": True, "families": None}
 STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
-    ("engine", "powertrain"): {"state": "full", "input_lags": 1, "output_lags": 1, "stride": 10,
-                               "target": "increment", "noise": 0.0},
-    ("handling", "tire", "vertical_load"): {"state": "outputs", "input_lags": 1, "output_lags": 1, "stride": 10,
-                                            "target": "increment", "noise": 0.0},
-    ("suspension",): {"state": "full", "input_lags": 1, "output_lags": 1, "stride": 10,
-                      "target": "increment", "noise": 0.0},
+    ("engine", "powertrain"): {"maps": [
+        {**_DYN, "outputs": "default", "state": "full"}]},
+    ("handling", "tire", "vertical_load"): {"maps": [
+        {**_DYN, "outputs": ["longitudinal_velocity", "lateral_velocity", "yaw_rate"], "families": ["Kriging", "ANN"]},
+        {"kind": "static", "outputs": "rest", "symmetric": True, "families": ["Kriging", "ANN", "Polynomial"]}]},
+    ("suspension",): {"maps": [
+        {**_DYN, "outputs": "default", "state": "full", "families": ["Polynomial", "ANN"]}]},
 }
-_DEFAULT_CONFIG = {"state": "outputs", "input_lags": 1, "output_lags": 1, "stride": 10, "target": "increment",
-                   "noise": 0.0}
+_DEFAULT_CONFIG: dict[str, Any] = {"maps": [{**_DYN, "outputs": "default", "state": "outputs"}]}
+#: Training runs left out of every fit: spin-outs, outside the envelope the GSBM is meant for
+#: (body slip |v_y| / max(|v_x|, 5 m/s) above this, rad; the free-run study's design-2 and -4).
+MAX_BODY_SLIP = 0.3
 #: States that only integrate the pose (nothing reads them back): never fed back.
 _POSE_STATES = ("handling.x_pos", "handling.y_pos", "handling.psi", "handling.distance")
 _WHEELS = ("_fl", "_fr", "_rl", "_rr")
@@ -119,7 +133,7 @@ def _read_by_others(meta: dict[str, Any], name: str) -> set[str]:
 
 
 def submodel_signals(data: SubmodelData, config: dict[str, Any]) -> tuple[list[str], list[str]]:
-    """Input and fed-back output columns of a submodel's step map for a configuration.
+    """Input and default output columns of a submodel for one map configuration.
 
     Inputs: external, coupled and torn columns (torn ones from the previous step), constant
     columns dropped.  Outputs: the columns other submodels read and the paper's outputs;
@@ -131,17 +145,70 @@ def submodel_signals(data: SubmodelData, config: dict[str, Any]) -> tuple[list[s
     def read(c: str) -> bool:
         return c in ports or (c[-3:] in _WHEELS and c[:-3] in ports)
 
-    def varies(c: str) -> bool:
-        v = np.concatenate([r[c] for r in data.runs.values()])
-        return bool(np.ptp(v) > 1e-12 * max(1.0, float(np.max(np.abs(v)))))
-
-    inputs = [c for c in roles["external"] + roles["coupled"] + roles["torn"] if varies(c)]
-    outputs = [c for c in roles["outputs"] if read(c) and varies(c)]
-    if config["state"] == "full":
-        outputs += [c for c in roles["states"] if c not in _POSE_STATES and varies(c)]
+    inputs = [c for c in roles["external"] + roles["coupled"] + roles["torn"] if _varies(data, c)]
+    outputs = [c for c in roles["outputs"] if read(c) and _varies(data, c)]
+    if config.get("state") == "full":
+        outputs += [c for c in roles["states"] if c not in _POSE_STATES and _varies(data, c)]
     if not outputs:
         raise ValidationError(f"submodel_signals: submodel {data.name!r} has no varying output to feed back.")
     return inputs, outputs
+
+
+def _varies(data: SubmodelData, c: str) -> bool:
+    v = np.concatenate([r[c] for r in data.runs.values()])
+    return bool(np.ptp(v) > 1e-12 * max(1.0, float(np.max(np.abs(v)))))
+
+
+def map_columns(data: SubmodelData, maps: Sequence[dict[str, Any]]) -> list[tuple[list[str], list[str]]]:
+    """``(inputs, outputs)`` of each map of a submodel, in order.
+
+    A dynamic map reads the submodel's inputs; a static one also the earlier maps' outputs
+    (same step).  ``outputs`` is a list of columns, ``"default"`` (:func:`submodel_signals`) or
+    ``"rest"`` (the default columns no earlier map produces).
+    """
+    have = set(next(iter(data.runs.values())))
+    out: list[tuple[list[str], list[str]]] = []
+    produced: list[str] = []
+    for k, spec in enumerate(maps):
+        if spec.get("kind", "dynamic") not in ("dynamic", "static"):
+            raise ValidationError(f"map_columns: maps[{k}].kind = {spec.get('kind')!r}, expected 'dynamic' or 'static'.")
+        inputs, default = submodel_signals(data, spec)
+        want = spec.get("outputs", "default")
+        if want == "default":
+            outputs = default
+        elif want == "rest":
+            outputs = [c for c in default if c not in produced]
+        else:
+            outputs = [c for c in want if c not in have or _varies(data, c)]
+        missing = [c for c in outputs if c not in have]
+        if missing:
+            raise ValidationError(f"map_columns: submodel {data.name!r} maps[{k}] outputs {missing} are not columns of "
+                                  f"its training set.")
+        outputs = [c for c in outputs if c not in produced]
+        if not outputs:
+            raise ValidationError(f"map_columns: submodel {data.name!r} maps[{k}] has no output left to produce.")
+        if spec.get("kind", "dynamic") == "static":
+            if not produced:
+                raise ValidationError(f"map_columns: submodel {data.name!r} maps[{k}] is static but no dynamic map "
+                                      f"comes before it.")
+            inputs = inputs + produced
+        out.append((inputs, outputs))
+        produced += outputs
+    return out
+
+
+def spin_outs(datas: Sequence[SubmodelData], max_body_slip: float = MAX_BODY_SLIP) -> list[str]:
+    """Scenarios of the training sets whose body slip exceeds ``max_body_slip`` (rad) at some step."""
+    for d in datas:
+        run = next(iter(d.runs.values()))
+        if "lateral_velocity" in run and "longitudinal_velocity" in run:
+            bad = []
+            for name, r in d.runs.items():
+                beta = np.abs(r["lateral_velocity"]) / np.maximum(np.abs(r["longitudinal_velocity"]), 5.0)
+                if float(beta.max()) > max_body_slip:
+                    bad.append(name)
+            return bad
+    return []
 
 
 def trajectories(runs: dict[str, dict[str, np.ndarray]], inputs: Sequence[str], outputs: Sequence[str],
@@ -253,29 +320,35 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
     configs = STEP_CONFIGS if configs is None else configs
     old_path = root / "fit.json"
     old = json.loads(old_path.read_text("utf-8")) if old_path.is_file() else {}
-    report: dict[str, Any] = {"format": _FORMAT, "submodels": {}}
+    datas = [load_training(f) for f in files]
+    excluded = spin_outs(datas)
+    report: dict[str, Any] = {"format": _FORMAT, "excluded_scenarios": excluded, "max_body_slip": MAX_BODY_SLIP,
+                              "submodels": {}}
     models, skipped = {}, []
-    for i, f in enumerate(files):
-        data = load_training(f)
+    for i, data in enumerate(datas):
         members = tuple(sorted(data.layout["members"]))
-        config = dict(configs.get(members, _DEFAULT_CONFIG))
+        config = json.loads(json.dumps(configs.get(members, _DEFAULT_CONFIG)))
         key = {"dataset": data.meta.get("dataset_config_sha256"), "decomposition": data.meta.get("decomposition_sha256"),
-               "config": config, "families": [str(x) for x in fams], "n_trials": trials, "cv": folds,
-               "timeout": timeout, "latency_budget_us": latency_budget_us, "seed": int(seed)}
+               "config": config, "families": [str(x) for x in fams], "explicit_families": families is not None,
+               "quick": bool(quick), "n_trials": trials, "cv": folds, "timeout": timeout,
+               "latency_budget_us": latency_budget_us, "seed": int(seed), "excluded": excluded}
         sha = _config_sha(key)
-        out = root / "models" / f"{data.name}.npz"
-        models[data.name] = out
+        paths = [root / "models" / map_file(data.name, k) for k in range(len(config["maps"]))]
+        models[data.name] = paths[0]
         prev = old.get("submodels", {}).get(data.name)
-        if out.is_file() and _stored_sha(out) == sha and prev is not None:
+        if prev is not None and all(p.is_file() and _stored_sha(p) == sha for p in paths):
             report["submodels"][data.name] = prev
             skipped.append(data.name)
             log.info("fit_vehicle: %s is fitted with this configuration; skipped.", data.name)
         else:
-            report["submodels"][data.name] = _fit_one(data, config, sha, out, fams, trials, folds, timeout,
-                                                      latency_budget_us, int(seed))
+            for stale in (root / "models").glob(f"{data.name}+*.npz"):
+                stale.unlink()
+            report["submodels"][data.name] = _fit_submodel(data, config, sha, paths, fams, families is not None or quick,
+                                                           trials, folds, timeout, latency_budget_us, int(seed),
+                                                           set(excluded), progress=progress, index=(i, len(datas)))
         atomic_write_text(old_path, json.dumps(report, indent=1, default=_json_default) + "\n")
         if progress is not None:
-            progress(i + 1, len(files), data.name)
+            progress(i + 1, len(datas), data.name)
     return FitResult(root, models, report, tuple(skipped))
 
 
@@ -298,32 +371,79 @@ def _finite(x: Any) -> Any:
     return x
 
 
-def _fit_one(data: SubmodelData, config: dict[str, Any], sha: str, out: Path, fams: list[Any], trials: int,
-             folds: int, timeout: float | None, budget: float | None, seed: int) -> dict[str, Any]:
-    inputs, outputs = submodel_signals(data, config)
-    k = int(config["stride"])
-    trajs = trajectories(data.runs, inputs, outputs, decimate=k)
-    template = StepMap(_first_estimator(fams), input_lags=config["input_lags"], output_lags=config["output_lags"],
-                       target=config["target"], noise=float(config["noise"]), random_state=seed)
-    t0 = time.perf_counter()
-    rep = select_step_map(trajs, list(data.runs), step_map=template, families=fams, cv=folds, n_trials=trials,
-                          timeout=timeout, latency_budget_us=budget, seed=seed)
-    wall = time.perf_counter() - t0
-    model = restride(rep.models[0], k)
-    meta, arrays = model.to_arrays()
-    meta["fit"] = {"config_sha256": sha, "submodel": data.name, "members": data.layout["members"],
-                   "inputs": inputs, "outputs": outputs, "torn": [c for c in data.layout["feature_roles"]["torn"]
-                                                               if c in inputs],
-                   "dt": data.dt, "config": config}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_arrays(out, _KIND, meta, arrays)
-    sel = _finite(rep.to_dict())
-    log.info("fit_vehicle: %s -> %s (free-run score %.3g, %.1f s).", data.name, rep.chosen[0].family,
-             rep.chosen[0].score, wall)
-    return {"members": data.layout["members"], "config": config, "config_sha256": sha, "inputs": inputs,
-            "outputs": outputs, "dt": data.dt, "scenarios": list(data.runs), "model": str(out.name),
-            "chosen": sel["chosen"][0], "candidates": sel["candidates"], "n_folds": sel["n_folds"],
-            "latency_budget_us": budget, "wall_s": wall}
+def map_file(submodel: str, k: int) -> str:
+    """File name of map ``k`` of a submodel: ``<submodel>.npz`` for the first, ``<submodel>+<k>.npz`` after."""
+    return f"{submodel}.npz" if k == 0 else f"{submodel}+{k}.npz"
+
+
+def _families_for(spec: dict[str, Any], fams: list[Any], forced: bool) -> list[Any]:
+    """The map's own candidates unless the caller (or ``quick``) fixed them."""
+    if forced or not spec.get("families"):
+        return list(fams)
+    return list(spec["families"])
+
+
+def _wrap(fams: list[Any], inputs: list[str], outputs: list[str], il: int, ol: int, seed: int) -> list[Any]:
+    """Each family inside :class:`Symmetric` with the mirror of a regressor ``[u lags] + [y lags]``."""
+    from ..surrogates.step_map import _FAMILIES
+
+    ui, yo = mirror_maps(inputs), mirror_maps(outputs)
+    xp, xs = stack_maps([ui] * il + [yo] * ol)
+    out = []
+    for f in fams:
+        inner = _FAMILIES[f]() if isinstance(f, str) else f
+        out.append(Symmetric(inner, xp, xs, *yo, random_state=seed))
+    return out
+
+
+def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: list[Path], fams: list[Any],
+                  forced: bool, trials: int, folds: int, timeout: float | None, budget: float | None, seed: int,
+                  excluded: set[str], progress: Callable[[int, int, str], None] | None = None,
+                  index: tuple[int, int] = (0, 1)) -> dict[str, Any]:
+    runs = {n: r for n, r in data.runs.items() if n not in excluded}
+    if len(runs) < 2:
+        raise ValidationError(f"fit_vehicle: submodel {data.name!r} has {len(runs)} training scenario(s) after "
+                              f"excluding spin-outs {sorted(excluded)}; sample more scenarios.")
+    maps = config["maps"]
+    columns = map_columns(data, maps)
+    entries = []
+    t_all = time.perf_counter()
+    for k, (spec, (inputs, outputs), out) in enumerate(zip(maps, columns, paths, strict=True)):
+        static = spec.get("kind", "dynamic") == "static"
+        stride = 1 if static else int(spec["stride"])
+        il, ol = ([0], 0) if static else (spec["input_lags"], spec["output_lags"])
+        template = StepMap(Polynomial(), input_lags=il, output_lags=ol, target="next" if static else spec["target"],
+                           noise=0.0 if static else float(spec["noise"]), random_state=seed)
+        template._setup(len(inputs), len(outputs))
+        cands = _families_for(spec, fams, forced)
+        if spec.get("symmetric", False):
+            cands = _wrap(cands, inputs, outputs, len(template.input_lags_), len(template.output_lags_), seed)
+        # a static map needs no history: every 10th row of each scenario is plenty and keeps fits small
+        trajs = trajectories(runs, inputs, outputs, decimate=10 if static else stride)
+        t0 = time.perf_counter()
+        rep = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=folds, n_trials=trials,
+                              timeout=timeout, latency_budget_us=budget, seed=seed)
+        wall = time.perf_counter() - t0
+        model = rep.models[0] if static else restride(rep.models[0], stride)
+        meta, arrays = model.to_arrays()
+        meta["fit"] = {"config_sha256": sha, "submodel": data.name, "map": k, "kind": "static" if static else "dynamic",
+                       "members": data.layout["members"], "inputs": inputs, "outputs": outputs,
+                       "torn": [c for c in data.layout["feature_roles"]["torn"] if c in inputs],
+                       "dt": data.dt, "config": spec}
+        out.parent.mkdir(parents=True, exist_ok=True)
+        save_arrays(out, _KIND, meta, arrays)
+        sel = _finite(rep.to_dict())
+        log.info("fit_vehicle: %s map %d (%s) -> %s (score %.3g, %.1f s).", data.name, k, meta["fit"]["kind"],
+                 rep.chosen[0].family, rep.chosen[0].score, wall)
+        entries.append({"kind": meta["fit"]["kind"], "config": spec, "inputs": inputs, "outputs": outputs,
+                        "model": out.name, "chosen": sel["chosen"][0], "candidates": sel["candidates"],
+                        "n_folds": sel["n_folds"], "wall_s": wall})
+    first = entries[0]
+    return {"members": data.layout["members"], "config": config, "config_sha256": sha, "inputs": first["inputs"],
+            "outputs": [c for e in entries for c in e["outputs"]], "dt": data.dt, "scenarios": list(runs),
+            "excluded_scenarios": sorted(excluded & set(data.runs)), "model": first["model"], "chosen": first["chosen"],
+            "candidates": first["candidates"], "n_folds": first["n_folds"], "maps": entries,
+            "latency_budget_us": budget, "wall_s": time.perf_counter() - t_all}
 
 
 def _first_estimator(fams: list[Any]) -> Any:
@@ -339,6 +459,16 @@ def load_fitted(path: str | Path) -> tuple[StepMap, dict[str, Any]]:
     if "fit" not in meta:
         raise ModelFileError(f"load_fitted: {str(path)!r} is a StepMap file without fit metadata (not from fit_vehicle).")
     return load_step_map(path), meta["fit"]
+
+
+def submodel_maps(study_dir: str | Path, submodel: str) -> list[Path]:
+    """The fitted map files of one submodel, in cascade order (``<submodel>.npz``, ``<submodel>+1.npz``, ...)."""
+    root = Path(study_dir) / "models"
+    out, k = [], 0
+    while (root / map_file(submodel, k)).is_file():
+        out.append(root / map_file(submodel, k))
+        k += 1
+    return out
 
 
 def bench_fit_latency(study_dir: str | Path, *, repeats: int = 2000) -> list[dict[str, Any]]:
@@ -360,14 +490,13 @@ def bench_fit_latency(study_dir: str | Path, *, repeats: int = 2000) -> list[dic
     """
     root = Path(study_dir)
     # one model per training set; other files in models/ (the assembled gsbm.npz) are not step maps
-    files = [root / "models" / f"{t.stem}.npz" for t in sorted((root / "training").glob("*.parquet"))]
-    files = [f for f in files if f.is_file()]
+    files = [f for t in sorted((root / "training").glob("*.parquet")) for f in submodel_maps(root, t.stem)]
     if not files:
         raise ValidationError(f"bench_fit_latency: no models in {str(root / 'models')!r}; run fit_vehicle first.")
     rows = []
     for f in files:
         model, fit = load_fitted(f)
-        data = load_training(root / "training" / f"{f.stem}.parquet")
+        data = load_training(root / "training" / f"{fit['submodel']}.parquet")
         u, y = trajectories(data.runs, fit["inputs"], fit["outputs"])[0]
         ev = model.fast_evaluator()
         ev.reset(u, y)

@@ -11,7 +11,6 @@ whole scenario, as JSON and a figure in ``out_dir``.
 
 from __future__ import annotations
 
-import copy
 import json
 import logging
 import time
@@ -20,19 +19,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sklearn.base import BaseEstimator, RegressorMixin
 
 from .._safeio import atomic_write_text
 from ..errors import ValidationError
 from ..evaluate import DEFAULT_FLOORS, pre_series
 from ..surrogates.polynomial import Polynomial
 from ..surrogates.step_map import StepMap
+from ..surrogates.symmetric import Symmetric
 from ..vehicle import VehicleModel, build_reference, get_scenario
 from ..vehicle.scenarios import VALIDATION_SCENARIOS
 from .fit import SubmodelData, free_run, load_training, restride, submodel_signals, trajectories
+from .mirror import mirror_maps, mirror_run, stack_maps
 
-__all__ = ["free_run_study", "validation_runs", "STUDY_CONFIGS", "STUDY_OUTPUTS", "horizon_errors", "mirror_run",
-           "mirror_maps", "MirrorSymmetric"]
+__all__ = ["free_run_study", "validation_runs", "STUDY_CONFIGS", "STUDY_OUTPUTS", "horizon_errors"]
 
 log = logging.getLogger(__name__)
 #: Outputs whose |PRE| the study reports.
@@ -145,98 +144,6 @@ def free_run_study(out_dir: str | Path, *, sample_dir: str | Path, submodel: Seq
     return result
 
 
-#: Column stems that change sign under the left-right mirror (lateral, yaw and steering quantities).
-_ODD = ("steering_wheel_angle", "lateral_", "yaw_rate", "slip_angle", "tire_slip_angle", "aligning_moment",
-        "wheel_lateral_velocity", "heading", "y", "handling.vy", "handling.r", "handling.psi", "handling.y_pos",
-        "tire.relaxed_slip_angle", "tire.damping_slip_angle")
-_SIDES = {"_fl": "_fr", "_fr": "_fl", "_rl": "_rr", "_rr": "_rl"}
-
-
-def mirror_run(run: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The left-right mirror image of one trajectory (a symmetric vehicle's run with steering negated).
-
-    Lateral, yaw and steering columns (:data:`_ODD` stems) change sign and per-wheel columns
-    swap sides (``_fl`` <-> ``_fr``, ``_rl`` <-> ``_rr``); longitudinal and vertical ones are
-    unchanged.  Training on a run set closed under the mirror makes a linear map's lateral
-    outputs exactly independent of the even (longitudinal) inputs, so straight runs stay straight.
-    """
-    out = {}
-    for c in run:
-        stem, side = (c[:-3], c[-3:]) if c[-3:] in _SIDES else (c, "")
-        odd = stem in _ODD or any(stem.startswith(p) for p in _ODD if p.endswith("_"))
-        src = stem + _SIDES[side] if side else c
-        out[c] = -run[src] if odd else run[src]
-    return out
-
-
-def mirror_maps(columns: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
-    """Index permutation and signs of the left-right mirror on ``columns``: ``m = sign * v[perm]``."""
-    cols = list(columns)
-    probe = {c: np.array([float(i + 1)]) for i, c in enumerate(cols)}
-    m = mirror_run(probe)
-    perm = np.array([int(abs(m[c][0])) - 1 for c in cols])
-    return perm, np.array([float(np.sign(m[c][0])) for c in cols])
-
-
-class MirrorSymmetric(BaseEstimator, RegressorMixin):
-    """A regressor made exactly equivariant under the left-right mirror: ``f(x) = M f(M x)``.
-
-    Fits the inner estimator on the rows and their mirror images and predicts
-    ``(f(x) + M_y f(M_x x)) / 2``, so a straight, symmetric run (lateral states and steering
-    zero, equal left and right wheels) gets exactly zero lateral outputs whatever the family.
-
-    Parameters
-    ----------
-    estimator : regressor
-        Unfitted inner regressor (cloned in ``fit``).
-    x_perm, x_sign : ndarray of shape (n_features,)
-        Mirror of a regressor row: ``x_sign * x[x_perm]`` (:func:`mirror_maps` per block).
-    y_perm, y_sign : ndarray of shape (n_targets,)
-        Mirror of a target row.
-    random_state : int or None, default=None
-        Passed to the inner estimator when it takes one.
-    """
-
-    def __init__(self, estimator, x_perm, x_sign, y_perm, y_sign, random_state=None):
-        self.estimator = estimator
-        self.x_perm = x_perm
-        self.x_sign = x_sign
-        self.y_perm = y_perm
-        self.y_sign = y_sign
-        self.random_state = random_state
-
-    def fit(self, X: np.ndarray, y: np.ndarray) -> MirrorSymmetric:
-        """Fit on ``X`` (n, n_features), ``y`` (n, n_targets) and their mirror images."""
-        from sklearn.base import clone
-
-        X, y = np.asarray(X, dtype=float), np.asarray(y, dtype=float).reshape(len(X), -1)
-        est = clone(self.estimator)
-        if self.random_state is not None and "random_state" in est.get_params(deep=False):
-            est.set_params(random_state=self.random_state)
-        Xm = X[:, self.x_perm] * self.x_sign
-        ym = y[:, self.y_perm] * self.y_sign
-        self.estimator_ = est.fit(np.vstack([X, Xm]), np.vstack([y, ym]))
-        return self
-
-    def predict(self, X: np.ndarray) -> np.ndarray:
-        """Symmetrised prediction, shape (n, n_targets)."""
-        X = np.asarray(X, dtype=float)
-        n_y = len(self.y_perm)
-        a = np.asarray(self.estimator_.predict(X), dtype=float).reshape(len(X), n_y)
-        b = np.asarray(self.estimator_.predict(X[:, self.x_perm] * self.x_sign), dtype=float).reshape(len(X), n_y)
-        return 0.5 * (a + b[:, self.y_perm] * self.y_sign)
-
-
-def _blocks(maps: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """Concatenate per-block (perm, sign) maps into one over the stacked columns."""
-    perms, signs, off = [], [], 0
-    for perm, sign in maps:
-        perms.append(perm + off)
-        signs.append(sign)
-        off += len(perm)
-    return np.concatenate(perms), np.concatenate(signs)
-
-
 def _columns(data: SubmodelData, cfg: dict[str, Any]) -> tuple[list[str], list[str]]:
     """Inputs and fed-back outputs: ``cfg["inputs"]`` / ``cfg["outputs"]`` if given, else :func:`submodel_signals`."""
     inputs, outputs = submodel_signals(data, cfg)
@@ -258,7 +165,7 @@ def _study_one(data: SubmodelData, val: dict[str, dict[str, np.ndarray]], cfg: d
     input and fed-back columns), ``estimator`` (this configuration's inner family),
     ``train_exclude`` (training scenarios left out of the fit), ``mirror`` (add each training
     scenario's left-right mirror image, :func:`mirror_run`), ``symmetric`` (wrap the step map's
-    and the static map's family in :class:`MirrorSymmetric`; integer lags only), ``static`` (columns not fed
+    and the static map's family in :class:`~surrosim.surrogates.Symmetric`; integer lags only), ``static`` (columns not fed
     back but computed by a static, non-autoregressive map ``g(u(t), y_fb(t))`` from the
     current inputs and the free-run fed-back outputs) and ``static_estimator`` (its family;
     default the configuration's estimator).  A reported output neither fed back nor static
@@ -279,8 +186,8 @@ def _study_one(data: SubmodelData, val: dict[str, dict[str, np.ndarray]], cfg: d
         n_in = int(cfg["input_lags"]) + 1
         n_out = int(cfg["output_lags"])
         ui, yo = mirror_maps(inputs), mirror_maps(outputs)
-        inner = MirrorSymmetric(inner, *_blocks([ui] * n_in + [yo] * n_out), *yo, random_state=seed)
-        static_inner = MirrorSymmetric(static_inner, *_blocks([ui, yo]), *mirror_maps(static), random_state=seed)
+        inner = Symmetric(inner, *stack_maps([ui] * n_in + [yo] * n_out), *yo, random_state=seed)
+        static_inner = Symmetric(static_inner, *stack_maps([ui, yo]), *mirror_maps(static), random_state=seed)
     sm = StepMap(inner, input_lags=cfg["input_lags"], output_lags=cfg["output_lags"], target=cfg["target"],
                  noise=float(cfg["noise"]), random_state=seed)
     t0 = time.perf_counter()
@@ -293,11 +200,7 @@ def _study_one(data: SubmodelData, val: dict[str, dict[str, np.ndarray]], cfg: d
             g.set_params(random_state=seed)
         g.fit(np.vstack([x for x, _ in rows]), np.vstack([y for _, y in rows]))
     fit_s = time.perf_counter() - t0
-    if isinstance(sm.estimator_, MirrorSymmetric):   # not a file-safe family: re-declare the stride in place
-        model = copy.copy(sm)
-        model.stride, model.n_initial_ = k, sm.n_initial_ * k
-    else:
-        model = restride(sm, k)
+    model = restride(sm, k)
     sims = free_run(model, val, inputs, outputs)
     per = {}
     for (name, run), s in zip(val.items(), sims, strict=True):

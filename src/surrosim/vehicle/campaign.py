@@ -24,7 +24,7 @@ from .road import RoadProfile, bump, grade_segments, iso8608_profile
 from .scenario import Scenario
 from .scenarios import VALIDATION_SEEDS, build_scenario, list_scenarios, random_scenario
 
-__all__ = ["training_campaign", "check_separation", "scenario_seed", "TABLE2_RANGES",
+__all__ = ["training_campaign", "check_separation", "scenario_seed", "TABLE2_RANGES", "LAUNCHES",
            "SINE_SPEEDS_KMH", "STEP_SPEEDS_KMH", "BRAKE_LEVELS", "VALIDATION_DURATIONS"]
 
 _KMH = 1.0 / 3.6
@@ -109,6 +109,33 @@ def _grade(factory: ModelFactory, deg: float, duration: float) -> Scenario:
     return _held(factory, base, kmh * _KMH)
 
 
+#: Standstill launches (name: target speed m/s, grade deg, brake to a stop from s or None):
+#: the validation runs start from rest on +-10 deg and reach 34 m/s downhill (free-run study).
+LAUNCHES = {"launch-15": (15.0, 0.0, None), "launch-28": (28.0, 0.0, None), "launch-up-10deg": (12.0, 10.0, None),
+            "launch-up-5deg": (20.0, 5.0, None), "launch-down-10deg": (34.0, -10.0, None),
+            "launch-stop": (18.0, 0.0, 3.5)}
+
+
+def _launch(factory: ModelFactory, name: str, kmh_or_ms: tuple[float, float, float | None], duration: float) -> Scenario:
+    target, deg, stop = kmh_or_ms
+    road = grade_segments([(0.0, 400.0, deg)], ramp=1.0) if deg else RoadProfile.flat()
+    t = [0.0, stop, stop, duration] if stop is not None else [0.0]
+    brake = [0.0, 0.0, 300.0, 300.0] if stop is not None else None
+    base = _scenario(name, duration, t, road=road, brake=brake, speed=0.0,
+                     description=f"from standstill, speed driver to {target:g} m/s on a {deg:+g} deg grade"
+                                 + (f", 300 N*m brake from {stop:g} s" if stop is not None else ""))
+    active = (0.0, stop) if stop is not None else None
+    return drive(factory(), base, [SpeedDriver(target, active=active)])
+
+
+def _cruise_fast(factory: ModelFactory, duration: float) -> Scenario:
+    v = 34.0
+    t = np.round(np.arange(0.0, duration + 1e-9, 0.01), 10)
+    base = _scenario("cruise-34", duration, t, 15.0 * np.sin(2 * np.pi * 0.3 * t), speed=v,
+                     description="15 deg steering-wheel sine at 0.3 Hz, speed held at 34 m/s")
+    return _held(factory, base, v)
+
+
 def _uneven(factory: ModelFactory, road_class: str, kmh: float, seed: int, duration: float) -> Scenario:
     length = kmh * _KMH * duration + 20.0
     base = _scenario(f"uneven-{road_class}-{kmh:g}kmh", duration, [0.0],
@@ -181,8 +208,9 @@ def training_campaign(*, n_random: int = 20, seed: int = 1, model_factory: Model
     Returns
     -------
     list of Scenario
-        In a fixed order: sine steer, step steer, braking, bumps, grades, uneven roads, design
-        points, random runs. Seeded ones carry ``(seed N)`` in their description
+        In a fixed order: sine steer, step steer, braking, bumps, grades, uneven roads,
+        standstill launches (flat, +-10 deg, to 34 m/s, to a stop) and a 34 m/s cruise (not with
+        ``quick``), design points, random runs. Seeded ones carry ``(seed N)`` in their description
         (:func:`scenario_seed`). The list has passed :func:`check_separation`.
 
     Notes
@@ -200,7 +228,7 @@ def training_campaign(*, n_random: int = 20, seed: int = 1, model_factory: Model
         grades, uneven = [6.0], [("C", 40.0)]
     else:
         sines, steps, brakes = SINE_SPEEDS_KMH, STEP_SPEEDS_KMH, BRAKE_LEVELS
-        grades, uneven = [6.0, -6.0], [("B", 70.0), ("C", 40.0)]
+        grades, uneven = [6.0, -6.0, 10.0, -10.0], [("B", 70.0), ("C", 40.0)]
     for field, v in (("n_random", n_random), ("n_design", n_design), ("n_bumps", n_bumps)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
             raise ScenarioError(f"training_campaign: {field} = {v!r} must be an integer >= 0.")
@@ -213,6 +241,9 @@ def training_campaign(*, n_random: int = 20, seed: int = 1, model_factory: Model
     out += [_bump(factory, k, s, duration) for k, s in enumerate(s_bump)]
     out += [_grade(factory, g, duration) for g in grades]
     out += [_uneven(factory, c, v, s, duration) for (c, v), s in zip(uneven, s_uneven, strict=True)]
+    if not quick:
+        out += [_launch(factory, name, spec, duration) for name, spec in LAUNCHES.items()]
+        out += [_cruise_fast(factory, duration)]
     if n_design:
         pts = table2_design(n_design, s_design)
         out += [_design_scenario(k, p, duration, s_design) for k, p in enumerate(pts)]

@@ -46,7 +46,10 @@ def test_the_saved_cascade_follows_the_decomposition_and_reloads_exactly(study):
     assert path == root / "models" / GSBM_FILE and path.is_file()
     g = load_gsbm(path)
     order = [s["name"] for s in load_training(root / "training" / "submodel_1.parquet").meta["decomposition"]["submodels"]]
-    assert [st.name for st in g.stages] == order
+    # each submodel's dynamic map, then its static maps (the handling block's accelerations, wheel speeds)
+    assert [st.name.split("+")[0] for st in g.stages] == ["submodel_1", "submodel_2", "submodel_2", "submodel_3"]
+    assert order == ["submodel_1", "submodel_2", "submodel_3"] and g.stages[2].name == "submodel_2+1"
+    assert set(g.stages[1].outputs) <= set(g.stages[2].inputs)
     assert g.input_names == DRIVER_COLUMNS + ROAD_COLUMNS and g.envelope is not None
     assert g.dt == pytest.approx(1e-3)   # the data step: strided maps run interleaved
     assert {"longitudinal_velocity", "yaw_rate", "bounce", "roll", "pitch"} <= set(g.output_names)
@@ -127,3 +130,12 @@ def test_gsbm_beats_holding_the_last_value_on_an_unseen_scenario(study):
         assert mean(mode, "longitudinal_velocity") < 0.25 * mean("hold", "longitudinal_velocity")
     assert "accel-brake" in format_comparison(res)
     assert isinstance(load_gsbm(path), GSBM)
+
+
+def test_a_straight_run_stays_exactly_straight(study):
+    """The left-right symmetric maps: no steering, a symmetric road -> no yaw, roll or lateral acceleration."""
+    root, _ = study
+    df = simulate_gsbm(root, "accel-brake")
+    for c in ("yaw_rate", "lateral_acceleration", "roll"):
+        assert np.all(df[c].to_numpy() == 0.0), c
+    assert df["longitudinal_velocity"].max() > 5.0

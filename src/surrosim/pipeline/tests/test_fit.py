@@ -16,15 +16,10 @@ from surrosim.pipeline.fit import (
     load_training,
     trajectories,
 )
+from surrosim.pipeline.mirror import mirror_groups, mirror_maps, mirror_run
 from surrosim.pipeline.sample import sample_vehicle
-from surrosim.pipeline.study_free_run import (
-    MirrorSymmetric,
-    free_run_study,
-    mirror_maps,
-    mirror_run,
-    validation_runs,
-)
-from surrosim.surrogates import Polynomial
+from surrosim.pipeline.study_free_run import free_run_study, validation_runs
+from surrosim.surrogates import Polynomial, Symmetric
 
 pytestmark = pytest.mark.slow
 
@@ -46,11 +41,13 @@ def test_a_model_per_submodel_that_reloads_and_reproduces_its_free_run(study):
     doc = json.loads((root / "fit.json").read_text())
     for name in names:
         entry = doc["submodels"][name]
-        assert entry["chosen"]["family"] == "Polynomial"
+        assert entry["chosen"]["family"] == "Symmetric[Polynomial]"
         c = entry["candidates"][0]
         assert {"rmse", "r2", "mean_abs_pre", "fit_time_s", "latency_median_us"} <= set(c)
         model, fit = load_fitted(res.models[name])
-        assert fit["inputs"] == entry["inputs"] and fit["outputs"] == entry["outputs"]
+        assert fit["inputs"] == entry["inputs"] and fit["outputs"] == entry["maps"][0]["outputs"]
+        assert [m["kind"] for m in entry["maps"]] == (["dynamic", "static"] if "handling" in entry["members"]
+                                                      else ["dynamic"])
         data = load_training(root / "training" / f"{name}.parquet")
         sims = free_run(model, data.runs, fit["inputs"], fit["outputs"])
         again = free_run(load_fitted(res.models[name])[0], data.runs, fit["inputs"], fit["outputs"])
@@ -94,7 +91,8 @@ def test_rerun_skips_fitted_submodels(study):
 def test_latency_bench_reports_every_submodel(study):
     root, res, _ = study
     rows = bench_fit_latency(root, repeats=50)
-    assert sorted(r["submodel"] for r in rows) == sorted(res.models)
+    assert sorted({r["submodel"].split("+")[0] for r in rows}) == sorted(res.models)
+    assert any(r["submodel"].endswith("+1") for r in rows)   # the handling block's static map
     assert all(r["fast_median_us"] > 0 and r["predict_median_us"] > 0 for r in rows)
 
 
@@ -137,8 +135,10 @@ def test_mirror_symmetric_map_is_exactly_equivariant_and_zero_on_symmetric_rows(
     rng = np.random.default_rng(3)
     X = rng.normal(size=(200, 4))
     Y = np.column_stack([X[:, 0] * X[:, 1] + 0.3 * X[:, 2], X[:, 1] ** 2 + X[:, 3]])   # not symmetric data
-    m = MirrorSymmetric(Polynomial(degree=2), xp, xs, yp, ys).fit(X, Y)
+    m = Symmetric(Polynomial(degree=2), xp, xs, yp, ys).fit(X, Y)
     Xt = rng.normal(size=(20, 4))
     np.testing.assert_allclose(m.predict(Xt[:, xp] * xs), m.predict(Xt)[:, yp] * ys, atol=1e-12)
     straight = np.column_stack([np.zeros(5), rng.normal(size=5), np.ones(5), np.ones(5)])
     assert np.all(np.abs(m.predict(straight)[:, 0]) < 1e-12)    # no yaw without steering or asymmetry
+    assert mirror_groups(["lateral_acceleration", "wheel_speed_fl", "roll", "wheel_speed_fr"]) == [
+        ["lateral_acceleration"], ["wheel_speed_fl", "wheel_speed_fr"], ["roll"]]

@@ -60,6 +60,9 @@ def run_batch(stages: list[dict[str, Any]], V0: np.ndarray, oi: np.ndarray, U: n
             out = _batch_predict(st["estimator"], X, len(st["si"]))
             if st["increment"]:
                 out = out + HY[k][:, st["stride"] - 1]
+            r = st["round"] == 1
+            if r.any():
+                out[:, r] = np.round(out[:, r])
             HY[k][:, 1:] = HY[k][:, :-1].copy()
             HY[k][:, 0] = out
             V[:, st["si"]] = out

@@ -52,11 +52,13 @@ def _assemble(HU, HY, il, ol, x):
 
 
 @njit(cache=True, nogil=True)
-def _emit(V, si, HY, out, inc):
-    """New outputs (``out``, or ``HY[inc] + out`` when ``inc >= 0``) into the history and the signals."""
+def _emit(V, si, HY, out, inc, rnd):
+    """New outputs (``out``, or ``HY[inc] + out`` when ``inc >= 0``; rounded where ``rnd``) into the history and the signals."""
     for c in range(out.shape[0]):
         if inc >= 0:
             out[c] += HY[inc, c]
+        if rnd[c]:
+            out[c] = np.round(out[c])
     for j in range(HY.shape[0] - 1, 0, -1):
         for c in range(HY.shape[1]):
             HY[j, c] = HY[j - 1, c]
@@ -72,16 +74,16 @@ def _no_stage(args, V, VP, first):
 
 @cache
 def _make_stage(fn: Any):
-    """One stage: ``args = (kernel arrays, gi, gt, si, HU, HY, il, ol, x, out, inc)``."""
+    """One stage: ``args = (kernel arrays, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd)``."""
     @njit(nogil=True)
     def stage(args, V, VP, first):
-        A, gi, gt, si, HU, HY, il, ol, x, out, inc = args
+        A, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd = args
         _gather(V, VP, gi, gt, HU, first)
         if first:
             return None
         _assemble(HU, HY, il, ol, x)
         fn(*A, x, out)
-        _emit(V, si, HY, out, inc)
+        _emit(V, si, HY, out, inc, rnd)
         return None
     return stage
 
@@ -149,9 +151,9 @@ class CompiledCascade:
     ----------
     specs : sequence of tuple
         Per stage in cascade order: ``(fn, arrays, gather_idx, gather_torn, scatter_idx,
-        input_lags, output_lags, increment, stride)`` where ``fn(*arrays, x, out)`` is the family
+        input_lags, output_lags, increment, stride, round)`` where ``fn(*arrays, x, out)`` is the family
         kernel, lags count map steps of ``stride`` cascade steps (``increment``: relative to the
-        output ``stride`` steps back), ``gather_idx`` (n_u,) the signal indices of the stage's inputs,
+        output ``stride`` steps back), ``round`` (n_y,) int8 1 where an output is rounded, ``gather_idx`` (n_u,) the signal indices of the stage's inputs,
         ``gather_torn`` (n_u,) 1 where the input is read from the previous step, and
         ``scatter_idx`` (n_y,) the signal indices of its outputs.
     n_inputs : int
@@ -179,7 +181,7 @@ class CompiledCascade:
         self.HU: list[np.ndarray] = []
         self.HY: list[np.ndarray] = []
         chain, args = _no_stage, ()
-        for fn, arrays, gi, gt, si, il, ol, inc, stride in specs:
+        for fn, arrays, gi, gt, si, il, ol, inc, stride, rnd in specs:
             n_u, n_y = len(gi), len(si)
             # a strided map runs every step on its own history rows `stride` apart (interleaved phases)
             il = tuple(int(v) * int(stride) for v in il)
@@ -191,7 +193,7 @@ class CompiledCascade:
             stage_args = (tuple(arrays), np.asarray(gi, dtype=np.int64), np.asarray(gt, dtype=np.int8),
                           np.asarray(si, dtype=np.int64), HU, HY, np.asarray(il, dtype=np.int64),
                           np.asarray(ol, dtype=np.int64), np.zeros(len(il) * n_u + len(ol) * n_y),
-                          np.zeros(n_y), int(stride) - 1 if inc else -1)
+                          np.zeros(n_y), int(stride) - 1 if inc else -1, np.ascontiguousarray(rnd, dtype=np.int8))
             chain, args = _chain(chain, _make_stage(fn)), (args, stage_args)
         self.u = np.zeros(n_inputs)
         self.box = _box_class(numba.typeof(args))(args, self.V, self.VP, self.K, self.u, self.y, self.oi)

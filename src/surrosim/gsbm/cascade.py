@@ -183,10 +183,10 @@ class GSBM:
                     "gt": np.array([c in st.torn for c in st.inputs], dtype=np.int8),
                     "si": np.array([self._index[c] for c in st.outputs], dtype=np.int64),
                     "il": tuple(sm.input_lags_), "ol": tuple(sm.output_lags_), "increment": sm.target == "increment",
-                    "stride": int(sm.stride)}
+                    "stride": int(sm.stride), "round": np.asarray(sm.round_, dtype=np.int8)}
             self._plan.append(plan)
             specs.append((fn, arrays, plan["gi"], plan["gt"], plan["si"], plan["il"], plan["ol"], plan["increment"],
-                          plan["stride"]))
+                          plan["stride"], plan["round"]))
         self._c = CompiledCascade(specs, len(self.input_names), len(self.signal_names), self._oi)
         self.reset()
 

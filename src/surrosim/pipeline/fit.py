@@ -43,14 +43,14 @@ _FORMAT = 1
 #: submodel's inputs and the earlier maps' outputs (accelerations, forces: algebraic given the
 #: states; feeding them back only adds loops).  ``outputs="default"``: the columns other
 #: submodels read and the paper's outputs (``state="full"`` adds the members' states);
-#: ``symmetric``: wrap the family in :class:`~surrosim.surrogates.Symmetric` with the vehicle's
+#: ``discrete``: outputs rounded to integers each step (the gear); ``symmetric``: wrap the family in :class:`~surrosim.surrogates.Symmetric` with the vehicle's
 #: left-right mirror; ``families``: candidates (None: the budget's).  Lags count map steps of
 #: ``stride`` data rows.
 _DYN = {"kind": "dynamic", "input_lags": 1, "output_lags": 1, "stride": 10, "target": "increment", "noise": 0.0,
         "symmetric": True, "families": None}
 STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
     ("engine", "powertrain"): {"maps": [
-        {**_DYN, "outputs": "default", "state": "full"}]},
+        {**_DYN, "outputs": "default", "state": "full", "discrete": ["powertrain.gear"]}]},
     ("handling", "tire", "vertical_load"): {"maps": [
         {**_DYN, "outputs": ["longitudinal_velocity", "lateral_velocity", "yaw_rate"], "families": ["Kriging", "ANN"]},
         {"kind": "static", "outputs": "rest", "symmetric": True, "families": ["Kriging", "ANN", "Polynomial"]}]},
@@ -412,8 +412,9 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
         static = spec.get("kind", "dynamic") == "static"
         stride = 1 if static else int(spec["stride"])
         il, ol = ([0], 0) if static else (spec["input_lags"], spec["output_lags"])
+        discrete = [outputs.index(c) for c in spec.get("discrete", ()) if c in outputs]
         template = StepMap(Polynomial(), input_lags=il, output_lags=ol, target="next" if static else spec["target"],
-                           noise=0.0 if static else float(spec["noise"]), random_state=seed)
+                           noise=0.0 if static else float(spec["noise"]), discrete=discrete, random_state=seed)
         template._setup(len(inputs), len(outputs))
         cands = _families_for(spec, fams, forced)
         if spec.get("symmetric", False):

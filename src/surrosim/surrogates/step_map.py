@@ -145,6 +145,10 @@ class StepMap(BaseEstimator):
         and refit.
     refine_horizon : int, default=20
         Steps of each refinement window.
+    discrete : sequence of int, default=()
+        Outputs that take integer values (a gear, a mode): rounded to the nearest integer
+        after every step of a free run (``simulate``, the fast path, the GSBM), so a smooth
+        regressor of a discrete state cannot drift between its values.
     random_state : int or None, default=None
         Seed of the injected noise and of the inner estimator (None means 0).
 
@@ -169,11 +173,12 @@ class StepMap(BaseEstimator):
         "noise_copies": [Interval(Integral, 1, None, closed="left")],
         "refine_iters": [Interval(Integral, 0, None, closed="left")],
         "refine_horizon": [Interval(Integral, 1, None, closed="left")],
+        "discrete": [list, tuple],
         "random_state": [Interval(Integral, 0, None, closed="left"), None],
     }
 
     def __init__(self, estimator, *, input_lags=1, output_lags=1, target="increment", stride=1,
-                 noise=0.0, noise_copies=1, refine_iters=0, refine_horizon=20, random_state=None):
+                 noise=0.0, noise_copies=1, refine_iters=0, refine_horizon=20, discrete=(), random_state=None):
         self.estimator = estimator
         self.input_lags = input_lags
         self.output_lags = output_lags
@@ -183,6 +188,7 @@ class StepMap(BaseEstimator):
         self.noise_copies = noise_copies
         self.refine_iters = refine_iters
         self.refine_horizon = refine_horizon
+        self.discrete = discrete
         self.random_state = random_state
 
     # -- set-up ----------------------------------------------------------------------------
@@ -194,6 +200,12 @@ class StepMap(BaseEstimator):
         if self.target == "increment" and 1 not in self.output_lags_:
             raise ValidationError(f"{who}: target='increment' needs output lag 1, got output_lags={self.output_lags!r}.")
         self.n_inputs_, self.n_outputs_ = n_u, n_y
+        bad = [d for d in self.discrete if not isinstance(d, Integral) or not 0 <= int(d) < n_y]
+        if bad:
+            raise ValidationError(f"{who}: discrete = {list(self.discrete)!r} holds {bad}, expected output indices "
+                                  f"0..{n_y - 1}.")
+        self.round_ = np.zeros(n_y, dtype=np.int8)
+        self.round_[[int(d) for d in self.discrete]] = 1
         self._t0 = max((1, *self.input_lags_, *self.output_lags_))
         self.n_initial_ = self._t0 * int(self.stride)
 
@@ -328,6 +340,8 @@ class StepMap(BaseEstimator):
                 new = _batch_predict(self.estimator_, X, n_y)
                 if self.target == "increment":
                     new = new + Y[idx, t - 1]
+                if self.discrete:
+                    new[:, self.round_ == 1] = np.round(new[:, self.round_ == 1])
                 bad = ~np.all(np.isfinite(new) & (np.abs(new - centre) <= _DIVERGED * half), axis=1)
                 new[bad] = np.nan
                 Y[idx, t] = new
@@ -383,7 +397,7 @@ class StepMap(BaseEstimator):
             raise ValidationError(f"StepMap.fast_evaluator: inner {type(self.estimator_).__name__} has no fast_spec (use a surrosim family).")
         fn, arrays = self.estimator_.fast_spec()
         return StepMapEvaluator(fn, arrays, self.input_lags_, self.output_lags_, self.n_inputs_,
-                                self.n_outputs_, self.target == "increment", self._t0, int(self.stride))
+                                self.n_outputs_, self.target == "increment", self._t0, int(self.stride), self.round_)
 
     def to_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """JSON metadata and named arrays (the inner model's under ``estimator.<name>``)."""
@@ -445,9 +459,11 @@ def _push_inputs(hist_u, hist_y, in_lags, out_lags, u, x):
 
 
 @njit(cache=True, nogil=True)
-def _push_outputs(hist_y, out, increment, y):
+def _push_outputs(hist_y, out, increment, rnd, y):
     for c in range(out.shape[0]):
         y[c] = out[c] + hist_y[0, c] if increment else out[c]
+        if rnd[c]:
+            y[c] = np.round(y[c])
     for j in range(hist_y.shape[0] - 1, 0, -1):
         hist_y[j, :] = hist_y[j - 1, :]
     hist_y[0, :] = y
@@ -462,8 +478,9 @@ class StepMapEvaluator:
     internal step of the map (``stride`` data rows).
     """
 
-    def __init__(self, fn, arrays, input_lags, output_lags, n_u, n_y, increment, t0, stride):
+    def __init__(self, fn, arrays, input_lags, output_lags, n_u, n_y, increment, t0, stride, rnd=None):
         self.fn, self.arrays, self.increment, self.t0, self.stride = fn, arrays, bool(increment), t0, stride
+        self.rnd = np.zeros(n_y, dtype=np.int8) if rnd is None else np.ascontiguousarray(rnd, dtype=np.int8)
         self.in_lags = np.asarray(input_lags, dtype=np.int64)
         self.out_lags = np.asarray(output_lags, dtype=np.int64)
         self.hist_u = np.zeros((max(input_lags, default=0) + 1, n_u))
@@ -487,5 +504,5 @@ class StepMapEvaluator:
         """Advance one step with the inputs ``u`` (n_u,) of the new time; returns its outputs."""
         _push_inputs(self.hist_u, self.hist_y, self.in_lags, self.out_lags, u, self.x)
         self.fn(*self.arrays, self.x, self.out)
-        _push_outputs(self.hist_y, self.out, self.increment, self.y)
+        _push_outputs(self.hist_y, self.out, self.increment, self.rnd, self.y)
         return self.y

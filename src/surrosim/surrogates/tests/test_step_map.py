@@ -117,8 +117,12 @@ def test_save_load_round_trip_and_refuse_corrupt(tmp_path):
     u, y = saturating_run(11)
     np.testing.assert_array_equal(back.simulate(u, y[:sm.n_initial_]), sm.simulate(u, y[:sm.n_initial_]))
     assert back.get_params()["input_lags"] == [0, 1, 3]
+    import zipfile
+
     raw = bytearray(path.read_bytes())
-    raw[len(raw) // 2] ^= 0xFF
+    with zipfile.ZipFile(path) as z:   # a byte of the coefficients (not a zip header's timestamp)
+        info = z.getinfo("estimator.coef.npy")
+    raw[info.header_offset + 30 + len(info.filename) + len(info.extra) + info.compress_size - 3] ^= 0xFF
     (tmp_path / "bad.npz").write_bytes(bytes(raw))
     with pytest.raises(ModelFileError):
         load_step_map(tmp_path / "bad.npz")
@@ -165,3 +169,23 @@ def test_inputs_are_checked():
     sm = StepMap(Polynomial(degree=1)).fit(u, y)
     with pytest.raises(ValidationError, match="columns"):
         sm.simulate(np.c_[u, u], y[:1])
+
+
+def test_discrete_outputs_stay_integers_in_every_free_run_path():
+    """A gear-like state (the demanded level, rounded): a linear map of it, rounded each step, is exact."""
+    rng = np.random.default_rng(5)
+    levels = [np.repeat(rng.integers(1, 5, size=(30, 1)), 10, axis=0).astype(float) for _ in range(4)]
+    U = [g + rng.uniform(-0.2, 0.2, size=g.shape) for g in levels]   # a noisy demand of the level
+    Y = [np.c_[g[:, 0], np.cumsum(u[:, 0]) * 0.01] for g, u in zip(levels, U, strict=True)]
+    sm = StepMap(Polynomial(degree=1), target="next", discrete=[0]).fit(U, Y)
+    sim = sm.simulate(U[0], Y[0][:1])
+    assert np.array_equal(sim[:, 0], np.round(sim[:, 0]))
+    assert np.mean(sim[:, 0] == Y[0][:, 0]) > 0.98
+    plain = StepMap(Polynomial(degree=1), target="next").fit(U, Y).simulate(U[0], Y[0][:1])
+    assert np.mean(plain[:, 0] == Y[0][:, 0]) < 0.1
+    ev = sm.fast_evaluator()
+    ev.reset(U[0], Y[0])
+    steps = np.array([ev.step(np.ascontiguousarray(u)).copy() for u in U[0][1:]])
+    np.testing.assert_allclose(steps, sim[1:], rtol=1e-9, atol=1e-9)
+    with pytest.raises(ValidationError, match="discrete"):
+        StepMap(Polynomial(), discrete=[2]).fit(U, Y)

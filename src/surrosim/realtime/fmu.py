@@ -1,0 +1,380 @@
+"""FMI 2.0 co-simulation FMU export of a saved GSBM (pythonfmu), with a completed model description.
+
+:func:`export_fmu` packs a GSBM file, the stage outputs at t0 and the slave
+(:mod:`surrosim.realtime._fmu_slave`) into one FMU, then completes what pythonfmu leaves short in
+``modelDescription.xml`` (ModelStructure Outputs with their input dependencies, InitialUnknowns,
+``DefaultExperiment stepSize = dt``, a fixed communication step) so that FMPy's validation passes.
+Generic over any GSBM file; pythonfmu is the optional ``fmu`` extra, imported only here.
+Semantics and the importing machine's needs: docs/fmu.md.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import io
+import json
+import logging
+import math
+import os
+import re
+import shutil
+import sys
+import tempfile
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree as ET
+
+import numpy as np
+
+import surrosim
+
+from .._safeio import atomic_write
+from ..errors import SurrosimError, ValidationError
+from ..gsbm import GSBM, load_gsbm, model_hash
+
+__all__ = ["InitialTable", "export_fmu", "simulate_fmu", "MissingDependencyError", "FMU_GSBM_FILE", "SLAVE_MODULE"]
+
+log = logging.getLogger(__name__)
+
+#: Name of the GSBM file inside the FMU's ``resources``.
+FMU_GSBM_FILE = "gsbm.npz"
+#: Module name of the slave inside the FMU's ``resources`` (``resources/slavemodule.txt``).
+SLAVE_MODULE = "surrosim_fmu_slave"
+_SLAVE_SOURCE = Path(__file__).with_name("_fmu_slave.py")
+_CONFIG_FILE = "surrosim_fmu.json"
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_INSTALL = "pip install 'surrosim[fmu]'"
+
+
+class MissingDependencyError(SurrosimError, ImportError):
+    """An optional dependency (here pythonfmu or FMPy, the ``fmu`` extra) is not installed."""
+
+
+def _pythonfmu() -> Any:
+    try:
+        from pythonfmu.builder import FmuBuilder
+    except ImportError as exc:
+        raise MissingDependencyError(f"export_fmu: pythonfmu is not installed ({exc}); install the FMU extra with "
+                                     f"`{_INSTALL}`.") from exc
+    return FmuBuilder
+
+
+@dataclass(frozen=True)
+class InitialTable:
+    """Stage outputs at t0 selectable by one FMU parameter (e.g. the initial speed).
+
+    Parameters
+    ----------
+    parameter : str
+        FMU parameter name (causality ``parameter``, variability ``fixed``), e.g. ``"initial_speed"``.
+    rows : mapping of float to mapping of str to float
+        Parameter value -> stage outputs at t0 (``GSBM.reset``'s ``initial``; unnamed columns 0).
+        The FMU accepts only these values (to 1e-9 relative): no interpolation, so a run
+        starts exactly as ``GSBM.simulate(U, initial=rows[value])``.
+    start : float
+        The parameter's default (one of the ``rows`` keys).
+    unit : str, default=""
+        Unit shown in the parameter's description (SI, e.g. ``"m/s"``).
+    description : str, default=""
+    """
+
+    parameter: str
+    rows: Mapping[float, Mapping[str, float]]
+    start: float
+    unit: str = ""
+    description: str = field(default="")
+
+
+def _check_initial(who: str, g: GSBM, initial: Mapping[str, float], what: str) -> dict[str, float]:
+    if not isinstance(initial, Mapping):
+        raise ValidationError(f"{who}: {what} is a {type(initial).__name__}, expected a mapping of stage output "
+                              f"column to value.")
+    try:
+        g.reset(initial=initial)   # the GSBM's own check: known columns, finite values
+    except ValidationError as exc:
+        raise ValidationError(f"{who}: {what}: {exc}") from exc
+    return {c: float(v) for c, v in initial.items()}
+
+
+def _table_config(who: str, g: GSBM, initial: Mapping[str, float] | None, table: InitialTable | None) -> dict[str, Any]:
+    cols = list(g.state_names)
+    if table is None:
+        init = _check_initial(who, g, initial or {}, "initial")
+        return {"parameter": None, "values": [0.0], "start": 0.0, "description": "",
+                "columns": cols, "rows": [[init.get(c, 0.0) for c in cols]]}
+    if initial is not None:
+        raise ValidationError(f"{who}: give either initial or initial_table, not both.")
+    if not isinstance(table, InitialTable):
+        raise ValidationError(f"{who}: initial_table is a {type(table).__name__}, expected an InitialTable.")
+    p = table.parameter
+    if not isinstance(p, str) or not _IDENT.match(p) or p in g.input_names or p in g.output_names:
+        raise ValidationError(f"{who}: initial_table.parameter = {p!r}, expected an identifier that is neither an "
+                              f"input nor an output of the GSBM.")
+    if not table.rows:
+        raise ValidationError(f"{who}: initial_table.rows is empty, expected at least one parameter value.")
+    values = sorted(float(v) for v in table.rows)
+    if not all(math.isfinite(v) for v in values):
+        raise ValidationError(f"{who}: initial_table values {values} must be finite.")
+    start = float(table.start)
+    if not any(math.isclose(start, v, rel_tol=1e-9, abs_tol=1e-12) for v in values):
+        raise ValidationError(f"{who}: initial_table.start = {start!r} is not one of its values {values}.")
+    rows = []
+    for v in values:
+        init = _check_initial(who, g, table.rows[next(k for k in table.rows if float(k) == v)], f"initial_table[{v!r}]")
+        rows.append([init.get(c, 0.0) for c in cols])
+    desc = table.description or f"selects the stored stage outputs at t0; one of {values}"
+    if table.unit:
+        desc = f"{desc} ({table.unit})"
+    return {"parameter": p, "values": values, "start": start, "description": desc, "columns": cols, "rows": rows}
+
+
+def _dependencies(g: GSBM) -> dict[str, list[str]]:
+    """External inputs each output reads within the same step (torn inputs come from the last step)."""
+    deps: dict[str, set[str]] = {c: {c} for c in g.input_names}
+    for st in g.stages:
+        reach: set[str] = set()
+        for c in st.inputs:
+            if c not in st.torn:
+                reach |= deps.get(c, set())
+        for c in st.outputs:
+            deps[c] = reach
+    return {c: [i for i in g.input_names if i in deps[c]] for c in g.output_names}
+
+
+def _indent(elem: ET.Element, level: int = 0) -> None:
+    pad = "\n" + "  " * level
+    if len(elem):
+        elem.text = pad + "  "
+        for child in elem:
+            _indent(child, level + 1)
+        child.tail = pad
+    if level and not (elem.tail or "").strip():
+        elem.tail = pad
+
+
+def _complete_description(xml: bytes, g: GSBM, cfg: dict[str, Any]) -> bytes:
+    """pythonfmu's modelDescription.xml with the ModelStructure, step and flags FMI 2.0 asks for."""
+    root = ET.fromstring(xml)
+    cs = root.find("CoSimulation")
+    cs.set("needsExecutionTool", "false")
+    cs.set("canHandleVariableCommunicationStepSize", "false")
+    cs.set("canInterpolateInputs", "false")
+    cs.set("canGetAndSetFMUstate", "false")
+    cs.set("canSerializeFMUstate", "false")
+    for old in root.findall("DefaultExperiment"):
+        root.remove(old)
+    de = ET.Element("DefaultExperiment", {"startTime": "0.0", "stepSize": repr(float(g.dt))})
+    root.insert(list(root).index(root.find("ModelVariables")), de)
+    index: dict[str, int] = {}
+    for i, sv in enumerate(root.find("ModelVariables").findall("ScalarVariable"), start=1):
+        index[sv.get("name")] = i
+    deps = _dependencies(g)
+    for old in root.findall("ModelStructure"):
+        root.remove(old)
+    ms = ET.SubElement(root, "ModelStructure")
+    outs = ET.SubElement(ms, "Outputs")
+    for c in g.output_names:
+        ET.SubElement(outs, "Unknown", {"index": str(index[c]),
+                                        "dependencies": " ".join(str(index[i]) for i in deps[c])})
+    # At t0 every output is the stored stage output: it depends on the table's parameter only.
+    init = ET.SubElement(ms, "InitialUnknowns")
+    p = cfg["initial_table"]["parameter"]
+    for c in g.output_names:
+        ET.SubElement(init, "Unknown", {"index": str(index[c]), "dependencies": str(index[p]) if p else ""})
+    _indent(root)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def export_fmu(gsbm_file: str | os.PathLike, out_fmu: str | os.PathLike, *,
+               initial: Mapping[str, float] | None = None, model_name: str = "surrosim_gsbm",
+               initial_table: InitialTable | None = None) -> Path:
+    """Write an FMI 2.0 co-simulation FMU of a saved GSBM (atomically); return its path.
+
+    Parameters
+    ----------
+    gsbm_file : path-like
+        A GSBM file (:func:`surrosim.gsbm.save_gsbm`); copied into the FMU's ``resources``.
+    out_fmu : path-like
+        Target ``.fmu`` file; replaced atomically (an interrupted export leaves the old one).
+    initial : mapping of str to float or None, default=None
+        Stage outputs at t0 (``GSBM.reset``'s ``initial``; unnamed columns 0).
+    model_name : str, default="surrosim_gsbm"
+        FMU model name and ``modelIdentifier`` (a C identifier; names the binaries).
+    initial_table : InitialTable or None, default=None
+        Instead of ``initial``: several t0 states chosen by one FMU parameter.
+
+    Returns
+    -------
+    Path
+        ``out_fmu``.
+
+    Raises
+    ------
+    ModelFileError
+        If the GSBM file is missing, corrupt or edited (:func:`surrosim.gsbm.load_gsbm`).
+    ValidationError
+        If ``model_name``, ``initial`` or ``initial_table`` is malformed.
+    MissingDependencyError
+        If pythonfmu is not installed (``pip install 'surrosim[fmu]'``).
+
+    Notes
+    -----
+    FMU inputs are the GSBM's ``input_names`` (start 0), outputs its ``output_names``, with
+    direct feedthrough: the outputs at ``t_k = k dt`` are ``GSBM.simulate``'s row ``k`` for the
+    inputs set at ``t_k``, and ``doStep(t_k, dt)`` holds them over the step.  The step is fixed
+    (``canHandleVariableCommunicationStepSize = false``, ``DefaultExperiment stepSize = dt``).
+    """
+    who = "export_fmu"
+    if not isinstance(model_name, str) or not _IDENT.match(model_name):
+        raise ValidationError(f"{who}: model_name = {model_name!r}, expected a C identifier such as 'surrosim_gsbm' "
+                              f"(letters, digits, underscores; not starting with a digit).")
+    gsbm_file = Path(gsbm_file)
+    g = load_gsbm(gsbm_file)
+    h = model_hash(g)
+    cfg = {"kind": "surrosim-fmu", "format_version": 1, "surrosim_version": surrosim.__version__,
+           "model_name": model_name, "description": f"surrosim GSBM {h[:12]} (dt = {g.dt!r} s)",
+           "gsbm_file": FMU_GSBM_FILE, "model_hash": h, "dt": float(g.dt),
+           "input_names": list(g.input_names), "output_names": list(g.output_names),
+           "initial_table": _table_config(who, g, initial, initial_table)}
+    builder = _pythonfmu()
+    out = Path(out_fmu)
+    with tempfile.TemporaryDirectory(prefix="surrosim_fmu_") as tmp:
+        stage = Path(tmp)
+        (stage / "src").mkdir()
+        script = stage / "src" / f"{SLAVE_MODULE}.py"
+        shutil.copyfile(_SLAVE_SOURCE, script)
+        res = stage / "res"
+        res.mkdir()
+        shutil.copyfile(gsbm_file, res / FMU_GSBM_FILE)
+        (res / _CONFIG_FILE).write_text(json.dumps(cfg, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+        path_before = list(sys.path)
+        try:
+            built = builder.build_FMU(script, dest=stage / f"{model_name}.fmu",
+                                      project_files=[res / FMU_GSBM_FILE, res / _CONFIG_FILE],
+                                      needsExecutionTool=False, canHandleVariableCommunicationStepSize=False)
+        finally:  # pythonfmu imports the script as a top-level module and leaves its folder on sys.path
+            sys.path[:] = path_before
+            sys.modules.pop(SLAVE_MODULE, None)
+        with zipfile.ZipFile(built) as zin:
+            members = [(info, zin.read(info)) for info in zin.infolist()]
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zout:
+            for info, data in members:
+                if info.filename == "modelDescription.xml":
+                    data = _complete_description(data, g, cfg)
+                zout.writestr(info.filename, data)
+        atomic_write(out, lambda fh: fh.write(buf.getvalue()))
+    log.info("export_fmu: %s (GSBM %s, dt = %g s, %d inputs, %d outputs) -> %s", gsbm_file, h[:12], g.dt,
+             len(g.input_names), len(g.output_names), out)
+    return out
+
+
+def _fmpy() -> Any:
+    try:
+        import fmpy
+        from fmpy import fmi2
+        from fmpy import logging as fmpy_logging
+    except ImportError as exc:
+        raise MissingDependencyError(f"simulate_fmu: FMPy is not installed ({exc}); install the FMU extra with "
+                                     f"`pip install 'surrosim[fmu]'`.") from exc
+    return fmpy, fmi2, fmpy_logging
+
+
+def simulate_fmu(fmu_path: str | Path, inputs: Any, dt: float, *,
+                 parameters: Mapping[str, float] | None = None) -> np.ndarray:
+    """Run an FMI 2.0 co-simulation FMU with FMPy: outputs ``(T, n_out)`` for inputs ``(T, n_in)``.
+
+    Parameters
+    ----------
+    fmu_path : path-like
+        The FMU (e.g. from :func:`export_fmu`).
+    inputs : array-like of shape (T, n_in)
+        One row per communication step, columns in the FMU's input order (for a surrosim FMU
+        the GSBM's ``input_names``).
+    dt : float
+        Communication step (s); must equal the FMU's ``DefaultExperiment stepSize`` when it has one.
+    parameters : mapping of str to float or None, default=None
+        Values set in initialization mode (e.g. ``{"initial_speed": 10.0}``).
+
+    Returns
+    -------
+    ndarray of shape (T, n_out)
+        Row ``k``: the outputs at ``t_k = k dt`` read after the inputs of row ``k`` are set
+        (before ``doStep(t_k, dt)``), in the FMU's output order.
+
+    Raises
+    ------
+    ValidationError
+        If the inputs' shape, finiteness or ``dt`` does not fit the FMU, or a parameter is unknown.
+    SurrosimError
+        If the FMU fails (its log messages are in the message).
+    MissingDependencyError
+        If FMPy is not installed.
+    """
+    who = "simulate_fmu"
+    fmpy, fmi2, fmpy_logging = _fmpy()
+    path = str(fmu_path)
+    md = fmpy.read_model_description(path)
+    ins = [v for v in md.modelVariables if v.causality == "input"]
+    outs = [v for v in md.modelVariables if v.causality == "output"]
+    U = np.asarray(inputs, dtype=np.float64)
+    if U.ndim != 2 or U.shape[1] != len(ins) or U.shape[0] < 1:
+        raise ValidationError(f"{who}: inputs have shape {U.shape}, expected (T, {len(ins)}) with columns "
+                              f"{[v.name for v in ins]}.")
+    if not np.all(np.isfinite(U)):
+        raise ValidationError(f"{who}: inputs hold non-finite values.")
+    dt = float(dt)
+    step = md.defaultExperiment.stepSize if md.defaultExperiment is not None else None
+    if not dt > 0 or (step is not None and not math.isclose(dt, float(step), rel_tol=1e-9)):
+        raise ValidationError(f"{who}: dt = {dt!r} s, expected the FMU's step {step!r} s.")
+    params = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
+    unknown = [p for p in (parameters or {}) if p not in params]
+    if unknown:
+        raise ValidationError(f"{who}: parameters {unknown} are not parameters of the FMU (it has {list(params)}).")
+    messages: list[str] = []
+
+    def _log(env: Any, name: bytes, status: int, category: bytes, message: bytes) -> None:
+        text = message.decode("utf-8", "replace")
+        messages.append(text)
+        log.log(logging.ERROR if status >= 3 else logging.WARNING if status >= 1 else logging.DEBUG,
+                "FMU %s: %s", md.modelName, text)
+
+    callbacks = fmi2.fmi2CallbackFunctions()
+    callbacks.logger = fmi2.fmi2CallbackLoggerTYPE(_log)
+    callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+    callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmpy.free)
+    fmpy_logging.addLoggerProxy(ctypes.byref(callbacks))  # formats the FMU's printf-style messages
+    unzipped = fmpy.extract(path)
+    fmu = fmi2.FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier,
+                         instanceName="surrosim")
+    ivr = [v.valueReference for v in ins]
+    ovr = [v.valueReference for v in outs]
+    Y = np.empty((U.shape[0], len(outs)))
+    instantiated = False
+    try:
+        fmu.instantiate(callbacks=callbacks, loggingOn=True)
+        instantiated = True
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        for name, value in (parameters or {}).items():
+            fmu.setReal([params[name].valueReference], [float(value)])
+        fmu.setReal(ivr, U[0].tolist())
+        fmu.exitInitializationMode()
+        for k in range(U.shape[0]):
+            fmu.setReal(ivr, U[k].tolist())
+            Y[k] = fmu.getReal(ovr)
+            fmu.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+        fmu.terminate()
+    except Exception as exc:
+        detail = "; ".join(dict.fromkeys(messages[-4:])) or "the FMU logged no message"
+        raise SurrosimError(f"{who}: the FMU {path!r} failed ({exc}): {detail}") from exc
+    finally:
+        if instantiated:
+            fmu.freeInstance()
+        else:
+            fmu.freeLibrary()
+        shutil.rmtree(unzipped, ignore_errors=True)
+    return Y

@@ -1,0 +1,150 @@
+"""FMU export of a synthetic GSBM: FMPy validates it, runs it like GSBM.simulate, refuses bad files."""
+
+from __future__ import annotations
+
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pythonfmu", reason="FMU export needs the fmu extra: pip install 'surrosim[fmu]'")
+fmpy = pytest.importorskip("fmpy", reason="FMU checks need the fmu extra: pip install 'surrosim[fmu]'")
+from fmpy.fmi2 import FMU2Slave  # noqa: E402
+from fmpy.validation import validate_fmu  # noqa: E402
+
+from surrosim.errors import ModelFileError, SurrosimError, ValidationError  # noqa: E402
+from surrosim.gsbm import GSBM, save_gsbm  # noqa: E402
+from surrosim.gsbm.tests.test_cascade import fit_stages, inputs  # noqa: E402
+from surrosim.realtime.fmu import (  # noqa: E402
+    FMU_GSBM_FILE,
+    InitialTable,
+    MissingDependencyError,
+    export_fmu,
+    simulate_fmu,
+)
+
+DT = 1e-3
+INITIAL = {"y1": 0.2, "y2": 0.1}
+
+
+def assert_matches(actual: np.ndarray, expected: np.ndarray) -> None:
+    """Equal to 1e-9 relative (to each column's largest value) plus 1e-12 absolute."""
+    assert actual.shape == expected.shape
+    tol = 1e-9 * np.max(np.abs(expected), axis=0) + 1e-12
+    assert np.all(np.abs(actual - expected) <= tol), np.max(np.abs(actual - expected))
+
+
+@pytest.fixture(scope="module")
+def gsbm_file(tmp_path_factory):
+    # a torn two-stage cascade; outputs in another order than the stages produce them
+    g = GSBM(fit_stages(torn=True), dt=DT, input_names=("u1", "u2"), output_names=("y2", "y1"))
+    path = tmp_path_factory.mktemp("fmu") / "gsbm.npz"
+    save_gsbm(g, path)
+    return g, path
+
+
+@pytest.fixture(scope="module")
+def fmu(gsbm_file):
+    g, path = gsbm_file
+    table = InitialTable("start_level", {0.0: INITIAL, 1.0: {"y1": -0.4, "y2": 0.3}}, start=0.0,
+                         description="which stored state the run starts from")
+    return export_fmu(path, path.with_name("model.fmu"), model_name="synthetic_gsbm", initial_table=table)
+
+
+def test_fmu_passes_fmpy_validation_and_describes_the_gsbm(gsbm_file, fmu):
+    g, path = gsbm_file
+    assert validate_fmu(str(fmu)) == []
+    md = fmpy.read_model_description(str(fmu))
+    assert md.coSimulation.modelIdentifier == "synthetic_gsbm"
+    assert md.coSimulation.canHandleVariableCommunicationStepSize is False
+    assert md.coSimulation.needsExecutionTool is False
+    assert float(md.defaultExperiment.stepSize) == g.dt
+    by = {c: [v.name for v in md.modelVariables if v.causality == c] for c in ("input", "output", "parameter")}
+    assert by == {"input": ["u1", "u2"], "output": ["y2", "y1"], "parameter": ["start_level"]}
+    index = {v.name: v for v in md.modelVariables}
+    deps = {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
+    assert deps == {"y1": ["u1"], "y2": ["u1", "u2"]}   # y2 in the same step, y1 reads y2 torn
+    assert {u.variable.name: [d.name for d in u.dependencies] for u in md.initialUnknowns} == \
+        {"y2": ["start_level"], "y1": ["start_level"]}
+    assert index["start_level"].variability == "fixed" and float(index["start_level"].start) == 0.0
+    with zipfile.ZipFile(fmu) as z:
+        assert z.read(f"resources/{FMU_GSBM_FILE}") == path.read_bytes()
+        assert "binaries/linux64/synthetic_gsbm.so" in z.namelist()
+
+
+def test_fmpy_run_equals_gsbm_simulate_row_for_row(gsbm_file, fmu):
+    g, _ = gsbm_file
+    U = inputs(1500, 11)
+    assert_matches(simulate_fmu(fmu, U, DT), g.simulate(U, initial=INITIAL))
+    other = simulate_fmu(fmu, U, DT, parameters={"start_level": 1.0})
+    assert_matches(other, g.simulate(U, initial={"y1": -0.4, "y2": 0.3}))
+
+
+def test_inputs_set_twice_in_a_step_count_once_and_outputs_follow_them(gsbm_file, fmu):
+    """Outputs at t_k reflect the inputs last set at t_k (feedthrough), whatever was read before."""
+    g, _ = gsbm_file
+    U = inputs(200, 3)
+    md = fmpy.read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unzipped = fmpy.extract(str(fmu))
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier="synthetic_gsbm", instanceName="t")
+    slave.instantiate()
+    try:
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        Y = np.empty((len(U), 2))
+        for k, u in enumerate(U):
+            slave.setReal([vr["u1"], vr["u2"]], [9.0, -9.0])      # a guess, read, then replaced
+            slave.getReal([vr["y2"], vr["y1"]])
+            slave.setReal([vr["u1"], vr["u2"]], u.tolist())
+            Y[k] = slave.getReal([vr["y2"], vr["y1"]])
+            slave.doStep(k * DT, DT)
+        assert_matches(Y, g.simulate(U, initial=INITIAL))
+        with pytest.raises(Exception, match="discard"):            # the step is fixed
+            slave.doStep(len(U) * DT, 2 * DT)
+        slave.terminate()
+    finally:
+        slave.freeInstance()
+
+
+def test_wrong_step_or_unknown_start_value_is_refused_with_the_reason(fmu):
+    U = inputs(10, 1)
+    with pytest.raises(ValidationError, match="expected the FMU's step"):
+        simulate_fmu(fmu, U, 2 * DT)
+    with pytest.raises(ValidationError, match=r"expected \(T, 2\)"):
+        simulate_fmu(fmu, U[:, :1], DT)
+    with pytest.raises(SurrosimError, match=r"start_level = 0.5 has no stored initial state.*\[0.0, 1.0\]"):
+        simulate_fmu(fmu, U, DT, parameters={"start_level": 0.5})
+
+
+def test_missing_corrupt_or_mismatched_gsbm_is_refused(gsbm_file, fmu, tmp_path):
+    g, path = gsbm_file
+    with pytest.raises(ModelFileError, match="no such file"):
+        export_fmu(tmp_path / "absent.npz", tmp_path / "a.fmu")
+    broken = tmp_path / "broken.npz"
+    broken.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(ModelFileError):
+        export_fmu(broken, tmp_path / "b.fmu")
+    assert not (tmp_path / "a.fmu").exists() and not (tmp_path / "b.fmu").exists()
+    with pytest.raises(ValidationError, match="model_name"):
+        export_fmu(path, tmp_path / "c.fmu", model_name="2 bad")
+    with pytest.raises(ValidationError, match="which no stage produces"):
+        export_fmu(path, tmp_path / "c.fmu", initial={"u1": 1.0})
+    # an FMU whose GSBM was swapped afterwards refuses to instantiate
+    tampered = tmp_path / "tampered.fmu"
+    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(tampered, "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info)
+            zout.writestr(info, broken.read_bytes() if info.filename.endswith(FMU_GSBM_FILE) else data)
+    with pytest.raises(SurrosimError, match="(?s)Failed to instantiate.*not a surrosim model file"):
+        simulate_fmu(tampered, inputs(10, 1), DT)
+
+
+def test_a_missing_pythonfmu_names_the_extra_to_install(gsbm_file, tmp_path, monkeypatch):
+    _, path = gsbm_file
+    monkeypatch.setitem(sys.modules, "pythonfmu.builder", None)   # import fails as if not installed
+    with pytest.raises(MissingDependencyError, match=r"pip install 'surrosim\[fmu\]'"):
+        export_fmu(path, tmp_path / "m.fmu")
+    assert not (tmp_path / "m.fmu").exists()

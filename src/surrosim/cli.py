@@ -128,19 +128,32 @@ def simulate(
 
 @app.command()
 def bench(
-    model: Annotated[str, typer.Option("--model", help="'reference' (a study directory comes with the gsbm stage).")] = "reference",
+    study: Annotated[Path | None, typer.Argument(help="Study directory: time its GSBM against the reference (paper 5.7).")] = None,
+    model: Annotated[str, typer.Option("--model", help="'reference' alone, or a study directory (same as STUDY).")] = "reference",
     scenario: Annotated[list[str] | None, typer.Option("--scenario", help="Bundled name or file; repeatable.")] = None,
     runs: Annotated[int, typer.Option(help="Runs per scenario.")] = 4,
     samples: Annotated[int, typer.Option(help="Steps timed per run (0: all).")] = 1000,
     batch: Annotated[int, typer.Option(help="Vehicles in the batch-throughput run (0: skip).")] = 64,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
-    """Per-step compute time (median, p99) per scenario, fixed-point iterations, batch throughput."""
-    from .pipeline.bench import bench_reference
-
+    """Per-step compute time (median, p99) per scenario; with a study, the GSBM against the reference and a coarsened reference."""
+    target = study if study is not None else (None if model == "reference" else Path(model))
     try:
-        if model != "reference":
-            raise SurrosimError(f"--model {model!r}: only the reference can be benchmarked in this version.")
+        if target is not None:
+            from .pipeline.bench_study import bench_study, format_bench
+
+            if not target.is_dir():
+                raise SurrosimError(f"bench: study {str(target)!r} is not a directory (expected one from surrosim build).")
+            with _progress("bench") as progress:
+                res = bench_study(target, scenarios=tuple(scenario) if scenario else _validation_names(), runs=runs,
+                                  samples=samples or None, batch=batch, progress=progress)
+            if as_json:
+                console.print_json(json.dumps(res, default=str))
+            else:
+                typer.echo(format_bench(res))
+            return
+        from .pipeline.bench import bench_reference
+
         with _progress("bench") as progress:
             res = bench_reference(scenario or None, runs=runs, samples=samples or None, batch=batch, progress=progress)
     except SurrosimError as exc:
@@ -159,6 +172,92 @@ def bench(
         b = res["batch"]
         console.print(f"batch: {b['instances']} vehicles x {b['steps_per_instance']} steps in {b['seconds']:.2f} s = "
                       f"{b['instance_steps_per_second']:.3g} vehicle-steps/s")
+
+
+def _validation_names() -> tuple[str, ...]:
+    from .vehicle.scenarios import VALIDATION_SCENARIOS
+
+    return tuple(VALIDATION_SCENARIOS)
+
+
+@app.command()
+def validate(
+    study: Annotated[Path, typer.Argument(help="Study directory holding an assembled GSBM.")],
+    files: Annotated[list[Path] | None, typer.Argument(help="Further scenario files to validate on.")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Folder for validation/*.png and metrics.json (default: the study).")] = None,
+    max_pre: Annotated[float, typer.Option("--max-pre", help="Acceptance: largest max |PRE| (%).")] = 20.0,
+    mean_pre: Annotated[float, typer.Option("--mean-pre", help="Acceptance: largest mean |PRE| (%).")] = 10.0,
+    free_run: Annotated[float, typer.Option("--free-run", help="Seconds of the long free run (0: skip).")] = 600.0,
+    no_lane_change: Annotated[bool, typer.Option("--no-lane-change", help="Skip the closed-loop lane change.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+) -> None:
+    """GSBM against the reference in free run on the validation scenarios: PRE, acceptance, figures (paper 5.6)."""
+    from .pipeline.validate import format_validation, validate_study
+
+    try:
+        if not study.is_dir():
+            raise SurrosimError(f"validate: study {str(study)!r} is not a directory (expected one from surrosim build).")
+        with _progress("validate") as progress:
+            res = validate_study(study, files or (), out_dir=out, acceptance=(max_pre, mean_pre),
+                                 free_run_seconds=free_run, lane_change=not no_lane_change, progress=progress)
+    except SurrosimError as exc:
+        _fail(exc)
+    if as_json:
+        console.print_json(json.dumps(res, default=str))
+    else:
+        typer.echo(format_validation(res))
+
+
+@app.command()
+def build(
+    out: Annotated[Path, typer.Option("--out", help="Study directory (resumed if a build was interrupted there).")] = Path("runs/vehicle"),
+    quick: Annotated[bool, typer.Option("--quick", help="CI budget: short campaign, linear maps, short validation (~3 min).")] = False,
+    seed: Annotated[int, typer.Option(help="Seed of every random choice.")] = 0,
+    workers: Annotated[int | None, typer.Option(help="Local sampling processes (default: CPU count).")] = None,
+    stage: Annotated[list[str] | None, typer.Option("--stage", help="Run only this stage (repeatable); the earlier ones must have run.")] = None,
+) -> None:
+    """The whole pipeline on the bundled vehicle: analyze, sample, fit, assemble, refine, validate, bench, report."""
+    from .pipeline.build import STAGES, build_vehicle
+
+    try:
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                      TimeElapsedColumn(), console=err) as bar:
+            tasks = {s: bar.add_task(s, total=None, start=False) for s in STAGES if not stage or s in stage}
+
+            def update(name: str, done: int, total: int, what: str = "") -> None:
+                t = tasks[name]
+                bar.start_task(t)
+                bar.update(t, completed=done, total=total, description=f"{name}: {what}" if what else name)
+
+            res = build_vehicle(out, quick=quick, seed=seed, workers=workers,
+                                stages=tuple(stage) if stage else None, progress=update)
+    except SurrosimError as exc:
+        _fail(exc)
+    t = Table(title=f"built {res.root}")
+    for c in ("stage", "seconds", "budget s", "result"):
+        t.add_column(c)
+    for name, info in res.stages.items():
+        extra = {k: v for k, v in info.items() if k not in ("wall_s", "budget_s", "over_budget", "figures", "rows")}
+        t.add_row(name, f"{info['wall_s']:.0f}", str(info["budget_s"]), json.dumps(extra, default=str)[:80])
+    console.print(t)
+    console.print(f"report: {res.report}\nmetrics: {res.metrics}")
+
+
+@app.command("export-fmu")
+def export_fmu(
+    study: Annotated[Path, typer.Argument(help="Study directory holding models/gsbm.npz (assembled if absent).")],
+    out: Annotated[Path, typer.Option("--out", help="Target .fmu file.")],
+    initial_speed: Annotated[float, typer.Option("--initial-speed", help="Default start speed (m/s).")] = 0.0,
+    also_speed: Annotated[list[float] | None, typer.Option("--also-speed", help="Further start speeds (m/s) the FMU accepts; repeatable.")] = None,
+) -> None:
+    """Export the study's GSBM as an FMI 2.0 co-simulation FMU (driver and road inputs, 1 ms step)."""
+    from .pipeline.fmu import export_vehicle_fmu
+
+    try:
+        path = export_vehicle_fmu(study, out, initial_speed=initial_speed, initial_speeds=tuple(also_speed or ()))
+    except SurrosimError as exc:
+        _fail(exc)
+    console.print(f"wrote {path}")
 
 
 @app.command()

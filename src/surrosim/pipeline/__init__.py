@@ -17,3 +17,8 @@ __all__ += ["FitResult", "fit_vehicle", "load_fitted", "bench_fit_latency", "fre
 from .assemble import VehicleGSBM, assemble_vehicle, compare_to_reference, simulate_gsbm  # noqa: E402
 
 __all__ += ["assemble_vehicle", "VehicleGSBM", "simulate_gsbm", "compare_to_reference"]
+
+from .fmu import export_vehicle_fmu  # noqa: E402
+from .build import build_vehicle  # noqa: E402
+
+__all__ += ["export_vehicle_fmu", "build_vehicle"]

@@ -50,7 +50,8 @@ _DYN = {"kind": "dynamic", "input_lags": 1, "output_lags": 1, "stride": 10, "tar
         "symmetric": True, "families": None}
 STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
     ("engine", "powertrain"): {"maps": [
-        {**_DYN, "outputs": "default", "state": "full", "discrete": ["powertrain.gear"]}]},
+        {**_DYN, "outputs": "default", "state": "full", "discrete": ["powertrain.gear"],
+         "families": ["Polynomial", "ANN"]}]},
     ("handling", "tire", "vertical_load"): {"maps": [
         {**_DYN, "outputs": ["longitudinal_velocity", "lateral_velocity", "yaw_rate"], "families": ["Kriging", "ANN"]},
         {"kind": "static", "outputs": "rest", "symmetric": True, "families": ["Kriging", "ANN", "Polynomial"]}]},
@@ -422,7 +423,8 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
         # a static map needs no history: every 10th row of each scenario is plenty and keeps fits small
         trajs = trajectories(runs, inputs, outputs, decimate=10 if static else stride)
         t0 = time.perf_counter()
-        rep = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=folds, n_trials=trials,
+        n_trials = trials if forced or not spec.get("n_trials") else int(spec["n_trials"])
+        rep = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=folds, n_trials=n_trials,
                               timeout=timeout, latency_budget_us=budget, seed=seed)
         wall = time.perf_counter() - t0
         model = rep.models[0] if static else restride(rep.models[0], stride)

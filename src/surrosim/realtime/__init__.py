@@ -5,6 +5,7 @@ counts deadline misses; it cannot promise hard real time on a general-purpose OS
 """
 
 from .bench import bench_pacing
+from .fmu import InitialTable, MissingDependencyError, export_fmu, simulate_fmu
 from .client import InputSender, StateReceiver, StateSample
 from .pacing import LATE_POLICIES, Pacer
 from .packets import VERSION as PACKET_VERSION
@@ -26,4 +27,4 @@ __all__ = ["Pacer", "LATE_POLICIES", "run_realtime", "ArrayInput", "InputSource"
            "UdpStatePublisher", "PacketCounts", "DEFAULT_STATE_NAMES", "input_ranges",
            "parse_address", "state_names", "InputSender", "StateReceiver", "StateSample",
            "InputCodec", "StateCodec", "encode_description", "decode_description", "layout_id",
-           "PACKET_VERSION", "bench_pacing"]
+           "PACKET_VERSION", "bench_pacing", "InitialTable", "MissingDependencyError", "export_fmu", "simulate_fmu"]

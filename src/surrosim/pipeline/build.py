@@ -1,0 +1,194 @@
+"""``surrosim build``: the whole pipeline on the bundled vehicle, into one study directory, resumable.
+
+Stages, in order (:data:`STAGES`): analyze -> sample -> fit -> assemble -> refine -> validate ->
+bench -> report.  Each stage records itself in ``build.json`` when it finishes (with its wall
+time and the build options' hash); a rerun with the same options skips finished stages, so an
+interrupted build resumes from the last finished one (and inside a stage, sampling resumes its
+finished runs and fitting its fitted submodels).  Each stage has a time budget (seconds, in
+:data:`BUDGETS` / :data:`QUICK_BUDGETS`): the refinement stops starting rounds past it, the
+others are sized to fit it on a 2-core machine, and a stage that overran is reported.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .._safeio import atomic_write_text
+from ..errors import ValidationError
+from .report import write_metrics_section, write_report
+
+__all__ = ["build_vehicle", "BuildResult", "STAGES", "BUDGETS", "QUICK_BUDGETS", "BUILD_FILE"]
+
+log = logging.getLogger(__name__)
+BUILD_FILE = "build.json"
+_FORMAT = 1
+STAGES = ("analyze", "sample", "fit", "assemble", "refine", "validate", "bench", "report")
+#: Time budget per stage (s) of the default build on a 2-core machine (20 minutes in all).
+BUDGETS = {"analyze": 90, "sample": 240, "fit": 420, "assemble": 30, "refine": 240, "validate": 90, "bench": 60,
+           "report": 30}
+#: Budgets of ``--quick`` (3 minutes in all, a cold Numba compile included).
+QUICK_BUDGETS = {"analyze": 40, "sample": 40, "fit": 30, "assemble": 10, "refine": 30, "validate": 15, "bench": 10,
+                 "report": 5}
+Progress = Callable[[str, int, int, str], None]
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    """What a build left: the study folder, the stage records, the report and the metrics file."""
+
+    root: Path
+    stages: dict[str, Any]
+    report: Path
+    metrics: Path
+
+
+def _options_sha(opts: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(opts, sort_keys=True).encode()).hexdigest()
+
+
+def _run_stage(name: str, root: Path, quick: bool, seed: int, workers: int | None, budget: float,
+               progress: Callable[[int, int, str], None] | None) -> dict[str, Any]:
+    """Run one stage; returns what ``build.json`` records about it (besides timing)."""
+    if name == "analyze":
+        from .analyze import analyze_vehicle
+
+        res = analyze_vehicle(sensitivity=not quick, seconds=3.0 if quick else None, progress=progress)
+        figures = res.write_figures(root / "figures")
+        doc = res.to_dict()
+        write_metrics_section(root, "analysis", doc)
+        atomic_write_text(root / "analysis.json", json.dumps(doc, indent=1, default=str) + "\n")
+        return {"submodels": [s["name"] for s in doc.get("decomposition", {}).get("submodels", [])],
+                "figures": sorted(str(p) for p in figures.values())}
+    if name == "sample":
+        from .analyze import analyze_vehicle
+        from .sample import sample_vehicle
+
+        dec = analyze_vehicle(sensitivity=False, seconds=3.0 if quick else None).decomposition
+        res = sample_vehicle(root, decomposition=dec, workers=workers, seed=seed + 1, quick=quick,
+                             progress=None if progress is None else (lambda d, t: progress(d, t, "scenario tasks")))
+        res.write_summary_figure(root / "figures" / "coverage.png")
+        return {"scenarios": len(res.scenario_files), "rows": res.summary.get("rows_per_submodel", {})}
+    if name == "fit":
+        from .fit import fit_vehicle
+
+        res = fit_vehicle(root, quick=quick, seed=seed, timeout=None if quick else budget / 12,
+                          progress=progress)
+        return {"chosen": {k: v.get("chosen", {}).get("family") for k, v in res.report["submodels"].items()},
+                "excluded_scenarios": res.report.get("excluded_scenarios", [])}
+    if name == "assemble":
+        from .assemble import assemble_vehicle
+
+        return {"gsbm": str(assemble_vehicle(root))}
+    if name == "refine":
+        from .refine import refine_vehicle
+
+        opts = {"quick": True} if quick else {"timeout": BUDGETS["fit"] / 12}
+        res = refine_vehicle(root, max_rounds=1 if quick else 3, time_budget_s=budget, fit_options=opts, seed=seed,
+                             scenarios=_quick_refinement() if quick else None, progress=progress)
+        rows = [{k: v for k, v in r.items() if k != "per_scenario"} for r in res["rows"]]
+        write_metrics_section(root, "refinement", {"rows": rows, "stopped": res["stopped"], "accepted": res["accepted"],
+                                                   "scenarios": res["scenarios"]})
+        return {"rounds": len(rows), "stopped": res["stopped"], "accepted": res["accepted"]}
+    if name == "validate":
+        from .validate import validate_study
+
+        res = validate_study(root, lane_change=not quick, free_run_seconds=20.0 if quick else 600.0,
+                             figures=True, progress=progress,
+                             scenarios=("accel-brake", "bump") if quick else _all_validation())
+        return {"accepted": res["accepted"]}
+    if name == "bench":
+        from .bench_study import bench_study
+
+        res = bench_study(root, samples=200 if quick else 1000, runs=2 if quick else 4,
+                          scenarios=("accel-brake",) if quick else _all_validation(), progress=progress)
+        write_metrics_section(root, "bench", res)
+        return {"speedup": res.get("speedup")}
+    if name == "report":
+        return {"report": str(write_report(root))}
+    raise ValidationError(f"build: unknown stage {name!r}, expected one of {list(STAGES)}.")
+
+
+def _all_validation() -> tuple[str, ...]:
+    from ..vehicle.scenarios import VALIDATION_SCENARIOS
+
+    return tuple(VALIDATION_SCENARIOS)
+
+
+def _quick_refinement():
+    from .refine import refinement_scenarios
+
+    return refinement_scenarios(n=1, duration=3.0)
+
+
+def build_vehicle(out: str | Path = "runs/vehicle", *, quick: bool = False, seed: int = 0, workers: int | None = None,
+                  stages: tuple[str, ...] | None = None, progress: Progress | None = None) -> BuildResult:
+    """Run the pipeline on the bundled vehicle into ``out``; resume a build interrupted there.
+
+    Parameters
+    ----------
+    out : path-like, default="runs/vehicle"
+        Study directory (created).
+    quick : bool, default=False
+        The CI budget: short campaign, linear maps, short validation (about 3 minutes).
+    seed : int, default=0
+        Seed of every random choice (the campaign uses ``seed + 1``, never a validation seed).
+    workers : int or None, default=None
+        Local processes for sampling (default: the CPU count).
+    stages : tuple of str or None, default=None
+        Run only these stages (each needs the ones before it to have finished once).
+    progress : callable or None, default=None
+        ``progress(stage, done, total, label)``.
+
+    Returns
+    -------
+    BuildResult
+    """
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    opts = {"quick": bool(quick), "seed": int(seed)}
+    sha = _options_sha(opts)
+    state_path = root / BUILD_FILE
+    state = json.loads(state_path.read_text("utf-8")) if state_path.is_file() else {}
+    if state.get("format") != _FORMAT or state.get("options_sha256") != sha:
+        if state:
+            log.info("build: options changed since the last build in %s; running every stage again.", root)
+        state = {"format": _FORMAT, "options": opts, "options_sha256": sha, "stages": {}}
+    wanted = STAGES if stages is None else tuple(stages)
+    bad = [s for s in wanted if s not in STAGES]
+    if bad:
+        raise ValidationError(f"build: stages {bad} unknown, expected some of {list(STAGES)}.")
+    budgets = QUICK_BUDGETS if quick else BUDGETS
+    for name in STAGES:
+        if name not in wanted:
+            continue
+        before = STAGES[:STAGES.index(name)]
+        missing = [s for s in before if s not in state["stages"]]
+        if missing and stages is not None:
+            raise ValidationError(f"build: stage {name!r} needs {missing} finished first; run `surrosim build` "
+                                  f"without --stage.")
+        if name in state["stages"]:
+            log.info("build: %s finished earlier (%.0f s); skipped.", name, state["stages"][name]["wall_s"])
+            continue
+        t0 = time.perf_counter()
+
+        def stage_progress(done: int, total: int, label: str = "", name: str = name) -> None:
+            if progress is not None:
+                progress(name, done, total, label)
+
+        stage_progress(0, 1, "starting")
+        info = _run_stage(name, root, bool(quick), int(seed), workers, float(budgets[name]), stage_progress)
+        wall = time.perf_counter() - t0
+        info.update({"wall_s": wall, "budget_s": budgets[name], "over_budget": wall > budgets[name]})
+        if wall > budgets[name]:
+            log.warning("build: stage %s took %.0f s, over its %d s budget.", name, wall, budgets[name])
+        state["stages"][name] = info
+        atomic_write_text(state_path, json.dumps(state, indent=1, default=str) + "\n")
+        stage_progress(1, 1, f"done in {wall:.0f} s")
+    return BuildResult(root, state["stages"], root / "report.html", root / "metrics.json")

@@ -20,6 +20,7 @@ from .._checks import as_2d, check_finite, check_positive
 from .._safeio import atomic_write_json
 from ..errors import ValidationError
 from ..system import Model
+from .guard import GuardedModel
 from .pacing import Pacer
 from .recording import Recorder, Recording
 
@@ -115,6 +116,10 @@ class RunReport:
         State packets sent, and sends that failed.
     initial_inputs : dict of str to float
         What ``model.reset(u0)`` was given (an offline replay must start the same way).
+    guard : dict or None
+        :meth:`GuardedModel.guard_report` of the paced steps when the model is a
+        :class:`~surrosim.realtime.guard.GuardedModel` (steps outside the envelope per input,
+        steps in fallback, handovers), None otherwise.
     """
 
     steps: int
@@ -132,6 +137,7 @@ class RunReport:
     published: int = 0
     send_errors: int = 0
     initial_inputs: dict[str, float] = field(default_factory=dict)
+    guard: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict of every field."""
@@ -141,7 +147,8 @@ class RunReport:
                 "wall_s": self.wall_s, "sim_s": self.sim_s, "interrupted": self.interrupted,
                 "input_packets": dict(self.input_packets) if self.input_packets is not None else None,
                 "published": self.published, "send_errors": self.send_errors,
-                "initial_inputs": dict(self.initial_inputs)}
+                "initial_inputs": dict(self.initial_inputs),
+                "guard": dict(self.guard) if self.guard is not None else None}
 
 
 @dataclass(frozen=True)
@@ -281,7 +288,8 @@ def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
                        sim_s=k * dt, interrupted=interrupted,
                        input_packets=counts.to_dict() if counts is not None else None,
                        published=getattr(publisher, "sent", 0), send_errors=getattr(publisher, "send_errors", 0),
-                       initial_inputs={n: float(v) for n, v in zip(model.input_names, u0, strict=True)})
+                       initial_inputs={n: float(v) for n, v in zip(model.input_names, u0, strict=True)},
+                       guard=model.guard_report() if isinstance(model, GuardedModel) else None)
     return RunResult(report, recording)
 
 

@@ -263,7 +263,9 @@ def export_fmu(
 @app.command()
 def realtime(
     scenario: Annotated[str, typer.Option("--scenario", help="Bundled name or scenario file: driver inputs and road.")],
-    model: Annotated[str, typer.Option("--model", help="'reference' (a study directory comes with the gsbm stage).")] = "reference",
+    model: Annotated[str, typer.Option("--model", help="'reference' or a study directory holding a GSBM.")] = "reference",
+    fallback: Annotated[bool, typer.Option("--fallback", help="With --model STUDY: run the reference while the inputs are outside the GSBM's training envelope.")] = False,
+    hold_steps: Annotated[int, typer.Option("--hold-steps", help="Steps back inside the envelope before the GSBM takes over again (with --fallback).")] = 100,
     duration: Annotated[float | None, typer.Option(help="Seconds to run (default: the scenario's duration).")] = None,
     udp_in: Annotated[str | None, typer.Option("--udp-in", help="HOST:PORT to receive live driver inputs on.")] = None,
     udp_out: Annotated[str | None, typer.Option("--udp-out", help="HOST:PORT to publish the state to.")] = None,
@@ -278,14 +280,22 @@ def realtime(
     from .vehicle import VehicleModel, get_scenario
 
     try:
-        if model != "reference":
-            raise SurrosimError(f"--model {model!r}: only the reference can run in this version.")
         if late not in ("catch_up", "skip"):
             raise SurrosimError(f"--late {late!r}: expected 'catch_up' or 'skip'.")
         sc = get_scenario(scenario)
-        m = VehicleModel(sc.road, initial_speed=sc.initial_speed)
+        if model == "reference":
+            if fallback:
+                raise SurrosimError("--fallback needs --model STUDY (a GSBM to guard with the reference).")
+            m = VehicleModel(sc.road, initial_speed=sc.initial_speed)
+        else:
+            from .pipeline.handover import guarded_vehicle
+
+            if not Path(model).is_dir():
+                raise SurrosimError(f"--model {model!r}: expected 'reference' or a study directory (from surrosim build).")
+            m = guarded_vehicle(model, sc.road, fallback=fallback, hold_steps=hold_steps, initial_speed=sc.initial_speed)
         if udp_in:
-            source = UdpInputSource(udp_in, m.input_names, ranges=input_ranges(m))
+            # physical limits from the reference's ports; leaving the GSBM's envelope is the guard's business
+            source = UdpInputSource(udp_in, m.input_names, ranges=input_ranges(VehicleModel(sc.road)))
         else:
             source = ArrayInput(sc.driver_inputs(m.dt))
         pub = UdpStatePublisher(udp_out, m.output_names, dt=m.dt, decimation=decimation) if udp_out else None
@@ -293,7 +303,7 @@ def realtime(
             def show(s) -> None:
                 live.update(f"t = {s.sim_s:7.2f} s  steps {s.steps}  misses {s.misses}  "
                             f"lateness p99 {s.lateness_us['p99']:.0f} µs  compute p99 {s.compute_us['p99']:.0f} µs  "
-                            f"RTF {s.real_time_factor:.3f}")
+                            f"RTF {s.real_time_factor:.3f}" + ("  FALLBACK" if getattr(m, "in_fallback", False) else ""))
 
             result = run_realtime(m, source, publisher=pub, duration=duration or sc.duration, late=late, on_status=show)
         if out is not None:

@@ -18,7 +18,8 @@ from .assemble import VehicleGSBM, assemble_vehicle, compare_to_reference, simul
 
 __all__ += ["assemble_vehicle", "VehicleGSBM", "simulate_gsbm", "compare_to_reference"]
 
-from .fmu import export_vehicle_fmu  # noqa: E402
 from .build import build_vehicle  # noqa: E402
+from .fmu import export_vehicle_fmu  # noqa: E402
+from .handover import VehicleHandover, guarded_vehicle  # noqa: E402
 
-__all__ += ["export_vehicle_fmu", "build_vehicle"]
+__all__ += ["export_vehicle_fmu", "build_vehicle", "VehicleHandover", "guarded_vehicle"]

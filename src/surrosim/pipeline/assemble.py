@@ -194,6 +194,11 @@ class VehicleGSBM:
         self.t = 0.0
         self.reset()
 
+    @property
+    def distance(self) -> float:
+        """Distance travelled since ``reset`` (m), the integral of the GSBM's longitudinal velocity."""
+        return float(self._s[0])
+
     # ----------------------------------------------------------------- protocol
     def _vector(self, who: str, u: Any) -> np.ndarray:
         a = np.asarray(u, dtype=np.float64)

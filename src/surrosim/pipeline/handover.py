@@ -44,7 +44,7 @@ SLIP_SPEED_FLOOR = 1.0
 def _distance(model: Any) -> float:
     """Travelled distance (m) of the model about to step: the GSBM's own, or the reference's state."""
     if isinstance(model, VehicleGSBM):
-        return float(model._s[0])
+        return float(model.distance)
     st = model.get_state()
     return float(st.x[0, model.model.state_columns.index("handling.distance")])
 

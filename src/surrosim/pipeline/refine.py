@@ -66,7 +66,7 @@ def refinement_scenarios(seed: int = 7, *, n: int = 3, duration: float = 15.0) -
         s = 10_000 + int(seed) * 100 + k
         if s in VALIDATION_SEEDS:
             raise ValidationError(f"refinement_scenarios: seed {s} is a validation seed; choose another seed.")
-        out.append(random_scenario(s, duration=duration, name=f"refine-{k}"))
+        out.append(random_scenario(s, model_factory=None, duration=duration, name=f"refine-{k}"))
     return out
 
 

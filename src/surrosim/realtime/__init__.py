@@ -5,8 +5,9 @@ counts deadline misses; it cannot promise hard real time on a general-purpose OS
 """
 
 from .bench import bench_pacing
-from .fmu import InitialTable, MissingDependencyError, export_fmu, simulate_fmu
 from .client import InputSender, StateReceiver, StateSample
+from .fmu import InitialTable, MissingDependencyError, export_fmu, simulate_fmu
+from .guard import CopyState, GuardedModel, GuardedState, Handover
 from .pacing import LATE_POLICIES, Pacer
 from .packets import VERSION as PACKET_VERSION
 from .packets import InputCodec, StateCodec, decode_description, encode_description, layout_id
@@ -27,4 +28,5 @@ __all__ = ["Pacer", "LATE_POLICIES", "run_realtime", "ArrayInput", "InputSource"
            "UdpStatePublisher", "PacketCounts", "DEFAULT_STATE_NAMES", "input_ranges",
            "parse_address", "state_names", "InputSender", "StateReceiver", "StateSample",
            "InputCodec", "StateCodec", "encode_description", "decode_description", "layout_id",
-           "PACKET_VERSION", "bench_pacing", "InitialTable", "MissingDependencyError", "export_fmu", "simulate_fmu"]
+           "PACKET_VERSION", "bench_pacing", "InitialTable", "MissingDependencyError", "export_fmu", "simulate_fmu",
+           "CopyState", "GuardedModel", "GuardedState", "Handover"]

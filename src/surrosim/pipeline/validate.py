@@ -458,7 +458,7 @@ def format_validation(result: Mapping[str, Any]) -> str:
             bad = [c for c, p in m["outputs"].items() if not p["within"]]
             lines.append(f"free run {fr['duration']:g} s ({mode}): {'bounded' if m['bounded'] else 'NOT bounded'}"
                          f"{' (out of range: ' + ', '.join(bad) + ')' if bad else ''}; worst max |PRE| "
-                         f"{m['pre']['worst_max_abs_pre']:.3g} %; nearest its bound: {c} at {u:.3g} of it "
+                         f"{m['pre']['worst_max_abs_pre']:.3g} %; furthest towards its bound: {c}, {u:.3g} x the bound "
                          f"(max |value| {_fmt(m['outputs'][c]['max_abs'])})")
     return "\n".join(lines)
 

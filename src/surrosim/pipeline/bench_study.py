@@ -45,6 +45,7 @@ _UNITS = {
     "per_ms_median_us, per_ms_p99_us": "per-step time / (dt / 1 ms): compute per simulated millisecond",
     "speedup": "reference per_ms_median_us / GSBM per_ms_median_us (speedup_p99: the p99 values)",
     "speedup_per_step": "reference median_us / GSBM median_us, step against step",
+    "top-level speedup": "the smallest per-scenario speedup (worst case); beats_competitor: on every scenario",
     "gsbm": "the drop-in VehicleGSBM.step (coupled road: locates itself, integrates its distance)",
     "gsbm_core": "the bare cascade GSBM.step with the road fed: its one compiled call plus the protocol's checks",
     "note": ("Times are µs of one step() call; per simulated ms divides by dt in ms, so models with different "
@@ -141,7 +142,8 @@ def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_
     Returns
     -------
     dict
-        JSON-able; ``units`` says which number is which.  ``scenarios``: per scenario
+        JSON-able; ``units`` says which number is which.  ``speedup``: the smallest
+        per-scenario speed-up; ``beats_competitor``: on every scenario.  ``scenarios``: per scenario
         ``reference`` and ``gsbm`` (StepTiming dict plus ``dt``, ``per_ms_*_us``,
         ``real_time``: p99 of one step under 1 ms), ``gsbm_core`` (the bare cascade), ``gsbm_accuracy`` (worst max/mean |PRE|,
         coupled road), ``speedup``, ``speedup_p99``, ``speedup_per_step``, ``coarse`` (each
@@ -216,7 +218,8 @@ def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_
                  gs["per_ms_median_us"], row["speedup"])
     out: dict[str, Any] = {"study": str(study), "budget_us": BUDGET_US, "samples": samples, "runs": runs,
                            "dt": {"reference": dt_ref, "gsbm": rows[0]["gsbm"]["dt"]}, "units": _UNITS,
-                           "scenarios": rows}
+                           "speedup": min(r["speedup"] for r in rows),
+                           "beats_competitor": all(r["beats_competitor"] for r in rows), "scenarios": rows}
     if batch:
         if progress:
             progress(len(names), total, f"batch of {batch}")

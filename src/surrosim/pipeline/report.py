@@ -160,15 +160,19 @@ def _refinement(doc: Any) -> str:
     rows = doc.get("rows") if isinstance(doc, Mapping) else doc
     if not rows:
         return "\n".join(parts + [_not_run("refinement", "the refinement stage")])
-    head = ["round", "surrogates", "step µs"] + [f"{o} mean/max |PRE| %" for o in PAPER_OUTPUTS]
+    head = ["round", "action", "surrogates", "step µs", "step p99 µs"] + [f"{o} mean/max |PRE| %" for o in PAPER_OUTPUTS]
     body = []
     for r in rows:
-        cells = [r.get("round"), r.get("n_surrogates"), r.get("step_us")]
+        cells = [r.get("round"), r.get("action", "—"), r.get("n_surrogates"), r.get("step_us"), r.get("step_p99_us")]
         for o in PAPER_OUTPUTS:
             mean, mx = _pre_of(r, o)
             cells.append(_Raw(f"{_num(mean)} / {_num(mx)}"))
         body.append(cells)
-    return "\n".join(parts + [_table(head, body)])
+    parts.append(_table(head, body))
+    if isinstance(doc, Mapping) and ("accepted" in doc or doc.get("stopped")):
+        parts.append(f"<p>Accepted: {_num(doc.get('accepted'))}; stopped: {_e(doc.get('stopped') or '—')}; "
+                     f"refinement set: {_e(', '.join(doc.get('scenarios') or []) or '—')}.</p>")
+    return "\n".join(parts)
 
 
 def _validation(doc: Mapping[str, Any] | None, figures: Sequence[Path]) -> str:

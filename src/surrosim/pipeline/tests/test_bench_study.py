@@ -37,6 +37,7 @@ def test_every_scenario_has_a_finite_speedup_and_per_ms_times(bench):
             assert t["per_ms_median_us"] == pytest.approx(t["median_us"] / (t["dt"] / 1e-3))
             assert t["real_time"] == (t["p99_us"] < 1000.0)
         assert s["speedup"] == pytest.approx(s["reference"]["per_ms_median_us"] / s["gsbm"]["per_ms_median_us"])
+    assert r["speedup"] == min(s["speedup"] for s in r["scenarios"])
     assert r["batch"]["instances"] == 2 and r["batch"]["speedup"] > 0
 
 

@@ -24,7 +24,8 @@ def run_batch(stages: list[dict[str, Any]], V0: np.ndarray, oi: np.ndarray, U: n
     stages : list of dict
         Per stage: ``estimator`` (fitted regressor), ``gi``, ``gt``, ``si`` (gather indices,
         torn flags, scatter indices), ``il``, ``ol`` (lags in map steps), ``increment`` (bool),
-        ``stride`` (cascade steps per map step: the map runs every step on rows ``stride`` apart).
+        ``stride`` (cascade steps per map step: the map runs at the steps divisible by it and
+        its outputs continue linearly in between), ``round`` (int8 flags of rounded outputs).
     V0 : ndarray of shape (n_signals,)
         Signals after reset (initial stage outputs in place).
     oi : ndarray of int, shape (n_out,)
@@ -38,11 +39,9 @@ def run_batch(stages: list[dict[str, Any]], V0: np.ndarray, oi: np.ndarray, U: n
     """
     S, T, n_in = U.shape
     V = np.tile(V0, (S, 1))
-    il = [[lag * st["stride"] for lag in st["il"]] for st in stages]
-    ol = [[lag * st["stride"] for lag in st["ol"]] for st in stages]
-    HU = [np.zeros((S, max(a, default=0) + 1, len(st["gi"]))) for a, st in zip(il, stages, strict=True)]
-    HY = [np.repeat(np.tile(V0[st["si"]], (S, 1))[:, None, :], max(b, default=1), axis=1)
-          for b, st in zip(ol, stages, strict=True)]
+    HU = [np.zeros((S, max(st["il"], default=0) + 1, len(st["gi"]))) for st in stages]
+    HY = [np.repeat(np.tile(V0[st["si"]], (S, 1))[:, None, :], max(st["ol"], default=1), axis=1) for st in stages]
+    last = [[V[:, st["si"]].copy(), V[:, st["si"]].copy()] for st in stages]
     torn = [np.asarray(st["gt"], dtype=bool) for st in stages]
     Y = np.empty((S, T, len(oi)))
     for t in range(T):
@@ -50,21 +49,27 @@ def run_batch(stages: list[dict[str, Any]], V0: np.ndarray, oi: np.ndarray, U: n
         V[:, :n_in] = U[:, t]
         for k, st in enumerate(stages):
             gi = np.asarray(st["gi"], dtype=np.int64)
+            r = st["round"] == 1
+            if t > 0 and t % st["stride"]:   # between the map's steps: along its last slope
+                y0, y1 = last[k]
+                w = (t % st["stride"]) / st["stride"]
+                V[:, st["si"]] = np.where(r, y1, y1 + (y1 - y0) * w)
+                continue
             u = np.where(torn[k], VP[:, gi], V[:, gi])
             HU[k][:, 1:] = HU[k][:, :-1].copy()
             HU[k][:, 0] = u
             if t == 0:
                 HU[k][:, 1:] = u[:, None, :]
                 continue
-            X = np.hstack([HU[k][:, lag] for lag in il[k]] + [HY[k][:, lag - 1] for lag in ol[k]])
+            X = np.hstack([HU[k][:, lag] for lag in st["il"]] + [HY[k][:, lag - 1] for lag in st["ol"]])
             out = _batch_predict(st["estimator"], X, len(st["si"]))
             if st["increment"]:
-                out = out + HY[k][:, st["stride"] - 1]
-            r = st["round"] == 1
+                out = out + HY[k][:, 0]
             if r.any():
                 out[:, r] = np.round(out[:, r])
             HY[k][:, 1:] = HY[k][:, :-1].copy()
             HY[k][:, 0] = out
             V[:, st["si"]] = out
+            last[k] = [last[k][1], out.copy()]
         Y[:, t] = V[:, oi]
     return Y

@@ -68,22 +68,40 @@ def _emit(V, si, HY, out, inc, rnd):
 
 
 @njit(nogil=True)
-def _no_stage(args, V, VP, first):
+def _no_stage(args, V, VP, k):
     return None
 
 
 @cache
 def _make_stage(fn: Any):
-    """One stage: ``args = (kernel arrays, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd)``."""
+    """One stage: ``args = (kernel arrays, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, stride, YX)``.
+
+    A map of ``stride`` s runs at the steps ``k`` divisible by s on histories of its own steps;
+    in between its outputs continue along the slope of its last step (``YX``: the outputs of
+    its last two steps; rounded outputs are held).
+    """
     @njit(nogil=True)
-    def stage(args, V, VP, first):
-        A, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd = args
-        _gather(V, VP, gi, gt, HU, first)
-        if first:
+    def stage(args, V, VP, k):
+        A, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, s, YX = args
+        if k == 0:
+            _gather(V, VP, gi, gt, HU, True)
+            for c in range(si.shape[0]):
+                YX[0, c] = V[si[c]]
+                YX[1, c] = V[si[c]]
             return None
+        ph = k % s
+        if ph != 0:
+            w = ph / s
+            for c in range(si.shape[0]):
+                V[si[c]] = YX[1, c] if rnd[c] else YX[1, c] + (YX[1, c] - YX[0, c]) * w
+            return None
+        _gather(V, VP, gi, gt, HU, False)
         _assemble(HU, HY, il, ol, x)
         fn(*A, x, out)
         _emit(V, si, HY, out, inc, rnd)
+        for c in range(si.shape[0]):
+            YX[0, c] = YX[1, c]
+            YX[1, c] = out[c]
         return None
     return stage
 
@@ -91,9 +109,9 @@ def _make_stage(fn: Any):
 @cache
 def _chain(prev: Any, cur: Any):
     @njit(nogil=True)
-    def chained(args, V, VP, first):
-        prev(args[0], V, VP, first)
-        cur(args[1], V, VP, first)
+    def chained(args, V, VP, k):
+        prev(args[0], V, VP, k)
+        cur(args[1], V, VP, k)
         return None
     return chained
 
@@ -127,7 +145,7 @@ def _make_top(chain: Any):
             VP[c] = V[c]
         for c in range(u.shape[0]):
             V[c] = u[c]
-        chain(box.args, V, VP, box.K[0] == 0)
+        chain(box.args, V, VP, box.K[0])
         for c in range(box.oi.shape[0]):
             y[c] = V[box.oi[c]]
         box.K[0] += 1
@@ -152,8 +170,8 @@ class CompiledCascade:
     specs : sequence of tuple
         Per stage in cascade order: ``(fn, arrays, gather_idx, gather_torn, scatter_idx,
         input_lags, output_lags, increment, stride, round)`` where ``fn(*arrays, x, out)`` is the family
-        kernel, lags count map steps of ``stride`` cascade steps (``increment``: relative to the
-        output ``stride`` steps back), ``round`` (n_y,) int8 1 where an output is rounded, ``gather_idx`` (n_u,) the signal indices of the stage's inputs,
+        kernel, the map runs every ``stride`` steps (lags count its own steps; in between its
+        outputs are extrapolated linearly), ``round`` (n_y,) int8 1 where an output is rounded, ``gather_idx`` (n_u,) the signal indices of the stage's inputs,
         ``gather_torn`` (n_u,) 1 where the input is read from the previous step, and
         ``scatter_idx`` (n_y,) the signal indices of its outputs.
     n_inputs : int
@@ -169,7 +187,8 @@ class CompiledCascade:
     buffer ``y`` and returns it.  Every buffer lives in one jitclass instance, so a call
     crosses the Python boundary with one argument, and nothing is allocated inside.  State is
     ``V`` (signals), ``VP`` (previous step's signals), ``K`` (steps taken), and per stage
-    ``HU`` (input history, row ``l`` = lag ``l``) and ``HY`` (output history, row ``l - 1``).
+    ``HU`` (input history, row ``l`` = lag ``l``), ``HY`` (output history, row ``l - 1``), in
+    the map's own steps, and ``YX`` (its last two outputs, for the steps in between).
     """
 
     def __init__(self, specs, n_inputs: int, n_signals: int, output_idx: np.ndarray):
@@ -180,20 +199,21 @@ class CompiledCascade:
         self.y = np.zeros(self.oi.shape[0])
         self.HU: list[np.ndarray] = []
         self.HY: list[np.ndarray] = []
+        self.YX: list[np.ndarray] = []
         chain, args = _no_stage, ()
         for fn, arrays, gi, gt, si, il, ol, inc, stride, rnd in specs:
             n_u, n_y = len(gi), len(si)
-            # a strided map runs every step on its own history rows `stride` apart (interleaved phases)
-            il = tuple(int(v) * int(stride) for v in il)
-            ol = tuple(int(v) * int(stride) for v in ol)
             HU = np.zeros((max(il, default=0) + 1, n_u))
             HY = np.zeros((max(ol, default=1), n_y))
+            YX = np.zeros((2, n_y))
             self.HU.append(HU)
             self.HY.append(HY)
+            self.YX.append(YX)
             stage_args = (tuple(arrays), np.asarray(gi, dtype=np.int64), np.asarray(gt, dtype=np.int8),
                           np.asarray(si, dtype=np.int64), HU, HY, np.asarray(il, dtype=np.int64),
                           np.asarray(ol, dtype=np.int64), np.zeros(len(il) * n_u + len(ol) * n_y),
-                          np.zeros(n_y), int(stride) - 1 if inc else -1, np.ascontiguousarray(rnd, dtype=np.int8))
+                          np.zeros(n_y), 0 if inc else -1, np.ascontiguousarray(rnd, dtype=np.int8),
+                          np.int64(max(1, int(stride))), YX)
             chain, args = _chain(chain, _make_stage(fn)), (args, stage_args)
         self.u = np.zeros(n_inputs)
         self.box = _box_class(numba.typeof(args))(args, self.V, self.VP, self.K, self.u, self.y, self.oi)

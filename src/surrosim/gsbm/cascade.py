@@ -4,9 +4,10 @@ A :class:`GSBM` is a drop-in replacement for the reference model (the step proto
 :mod:`surrosim.system._model`): same ``dt``, external inputs and output columns.  Each
 :class:`Stage` is one submodel's StepMap, fed external inputs and earlier stages' outputs of
 the same step, and torn couplings from the previous step (paper Figures 7 and 8).  Assumes
-every StepMap is fitted on data at the GSBM's ``dt``; a map with ``stride`` s > 1 runs at
-every step on histories ``s`` steps apart (s interleaved free runs), so the cascade keeps the
-data step and torn couplings stay one data step old, as in the training rows.
+every StepMap is fitted on data at the GSBM's ``dt``; a map with ``stride`` s > 1 runs at the
+steps divisible by s (its own, coarser step, as it was trained) and its outputs continue
+linearly between them, so the cascade keeps the data step, a torn coupling is one data step
+old as in the training rows, and most steps cost only the extrapolation.
 """
 
 from __future__ import annotations
@@ -64,13 +65,18 @@ class Stage:
 
 @dataclass(frozen=True)
 class GSBMState:
-    """Everything a GSBM needs to continue a run: step count, signals and lag histories."""
+    """Everything a GSBM needs to continue a run: step count, signals, lag histories.
+
+    ``last`` holds each stage's outputs of its last two map steps (what a strided map
+    extrapolates from between its steps); empty means "the current outputs" (a restart).
+    """
 
     k: int
     v: np.ndarray
     vp: np.ndarray
     hist_u: tuple[np.ndarray, ...]
     hist_y: tuple[np.ndarray, ...]
+    last: tuple[np.ndarray, ...] = ()
 
 
 def _check_stage(who: str, st: Stage, problems: list[str]) -> bool:
@@ -238,9 +244,10 @@ class GSBM:
         c.V[:] = V
         c.VP[:] = V
         c.K[0] = 0
-        for plan, HU, HY in zip(self._plan, c.HU, c.HY, strict=True):
+        for plan, HU, HY, YX in zip(self._plan, c.HU, c.HY, c.YX, strict=True):
             HU[:] = 0.0
             HY[:] = V[plan["si"]]
+            YX[:] = V[plan["si"]]
 
     def step(self, u: Any) -> np.ndarray:
         """Outputs ``(1, n_out)`` at the current step for external inputs ``u`` (n_in,); advance by dt."""
@@ -251,7 +258,7 @@ class GSBM:
         """A copy of the step count, signals and every stage's lag histories."""
         c = self._c
         return GSBMState(int(c.K[0]), c.V.copy(), c.VP.copy(), tuple(h.copy() for h in c.HU),
-                         tuple(h.copy() for h in c.HY))
+                         tuple(h.copy() for h in c.HY), tuple(h.copy() for h in c.YX))
 
     def set_state(self, state: GSBMState) -> None:
         """Continue exactly from a state taken by ``get_state`` of a GSBM with the same wiring."""
@@ -266,6 +273,14 @@ class GSBM:
         c.VP[:] = state.vp
         for dst, src in zip((*c.HU, *c.HY), (*state.hist_u, *state.hist_y), strict=True):
             dst[:] = src
+        if state.last:
+            if [np.shape(h) for h in state.last] != [h.shape for h in c.YX]:
+                raise ValidationError("GSBM.set_state: state.last does not match the stages of this GSBM.")
+            for dst, src in zip(c.YX, state.last, strict=True):
+                dst[:] = src
+        else:   # a restart: the outputs in the signal vector are the last map step's
+            for plan, YX in zip(self._plan, c.YX, strict=True):
+                YX[:] = c.V[plan["si"]]
 
     # --------------------------------------------------------------------- runs
     def simulate(self, inputs: Any, initial: Mapping[str, float] | None = None) -> np.ndarray:

@@ -12,6 +12,7 @@ GSBM's own travelled distance (``road_mode="coupled"``) or fed by the caller (``
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -118,11 +119,12 @@ def assemble_vehicle(study_dir: str | Path) -> Path:
 # ------------------------------------------------------------------------------ the model
 @dataclass(frozen=True)
 class VehicleGSBMState:
-    """What :class:`VehicleGSBM` needs to continue: the cascade's state and the travelled distance (m)."""
+    """What :class:`VehicleGSBM` needs to continue: the cascade's state, the travelled distance (m), the pose."""
 
     gsbm: GSBMState
     distance: float
     t: float
+    pose: tuple[float, ...] = ()
 
 
 _REFERENCE: dict[str, System] = {}
@@ -185,9 +187,15 @@ class VehicleGSBM:
         self._tables = RoadEnvironment(self.road, wheelbase=self.wheelbase).params
         self.dt = float(g.dt)
         self.input_names = DRIVER_COLUMNS + (ROAD_COLUMNS if road_mode == "fed" else ())
-        self.output_names = tuple(g.output_names) + ("travelled_distance",)
+        extra = tuple(c for c in ("x", "y", "heading") if c not in g.output_names)
+        self.output_names = tuple(g.output_names) + extra + ("travelled_distance",)
         self.initial_speed = float(initial_speed)
         self._vx = g.output_names.index("longitudinal_velocity")
+        self._vy = g.output_names.index("lateral_velocity") if "lateral_velocity" in g.output_names else -1
+        self._r = g.output_names.index("yaw_rate") if "yaw_rate" in g.output_names else -1
+        self._pose = np.zeros(3) if extra else np.zeros(0)   # x, y, heading: integrated from the velocities
+        self._out = np.zeros(len(self.output_names))
+        self._n_g = len(g.output_names)
         self._u = np.zeros(len(_EXTERNAL))
         self._s = np.zeros(1)
         self._road = np.zeros(len(ROAD_COLUMNS))
@@ -252,19 +260,39 @@ class VehicleGSBM:
         initial = self.reference_initial(u0, initial_speed)
         self.t = 0.0
         self._s[0] = 0.0
+        self._pose[:] = 0.0
         self.gsbm.reset(initial=initial)
 
     def step(self, u: Any) -> np.ndarray:
-        """Inputs at ``t`` -> outputs ``(1, n_out)`` at ``t``; advance by ``dt``."""
-        y = self.gsbm.step(self._external(self._vector("VehicleGSBM.step", u)))
-        s = self._s[0]
-        self._s[0] = s + self.dt * y[0, self._vx]
-        self.t += self.dt
-        return np.append(y, s)[None, :]
+        """Inputs at ``t`` -> outputs ``(1, n_out)`` at ``t``; advance by ``dt``.
+
+        Pose (``x``, ``y``, ``heading``) and ``travelled_distance`` are the integrals of the
+        GSBM's velocities up to the previous step (the road is looked up at that distance).
+        """
+        c = self.gsbm._c
+        c.u[:] = self._external(self._vector("VehicleGSBM.step", u))
+        y = c.step()
+        out, n, dt = self._out, self._n_g, self.dt
+        out[:n] = y
+        p = self._pose
+        vx = y[self._vx]
+        if p.size:
+            out[n:n + 3] = p
+            vy = y[self._vy] if self._vy >= 0 else 0.0
+            r = y[self._r] if self._r >= 0 else 0.0
+            psi = p[2] + dt * r
+            p[0] += dt * (vx * math.cos(psi) - vy * math.sin(psi))
+            p[1] += dt * (vx * math.sin(psi) + vy * math.cos(psi))
+            p[2] = psi
+        out[-1] = self._s[0]
+        self._s[0] += dt * vx
+        self.t += dt
+        return out[None, :].copy()
 
     def get_state(self) -> VehicleGSBMState:
         """A copy of the cascade's state, the travelled distance and the time."""
-        return VehicleGSBMState(self.gsbm.get_state(), float(self._s[0]), float(self.t))
+        return VehicleGSBMState(self.gsbm.get_state(), float(self._s[0]), float(self.t),
+                                tuple(float(v) for v in self._pose))
 
     def set_state(self, state: VehicleGSBMState) -> None:
         """Continue exactly from a state taken by :meth:`get_state`."""
@@ -273,6 +301,8 @@ class VehicleGSBM:
         self.gsbm.set_state(state.gsbm)
         self._s[0] = state.distance
         self.t = state.t
+        if state.pose:
+            self._pose[:] = state.pose
 
     def simulate(self, inputs: Any) -> np.ndarray:
         """Free run from ``reset(inputs[0])``: outputs ``(T, n_out)`` for inputs ``(T, n_in)``."""

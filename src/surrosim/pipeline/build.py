@@ -34,7 +34,7 @@ STAGES = ("analyze", "sample", "fit", "assemble", "refine", "validate", "bench",
 BUDGETS = {"analyze": 90, "sample": 240, "fit": 420, "assemble": 30, "refine": 240, "validate": 90, "bench": 60,
            "report": 30}
 #: Budgets of ``--quick`` (3 minutes in all, a cold Numba compile included).
-QUICK_BUDGETS = {"analyze": 40, "sample": 40, "fit": 30, "assemble": 10, "refine": 30, "validate": 15, "bench": 10,
+QUICK_BUDGETS = {"analyze": 40, "sample": 40, "fit": 30, "assemble": 20, "refine": 30, "validate": 15, "bench": 10,
                  "report": 5}
 Progress = Callable[[str, int, int, str], None]
 
@@ -124,7 +124,7 @@ def _all_validation() -> tuple[str, ...]:
 def _quick_refinement():
     from .refine import refinement_scenarios
 
-    return refinement_scenarios(n=1, duration=3.0)
+    return refinement_scenarios(n=1, duration=3.0, launch=False)
 
 
 def build_vehicle(out: str | Path = "runs/vehicle", *, quick: bool = False, seed: int = 0, workers: int | None = None,

@@ -23,6 +23,7 @@ import numpy as np
 
 from .._safeio import atomic_write_text, load_arrays, save_arrays
 from ..errors import ModelFileError, ValidationError
+from ..surrogates.ann import ANN
 from ..surrogates.polynomial import Polynomial
 from ..surrogates.selection import measure_latency, select_step_map
 from ..surrogates.step_map import StepMap, load_step_map
@@ -50,8 +51,8 @@ _DYN = {"kind": "dynamic", "input_lags": 1, "output_lags": 1, "stride": 10, "tar
         "symmetric": True, "families": None}
 STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
     ("engine", "powertrain"): {"maps": [
-        {**_DYN, "outputs": "default", "state": "full", "discrete": ["powertrain.gear"],
-         "families": ["Polynomial", "ANN"]}]},
+        {**_DYN, "outputs": "states", "discrete": ["powertrain.gear"], "families": ["ANN", "Kriging"]},
+        {"kind": "static", "outputs": "rest", "symmetric": True, "families": ["ANN", "Kriging", "Polynomial"]}]},
     ("handling", "tire", "vertical_load"): {"maps": [
         {**_DYN, "outputs": ["longitudinal_velocity", "lateral_velocity", "yaw_rate"], "families": ["Kriging", "ANN"]},
         {"kind": "static", "outputs": "rest", "symmetric": True, "families": ["Kriging", "ANN", "Polynomial"]}]},
@@ -164,8 +165,9 @@ def map_columns(data: SubmodelData, maps: Sequence[dict[str, Any]]) -> list[tupl
     """``(inputs, outputs)`` of each map of a submodel, in order.
 
     A dynamic map reads the submodel's inputs; a static one also the earlier maps' outputs
-    (same step).  ``outputs`` is a list of columns, ``"default"`` (:func:`submodel_signals`) or
-    ``"rest"`` (the default columns no earlier map produces).
+    (same step).  ``outputs`` is a list of columns, ``"default"`` (:func:`submodel_signals`),
+    ``"states"`` (the members' dynamic states) or ``"rest"`` (the default columns no earlier map
+    produces).
     """
     have = set(next(iter(data.runs.values())))
     out: list[tuple[list[str], list[str]]] = []
@@ -177,6 +179,9 @@ def map_columns(data: SubmodelData, maps: Sequence[dict[str, Any]]) -> list[tupl
         want = spec.get("outputs", "default")
         if want == "default":
             outputs = default
+        elif want == "states":
+            roles = data.layout["feature_roles"]
+            outputs = [c for c in roles["states"] if c not in _POSE_STATES and _varies(data, c)]
         elif want == "rest":
             outputs = [c for c in default if c not in produced]
         else:
@@ -262,8 +267,9 @@ def _stored_sha(path: Path) -> str | None:
 
 
 def _budget(quick: bool, families: Sequence[Any] | None, n_trials: int | None, cv: int | None):
-    if quick:
-        return (list(families) if families else [Polynomial(degree=1)]), (1 if n_trials is None else n_trials), (cv or 2)
+    if quick:   # a linear map, and a small network where a linear one diverges (the engine's states)
+        fams = list(families) if families else [Polynomial(degree=1), ANN(hidden_layer_sizes=(16,), max_iter=300)]
+        return fams, (1 if n_trials is None else n_trials), (cv or 2)
     return (list(families) if families else ["Polynomial", "MARS", "ANN", "RBF", "Kriging"]), \
         (4 if n_trials is None else n_trials), (cv or 4)
 
@@ -292,7 +298,7 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
         Folds over scenarios (None: 4, or 2 with ``quick``).
     seed : int, default=0
     quick : bool, default=False
-        The CI budget: a linear Polynomial only, one trial, two folds.
+        The CI budget: a linear Polynomial and a one-layer ANN, one trial, two folds.
     configs : dict or None, default=None
         StepMap configuration per sorted member tuple (default :data:`STEP_CONFIGS`).
     progress : callable or None, default=None
@@ -411,7 +417,8 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
     t_all = time.perf_counter()
     for k, (spec, (inputs, outputs), out) in enumerate(zip(maps, columns, paths, strict=True)):
         static = spec.get("kind", "dynamic") == "static"
-        stride = 1 if static else int(spec["stride"])
+        # a static map may run every step (stride 1) or at its submodel's rate, extrapolated between
+        stride = int(spec.get("stride", 10 if static else 1))
         il, ol = ([0], 0) if static else (spec["input_lags"], spec["output_lags"])
         discrete = [outputs.index(c) for c in spec.get("discrete", ()) if c in outputs]
         template = StepMap(Polynomial(), input_lags=il, output_lags=ol, target="next" if static else spec["target"],
@@ -421,13 +428,13 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
         if spec.get("symmetric", False):
             cands = _wrap(cands, inputs, outputs, len(template.input_lags_), len(template.output_lags_), seed)
         # a static map needs no history: every 10th row of each scenario is plenty and keeps fits small
-        trajs = trajectories(runs, inputs, outputs, decimate=10 if static else stride)
+        trajs = trajectories(runs, inputs, outputs, decimate=max(stride, 10) if static else stride)
         t0 = time.perf_counter()
         n_trials = trials if forced or not spec.get("n_trials") else int(spec["n_trials"])
         rep = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=folds, n_trials=n_trials,
                               timeout=timeout, latency_budget_us=budget, seed=seed)
         wall = time.perf_counter() - t0
-        model = rep.models[0] if static else restride(rep.models[0], stride)
+        model = restride(rep.models[0], stride)
         meta, arrays = model.to_arrays()
         meta["fit"] = {"config_sha256": sha, "submodel": data.name, "map": k, "kind": "static" if static else "dynamic",
                        "members": data.layout["members"], "inputs": inputs, "outputs": outputs,

@@ -36,6 +36,7 @@ from ..evaluate import pre_summary
 from ..gsbm import load_gsbm
 from ..surrogates.selection import measure_latency
 from ..vehicle import VehicleModel, build_reference
+from ..vehicle.campaign import launch_scenario
 from ..vehicle.model import PAPER_OUTPUTS
 from ..vehicle.road import ROAD_COLUMNS
 from ..vehicle.scenario import Scenario
@@ -55,18 +56,19 @@ WIDE_FAMILIES = ("Polynomial", "ANN", "Kriging")
 Progress = Callable[[int, int, str], None]
 
 
-def refinement_scenarios(seed: int = 7, *, n: int = 3, duration: float = 15.0) -> list[Scenario]:
-    """Seeded random runs for refinement: never a validation seed, never a training scenario's seed.
+def refinement_scenarios(seed: int = 7, *, n: int = 3, duration: float = 15.0, launch: bool = True) -> list[Scenario]:
+    """Seeded random runs (and a launch) for refinement: never a validation seed nor a training scenario.
 
     The training campaign derives its seeds from its own ``seed`` (``SeedSequence``); these use
     ``10_000 + seed * 100 + k``, a range the campaign's 32-bit draws would hit by chance only.
+    The launch (standstill to 22 m/s on a +7 deg grade, braking from 8 s) is no campaign recipe.
     """
-    out = []
+    out = [launch_scenario("refine-launch", 22.0, 7.0, 8.0, duration=duration)] if launch else []
     for k in range(n):
         s = 10_000 + int(seed) * 100 + k
         if s in VALIDATION_SEEDS:
             raise ValidationError(f"refinement_scenarios: seed {s} is a validation seed; choose another seed.")
-        out.append(random_scenario(s, model_factory=None, duration=duration, name=f"refine-{k}"))
+        out.append(random_scenario(s, model_factory=lambda: VehicleModel(False), duration=duration, name=f"refine-{k}"))
     return out
 
 

@@ -24,7 +24,7 @@ from .road import RoadProfile, bump, grade_segments, iso8608_profile
 from .scenario import Scenario
 from .scenarios import VALIDATION_SEEDS, build_scenario, list_scenarios, random_scenario
 
-__all__ = ["training_campaign", "check_separation", "scenario_seed", "TABLE2_RANGES", "LAUNCHES",
+__all__ = ["training_campaign", "check_separation", "scenario_seed", "TABLE2_RANGES", "LAUNCHES", "launch_scenario",
            "SINE_SPEEDS_KMH", "STEP_SPEEDS_KMH", "BRAKE_LEVELS", "VALIDATION_DURATIONS"]
 
 _KMH = 1.0 / 3.6
@@ -116,8 +116,20 @@ LAUNCHES = {"launch-15": (15.0, 0.0, None), "launch-28": (28.0, 0.0, None), "lau
             "launch-stop": (18.0, 0.0, 3.5)}
 
 
+def launch_scenario(name: str, target: float, grade_deg: float = 0.0, brake_from: float | None = None, *,
+                    duration: float = 10.0, model_factory: ModelFactory | None = None) -> Scenario:
+    """From standstill, a speed driver to ``target`` (m/s) on a constant grade; 300 N*m brake from ``brake_from`` s.
+
+    The inputs the driver applied are kept, so the scenario replays open loop.
+    """
+    return _launch(model_factory or _default_factory, name, (float(target), float(grade_deg), brake_from),
+                   float(duration))
+
+
 def _launch(factory: ModelFactory, name: str, kmh_or_ms: tuple[float, float, float | None], duration: float) -> Scenario:
     target, deg, stop = kmh_or_ms
+    if stop is not None:   # short campaigns (CI) brake proportionally earlier
+        stop = min(float(stop), 0.6 * duration)
     road = grade_segments([(0.0, 400.0, deg)], ramp=1.0) if deg else RoadProfile.flat()
     t = [0.0, stop, stop, duration] if stop is not None else [0.0]
     brake = [0.0, 0.0, 300.0, 300.0] if stop is not None else None
@@ -209,8 +221,8 @@ def training_campaign(*, n_random: int = 20, seed: int = 1, model_factory: Model
     -------
     list of Scenario
         In a fixed order: sine steer, step steer, braking, bumps, grades, uneven roads,
-        standstill launches (flat, +-10 deg, to 34 m/s, to a stop) and a 34 m/s cruise (not with
-        ``quick``), design points, random runs. Seeded ones carry ``(seed N)`` in their description
+        standstill launches (flat, +-10 deg, to 34 m/s, to a stop; one with ``quick``) and a
+        34 m/s cruise (not with ``quick``), design points, random runs. Seeded ones carry ``(seed N)`` in their description
         (:func:`scenario_seed`). The list has passed :func:`check_separation`.
 
     Notes
@@ -241,7 +253,9 @@ def training_campaign(*, n_random: int = 20, seed: int = 1, model_factory: Model
     out += [_bump(factory, k, s, duration) for k, s in enumerate(s_bump)]
     out += [_grade(factory, g, duration) for g in grades]
     out += [_uneven(factory, c, v, s, duration) for (c, v), s in zip(uneven, s_uneven, strict=True)]
-    if not quick:
+    if quick:
+        out += [_launch(factory, "launch-15", LAUNCHES["launch-15"], duration)]
+    else:
         out += [_launch(factory, name, spec, duration) for name, spec in LAUNCHES.items()]
         out += [_cruise_fast(factory, duration)]
     if n_design:

@@ -152,24 +152,40 @@ def test_wiring_errors_name_stage_and_column():
              input_names=("u1", "u2"), output_names=("y2",))
 
 
-def test_strided_map_runs_every_step_on_rows_stride_apart():
-    """A stride-3 map in the cascade: y_k = y_{k-3} + f(u_k, u_{k-3}, y_{k-3}), every step (3 interleaved runs)."""
+def test_strided_map_runs_at_its_own_step_and_continues_linearly_between():
+    """A stride-3 map: at steps 3j, y = y_{3(j-1)} + f(u_3j, u_3(j-1), y_3(j-1)) (its coarse free
+    run, as trained on decimated data); in between, the outputs follow the last step's slope."""
     U = [inputs(600, s) for s in range(3)]
     sm = StepMap(Polynomial(degree=1, alpha=1e-12), stride=3).fit([u[:, :1] for u in U],
                                                                    [system(u)[:, :1] for u in U])
     g = GSBM([Stage("s", sm, ("u1",), ("y1",))], dt=DT, input_names=("u1",), output_names=("y1",))
     u = inputs(200, 42)[:, :1]
-    y0 = float(u[0, 0])   # at rest before t0: the history before the first step is the start
-    Y = g.simulate(u, initial={"y1": y0})
+    y0 = float(u[0, 0])
+    Y = g.simulate(u, initial={"y1": y0})[:, 0]
     est = sm.estimator_
-    ref = np.full(200, y0)
+    coarse = [y0]
+    for j in range(1, (200 - 1) // 3 + 1):
+        coarse.append(coarse[-1] + est.predict(np.array([[u[3 * j, 0], u[3 * (j - 1), 0], coarse[-1]]]))[0, 0])
+    np.testing.assert_allclose(Y[::3], coarse, rtol=1e-12, atol=1e-12)
     for k in range(1, 200):
-        a = max(k - 3, 0)
-        ref[k] = ref[a] + est.predict(np.array([[u[k, 0], u[a, 0], ref[a]]]))[0, 0]
-    np.testing.assert_allclose(Y[:, 0], ref, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(g.simulate(np.stack([u, u]), initial={"y1": y0})[1], Y, rtol=1e-12, atol=1e-12)
-    # the stride-3 map of a 1-step system (it cannot see u between its rows) tracks it at every step
-    np.testing.assert_allclose(Y[:, 0], system(np.c_[u, u], y0=(y0, 0.0))[:, 0], atol=0.06)
+        j, ph = divmod(k, 3)
+        if ph:
+            prev = coarse[j - 1] if j >= 1 else coarse[0]
+            np.testing.assert_allclose(Y[k], coarse[j] + (coarse[j] - prev) * ph / 3, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(g.simulate(np.stack([u, u]), initial={"y1": y0})[1, :, 0], Y, rtol=1e-12, atol=1e-12)
+    # and the whole run tracks the 1-step system it was fitted to (between map steps the
+    # extrapolation overshoots where the input jumps, by up to a step's change)
+    truth = system(np.c_[u, u], y0=(y0, 0.0))[:, 0]
+    np.testing.assert_allclose(Y[::3], truth[::3], atol=0.06)
+    np.testing.assert_allclose(Y, truth, atol=0.15)
+    # state round trip mid-way between two map steps
+    g.reset(initial={"y1": y0})
+    for v in u[:7]:
+        g.step(v)
+    st = g.get_state()
+    a = np.vstack([g.step(v) for v in u[7:20]])
+    g.set_state(st)
+    np.testing.assert_array_equal(np.vstack([g.step(v) for v in u[7:20]]), a)
 
 
 def test_refuses_unfitted_and_bad_arguments(cascade):

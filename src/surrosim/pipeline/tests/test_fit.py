@@ -41,12 +41,12 @@ def test_a_model_per_submodel_that_reloads_and_reproduces_its_free_run(study):
     doc = json.loads((root / "fit.json").read_text())
     for name in names:
         entry = doc["submodels"][name]
-        assert entry["chosen"]["family"] == "Symmetric[Polynomial]"
+        assert entry["chosen"]["family"] in ("Symmetric[Polynomial]", "Symmetric[ANN]")
         c = entry["candidates"][0]
         assert {"rmse", "r2", "mean_abs_pre", "fit_time_s", "latency_median_us"} <= set(c)
         model, fit = load_fitted(res.models[name])
         assert fit["inputs"] == entry["inputs"] and fit["outputs"] == entry["maps"][0]["outputs"]
-        assert [m["kind"] for m in entry["maps"]] == (["dynamic", "static"] if "handling" in entry["members"]
+        assert [m["kind"] for m in entry["maps"]] == (["dynamic", "static"] if "suspension" not in entry["members"]
                                                       else ["dynamic"])
         data = load_training(root / "training" / f"{name}.parquet")
         sims = free_run(model, data.runs, fit["inputs"], fit["outputs"])

@@ -93,3 +93,14 @@ def test_separation_refuses_a_copied_validation_scenario(short):
 def test_validation_durations_match_the_bundled_scenarios():
     for name, duration in VALIDATION_DURATIONS.items():
         assert build_scenario(name, factory).duration == duration
+
+
+def test_campaign_starts_from_standstill_on_steep_grades_and_reaches_34_m_s(short):
+    """The validation runs start from rest on +-10 deg and reach 34 m/s: the campaign covers that."""
+    by_name = {s.name: s for s in short}
+    for name in ("launch-15", "launch-up-10deg", "launch-down-10deg", "launch-stop"):
+        assert by_name[name].initial_speed == 0.0
+    assert np.degrees(by_name["launch-up-10deg"].road.grade.max()) == pytest.approx(10.0)
+    assert np.degrees(by_name["launch-down-10deg"].road.grade.min()) == pytest.approx(-10.0)
+    assert by_name["cruise-34"].initial_speed == 34.0
+    assert any(s.name == "grade-down-10deg" for s in short)

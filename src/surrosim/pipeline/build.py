@@ -34,7 +34,7 @@ STAGES = ("analyze", "sample", "fit", "assemble", "refine", "validate", "bench",
 BUDGETS = {"analyze": 90, "sample": 240, "fit": 420, "assemble": 30, "refine": 240, "validate": 90, "bench": 60,
            "report": 30}
 #: Budgets of ``--quick`` (3 minutes in all, a cold Numba compile included).
-QUICK_BUDGETS = {"analyze": 40, "sample": 40, "fit": 30, "assemble": 20, "refine": 30, "validate": 15, "bench": 10,
+QUICK_BUDGETS = {"analyze": 30, "sample": 30, "fit": 60, "assemble": 10, "refine": 20, "validate": 15, "bench": 10,
                  "report": 5}
 Progress = Callable[[str, int, int, str], None]
 

@@ -24,6 +24,7 @@ import numpy as np
 from .._safeio import atomic_write_text, load_arrays, save_arrays
 from ..errors import ModelFileError, ValidationError
 from ..surrogates.ann import ANN
+from ..surrogates.kriging import Kriging
 from ..surrogates.polynomial import Polynomial
 from ..surrogates.selection import measure_latency, select_step_map
 from ..surrogates.step_map import StepMap, load_step_map
@@ -47,17 +48,26 @@ _FORMAT = 1
 #: ``discrete``: outputs rounded to integers each step (the gear); ``symmetric``: wrap the family in :class:`~surrosim.surrogates.Symmetric` with the vehicle's
 #: left-right mirror; ``families``: candidates (None: the budget's).  Lags count map steps of
 #: ``stride`` data rows.
+_WHEELS = ("_fl", "_fr", "_rl", "_rr")
+#: Kriging's centre count bounds its per-step cost (~2 flops per centre and feature, twice
+#: when symmetric): 200 keeps a map near 5 µs; the study found 300 accurate.
+_KRIGING = {"family": "Kriging", "max_points": 200}
+_LINEAR = {"family": "Polynomial", "degree": 1}
 _DYN = {"kind": "dynamic", "input_lags": 1, "output_lags": 1, "stride": 10, "target": "increment", "noise": 0.0,
         "symmetric": True, "families": None}
 STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
     ("engine", "powertrain"): {"maps": [
-        {**_DYN, "outputs": "states", "discrete": ["powertrain.gear"], "families": ["ANN", "Kriging"]},
-        {"kind": "static", "outputs": "rest", "symmetric": True, "families": ["ANN", "Kriging", "Polynomial"]}]},
+        # brake actuators: linear lags; the shift logic (gear rounded); the engine and converter
+        {**_DYN, "outputs": [f"powertrain.brake_actuator{w}" for w in _WHEELS], "families": [_LINEAR]},
+        {**_DYN, "outputs": ["powertrain.gear", "powertrain.shift_timer"], "discrete": ["powertrain.gear"],
+         "families": [_KRIGING, "ANN"]},
+        {**_DYN, "outputs": ["engine.crank_speed", "engine.idle_integrator"], "families": [_KRIGING, "ANN"]},
+        {"kind": "static", "outputs": "rest", "symmetric": True, "families": ["ANN", _KRIGING, "Polynomial"]}]},
     ("handling", "tire", "vertical_load"): {"maps": [
-        {**_DYN, "outputs": ["longitudinal_velocity", "lateral_velocity", "yaw_rate"], "families": ["Kriging", "ANN"]},
-        {"kind": "static", "outputs": "rest", "symmetric": True, "families": ["Kriging", "ANN", "Polynomial"]}]},
-    ("suspension",): {"maps": [
-        {**_DYN, "outputs": "default", "state": "full", "families": ["Polynomial", "ANN"]}]},
+        {**_DYN, "outputs": ["longitudinal_velocity", "lateral_velocity", "yaw_rate"], "families": [_KRIGING, "ANN"]},
+        {"kind": "static", "outputs": "rest", "symmetric": True, "families": [_KRIGING, "ANN", "Polynomial"]}]},
+    ("suspension",): {"maps": [   # near-linear 7-DOF with wheel hop at ~12 Hz: a linear map at every 1 ms step
+        {**_DYN, "outputs": "default", "state": "full", "stride": 1, "families": [_LINEAR]}]},
 }
 _DEFAULT_CONFIG: dict[str, Any] = {"maps": [{**_DYN, "outputs": "default", "state": "outputs"}]}
 #: Training runs left out of every fit: spin-outs, outside the envelope the GSBM is meant for
@@ -65,7 +75,6 @@ _DEFAULT_CONFIG: dict[str, Any] = {"maps": [{**_DYN, "outputs": "default", "stat
 MAX_BODY_SLIP = 0.3
 #: States that only integrate the pose (nothing reads them back): never fed back.
 _POSE_STATES = ("handling.x_pos", "handling.y_pos", "handling.psi", "handling.distance")
-_WHEELS = ("_fl", "_fr", "_rl", "_rr")
 
 
 @dataclass(frozen=True)
@@ -164,8 +173,8 @@ def _varies(data: SubmodelData, c: str) -> bool:
 def map_columns(data: SubmodelData, maps: Sequence[dict[str, Any]]) -> list[tuple[list[str], list[str]]]:
     """``(inputs, outputs)`` of each map of a submodel, in order.
 
-    A dynamic map reads the submodel's inputs; a static one also the earlier maps' outputs
-    (same step).  ``outputs`` is a list of columns, ``"default"`` (:func:`submodel_signals`),
+    A map reads the submodel's inputs and the earlier maps' outputs (same step): a submodel
+    is a small cascade of its own, its first map dynamic.  ``outputs`` is a list of columns, ``"default"`` (:func:`submodel_signals`),
     ``"states"`` (the members' dynamic states) or ``"rest"`` (the default columns no earlier map
     produces).
     """
@@ -193,11 +202,10 @@ def map_columns(data: SubmodelData, maps: Sequence[dict[str, Any]]) -> list[tupl
         outputs = [c for c in outputs if c not in produced]
         if not outputs:
             raise ValidationError(f"map_columns: submodel {data.name!r} maps[{k}] has no output left to produce.")
-        if spec.get("kind", "dynamic") == "static":
-            if not produced:
-                raise ValidationError(f"map_columns: submodel {data.name!r} maps[{k}] is static but no dynamic map "
-                                      f"comes before it.")
-            inputs = inputs + produced
+        if spec.get("kind", "dynamic") == "static" and not produced:
+            raise ValidationError(f"map_columns: submodel {data.name!r} maps[{k}] is static but no dynamic map "
+                                  f"comes before it.")
+        inputs = inputs + produced   # the earlier maps' outputs of the same step
         out.append((inputs, outputs))
         produced += outputs
     return out
@@ -267,8 +275,9 @@ def _stored_sha(path: Path) -> str | None:
 
 
 def _budget(quick: bool, families: Sequence[Any] | None, n_trials: int | None, cv: int | None):
-    if quick:   # a linear map, and a small network where a linear one diverges (the engine's states)
-        fams = list(families) if families else [Polynomial(degree=1), ANN(hidden_layer_sizes=(16,), max_iter=300)]
+    if quick:   # a linear map, and small nonlinear ones where it diverges or cannot scale with speed
+        fams = list(families) if families else [Polynomial(degree=1), ANN(hidden_layer_sizes=(16,), max_iter=300),
+                                                Kriging(max_points=100)]
         return fams, (1 if n_trials is None else n_trials), (cv or 2)
     return (list(families) if families else ["Polynomial", "MARS", "ANN", "RBF", "Kriging"]), \
         (4 if n_trials is None else n_trials), (cv or 4)
@@ -298,7 +307,8 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
         Folds over scenarios (None: 4, or 2 with ``quick``).
     seed : int, default=0
     quick : bool, default=False
-        The CI budget: a linear Polynomial and a one-layer ANN, one trial, two folds.
+        The CI budget: a linear Polynomial, a one-layer ANN and a 100-centre Kriging, one
+        trial, two folds.
     configs : dict or None, default=None
         StepMap configuration per sorted member tuple (default :data:`STEP_CONFIGS`).
     progress : callable or None, default=None
@@ -386,21 +396,30 @@ def map_file(submodel: str, k: int) -> str:
 def _families_for(spec: dict[str, Any], fams: list[Any], forced: bool) -> list[Any]:
     """The map's own candidates unless the caller (or ``quick``) fixed them."""
     if forced or not spec.get("families"):
-        return list(fams)
-    return list(spec["families"])
+        return [_family(f) for f in fams]
+    return [_family(f) for f in spec["families"]]
 
 
 def _wrap(fams: list[Any], inputs: list[str], outputs: list[str], il: int, ol: int, seed: int) -> list[Any]:
     """Each family inside :class:`Symmetric` with the mirror of a regressor ``[u lags] + [y lags]``."""
-    from ..surrogates.step_map import _FAMILIES
 
     ui, yo = mirror_maps(inputs), mirror_maps(outputs)
     xp, xs = stack_maps([ui] * il + [yo] * ol)
-    out = []
-    for f in fams:
-        inner = _FAMILIES[f]() if isinstance(f, str) else f
-        out.append(Symmetric(inner, xp, xs, *yo, random_state=seed))
-    return out
+    return [Symmetric(_family(f), xp, xs, *yo, random_state=seed) for f in fams]
+
+
+def _family(f: Any) -> Any:
+    """A family instance from a name, ``{"family": name, **params}`` (JSON-able configs) or an instance."""
+    from ..surrogates.step_map import _FAMILIES
+
+    if isinstance(f, str) and f in _FAMILIES:
+        return _FAMILIES[f]()
+    if isinstance(f, dict):
+        params = {k: v for k, v in f.items() if k != "family"}
+        if f.get("family") not in _FAMILIES:
+            raise ValidationError(f"fit_vehicle: family entry {f!r} names no family of {list(_FAMILIES)}.")
+        return _FAMILIES[f["family"]](**params)
+    return f
 
 
 def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: list[Path], fams: list[Any],

@@ -52,7 +52,7 @@ REFINE_FILE = "refine.json"
 _FORMAT = 1
 #: Families a widened map chooses among (MARS is left out: its pruning pass on the
 #: vehicle's 30-feature regressors costs minutes per fold).
-WIDE_FAMILIES = ("Polynomial", "ANN", "Kriging")
+WIDE_FAMILIES = ("Polynomial", "ANN", {"family": "Kriging", "max_points": 300})
 Progress = Callable[[int, int, str], None]
 
 
@@ -140,7 +140,7 @@ def _action(configs: dict[str, Any], fit_doc: dict[str, Any], output: str) -> st
         spec["families"] = list(WIDE_FAMILIES)
         spec["n_trials"] = 2 * int(spec.get("n_trials") or 4)
         spec["widened"] = True
-        return f"{name} map {k}: candidates widened to {list(WIDE_FAMILIES)}, {spec['n_trials']} trials"
+        return f"{name} map {k}: candidates widened to Polynomial, ANN, Kriging (300 centres), {spec['n_trials']} trials"
     return None
 
 

@@ -41,10 +41,10 @@ def test_every_stage_ran_and_left_its_artefacts(built):
 
 def test_gsbm_beats_holding_the_last_value_on_an_unseen_scenario(built):
     root, _, _ = built
-    # what changes in sine-steer (its speed is held, so holding the speed is already right)
-    res = compare_to_reference(root, ["sine-steer"], outputs=("lateral_acceleration", "yaw_rate", "roll"))["sine-steer"]
-    for gsbm, hold in zip(res["fed"], res["hold"], strict=True):
-        assert gsbm["mean_abs_pre"] < 0.5 * hold["mean_abs_pre"], gsbm["output"]
+    # the launch and stop of accel-brake (never sampled; the quick campaign's runs last 2 s)
+    res = compare_to_reference(root, ["accel-brake"], outputs=("longitudinal_velocity",))["accel-brake"]
+    for mode in ("fed", "coupled"):
+        assert res[mode][0]["mean_abs_pre"] < 0.5 * res["hold"][0]["mean_abs_pre"], mode
 
 
 def test_saved_gsbm_reloads_and_reproduces_its_own_outputs(built):

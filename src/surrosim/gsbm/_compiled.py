@@ -74,26 +74,28 @@ def _no_stage(args, V, VP, k):
 
 @cache
 def _make_stage(fn: Any):
-    """One stage: ``args = (kernel arrays, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, stride, YX)``.
+    """One stage over its box: ``b.a = (kernel arrays, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, stride, YX)``.
 
     A map of ``stride`` s runs at the steps ``k`` divisible by s on histories of its own steps;
     in between its outputs continue along the slope of its last step (``YX``: the outputs of
     its last two steps; rounded outputs are held).
     """
     @njit(nogil=True)
-    def stage(args, V, VP, k):
-        A, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, s, YX = args
+    def stage(b, V, VP, k):
+        s = b.s
+        if k != 0 and k % s != 0:
+            # between map steps: only these members are read (each access is a refcount)
+            si, rnd, YX = b.si, b.rnd, b.YX
+            w = (k % s) / s
+            for c in range(si.shape[0]):
+                V[si[c]] = YX[1, c] if rnd[c] else YX[1, c] + (YX[1, c] - YX[0, c]) * w
+            return None
+        A, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, s, YX = b.a
         if k == 0:
             _gather(V, VP, gi, gt, HU, True)
             for c in range(si.shape[0]):
                 YX[0, c] = V[si[c]]
                 YX[1, c] = V[si[c]]
-            return None
-        ph = k % s
-        if ph != 0:
-            w = ph / s
-            for c in range(si.shape[0]):
-                V[si[c]] = YX[1, c] if rnd[c] else YX[1, c] + (YX[1, c] - YX[0, c]) * w
             return None
         _gather(V, VP, gi, gt, HU, False)
         _assemble(HU, HY, il, ol, x)
@@ -108,12 +110,30 @@ def _make_stage(fn: Any):
 
 @cache
 def _chain(prev: Any, cur: Any):
+    # the chain carries stage boxes (pointers): a nested tuple of the stages' arrays passed by
+    # value through the chain cost O(stages^2) copies and refcounts per step
     @njit(nogil=True)
-    def chained(args, V, VP, k):
-        prev(args[0], V, VP, k)
-        cur(args[1], V, VP, k)
+    def chained(boxes, V, VP, k):
+        prev(boxes[0], V, VP, k)
+        cur(boxes[1], V, VP, k)
         return None
     return chained
+
+
+class _StageTemplate:
+    def __init__(self, a, s, si, rnd, YX):
+        self.a = a
+        self.s = s
+        self.si = si
+        self.rnd = rnd
+        self.YX = YX
+
+
+@cache
+def _stage_box_class(a_type: Any):
+    spec = [("a", a_type), ("s", numba.int64), ("si", numba.int64[::1]), ("rnd", numba.int8[::1]),
+            ("YX", numba.float64[:, ::1])]
+    return jitclass(spec)(_StageTemplate)
 
 
 class _BoxTemplate:
@@ -214,7 +234,9 @@ class CompiledCascade:
                           np.asarray(ol, dtype=np.int64), np.zeros(len(il) * n_u + len(ol) * n_y),
                           np.zeros(n_y), 0 if inc else -1, np.ascontiguousarray(rnd, dtype=np.int8),
                           np.int64(max(1, int(stride))), YX)
-            chain, args = _chain(chain, _make_stage(fn)), (args, stage_args)
+            sbox = _stage_box_class(numba.typeof(stage_args))(stage_args, stage_args[12], stage_args[3],
+                                                               stage_args[11], YX)
+            chain, args = _chain(chain, _make_stage(fn)), (args, sbox)
         self.u = np.zeros(n_inputs)
         self.box = _box_class(numba.typeof(args))(args, self.V, self.VP, self.K, self.u, self.y, self.oi)
         self._step, self._run = _make_top(chain)

@@ -78,8 +78,7 @@ def _run_stage(name: str, root: Path, quick: bool, seed: int, workers: int | Non
     if name == "fit":
         from .fit import fit_vehicle
 
-        res = fit_vehicle(root, quick=quick, seed=seed, timeout=None if quick else budget / 12,
-                          progress=progress)
+        res = fit_vehicle(root, quick=quick, seed=seed, progress=progress)
         return {"chosen": {k: v.get("chosen", {}).get("family") for k, v in res.report["submodels"].items()},
                 "excluded_scenarios": res.report.get("excluded_scenarios", [])}
     if name == "assemble":
@@ -89,7 +88,7 @@ def _run_stage(name: str, root: Path, quick: bool, seed: int, workers: int | Non
     if name == "refine":
         from .refine import refine_vehicle
 
-        opts = {"quick": True} if quick else {"timeout": BUDGETS["fit"] / 12}
+        opts = {"quick": True} if quick else {}
         res = refine_vehicle(root, max_rounds=1 if quick else 3, time_budget_s=budget, fit_options=opts, seed=seed,
                              scenarios=_quick_refinement() if quick else None, progress=progress)
         rows = [{k: v for k, v in r.items() if k != "per_scenario"} for r in res["rows"]]
@@ -108,7 +107,6 @@ def _run_stage(name: str, root: Path, quick: bool, seed: int, workers: int | Non
 
         res = bench_study(root, samples=200 if quick else 1000, runs=2 if quick else 4,
                           scenarios=("accel-brake",) if quick else _all_validation(), progress=progress)
-        write_metrics_section(root, "bench", res)
         return {"speedup": res.get("speedup")}
     if name == "report":
         return {"report": str(write_report(root))}

@@ -65,6 +65,8 @@ STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
         {"kind": "static", "outputs": "rest", "symmetric": True, "families": ["ANN", _KRIGING, "Polynomial"]}]},
     ("handling", "tire", "vertical_load"): {"maps": [
         {**_DYN, "outputs": ["longitudinal_velocity", "lateral_velocity", "yaw_rate"], "families": [_KRIGING, "ANN"]},
+        # wheel spin is a state (a launch spins the driven wheels): a map of its own, fed the body's velocities
+        {**_DYN, "outputs": [f"wheel_speed{w}" for w in _WHEELS], "families": [_KRIGING, "ANN"]},
         {"kind": "static", "outputs": "rest", "symmetric": True, "families": [_KRIGING, "ANN", "Polynomial"]}]},
     ("suspension",): {"maps": [   # near-linear 7-DOF with wheel hop at ~12 Hz: a linear map at every 1 ms step
         {**_DYN, "outputs": "default", "state": "full", "stride": 1, "families": [_LINEAR]}]},
@@ -279,8 +281,10 @@ def _budget(quick: bool, families: Sequence[Any] | None, n_trials: int | None, c
         fams = list(families) if families else [Polynomial(degree=1), ANN(hidden_layer_sizes=(16,), max_iter=300),
                                                 Kriging(max_points=100)]
         return fams, (1 if n_trials is None else n_trials), (cv or 2)
+    # default: each map's own candidates (STEP_CONFIGS), one trial each (the family's automatic
+    # choices: GCV, likelihood, early stopping), two folds; --trials and --cv buy more search
     return (list(families) if families else ["Polynomial", "MARS", "ANN", "RBF", "Kriging"]), \
-        (4 if n_trials is None else n_trials), (cv or 4)
+        (1 if n_trials is None else n_trials), (cv or 2)
 
 
 def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None, n_trials: int | None = None,
@@ -298,13 +302,13 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
         Inner families to choose among (names or instances); None: all five, or
         ``[Polynomial(degree=1)]`` with ``quick``.
     n_trials : int or None, default=None
-        Optuna trials per family (None: 4, or 1 with ``quick``).
+        Optuna trials per family (None: 1, the family's automatic choices).
     timeout : float or None, default=None
         Seconds per family's study (trial count then depends on the machine).
     latency_budget_us : float or None, default=None
         Largest median single-step latency (µs) of a chosen model.
     cv : int or None, default=None
-        Folds over scenarios (None: 4, or 2 with ``quick``).
+        Folds over scenarios (None: 2).
     seed : int, default=0
     quick : bool, default=False
         The CI budget: a linear Polynomial, a one-layer ANN and a 100-centre Kriging, one

@@ -64,7 +64,7 @@ def _run_stage(name: str, root: Path, quick: bool, seed: int, workers: int | Non
         doc = res.to_dict()
         write_metrics_section(root, "analysis", doc)
         atomic_write_text(root / "analysis.json", json.dumps(doc, indent=1, default=str) + "\n")
-        return {"submodels": [s["name"] for s in doc.get("decomposition", {}).get("submodels", [])],
+        return {"submodels": [s.get("members", s) if isinstance(s, dict) else s for s in doc.get("submodels", [])],
                 "figures": sorted(str(p) for p in figures.values())}
     if name == "sample":
         from .analyze import analyze_vehicle

@@ -268,10 +268,10 @@ def _config_sha(doc: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def _stored_sha(path: Path) -> str | None:
+def _stored_sha(path: Path, field: str = "config_sha256") -> str | None:
     try:
         meta, _ = load_arrays(path, kind=_KIND)
-        return meta.get("fit", {}).get("config_sha256")
+        return meta.get("fit", {}).get(field)
     except (ModelFileError, OSError, ValueError):
         return None
 
@@ -363,10 +363,13 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
             log.info("fit_vehicle: %s is fitted with this configuration; skipped.", data.name)
         else:
             for stale in (root / "models").glob(f"{data.name}+*.npz"):
-                stale.unlink()
+                if stale not in paths:
+                    stale.unlink()
+            # a map is kept when its own inputs are unchanged (a timeout only bounds the search)
+            base = {k: v for k, v in key.items() if k not in ("config", "timeout")}
             report["submodels"][data.name] = _fit_submodel(data, config, sha, paths, fams, families is not None or quick,
                                                            trials, folds, timeout, latency_budget_us, int(seed),
-                                                           set(excluded), progress=progress, index=(i, len(datas)))
+                                                           set(excluded), base=base, prev=prev)
         atomic_write_text(old_path, json.dumps(report, indent=1, default=_json_default) + "\n")
         if progress is not None:
             progress(i + 1, len(datas), data.name)
@@ -428,8 +431,8 @@ def _family(f: Any) -> Any:
 
 def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: list[Path], fams: list[Any],
                   forced: bool, trials: int, folds: int, timeout: float | None, budget: float | None, seed: int,
-                  excluded: set[str], progress: Callable[[int, int, str], None] | None = None,
-                  index: tuple[int, int] = (0, 1)) -> dict[str, Any]:
+                  excluded: set[str], base: dict[str, Any] | None = None,
+                  prev: dict[str, Any] | None = None) -> dict[str, Any]:
     runs = {n: r for n, r in data.runs.items() if n not in excluded}
     if len(runs) < 2:
         raise ValidationError(f"fit_vehicle: submodel {data.name!r} has {len(runs)} training scenario(s) after "
@@ -439,6 +442,13 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
     entries = []
     t_all = time.perf_counter()
     for k, (spec, (inputs, outputs), out) in enumerate(zip(maps, columns, paths, strict=True)):
+        # a map learns from reference data only, so it is refitted only when its own inputs change
+        msha = _config_sha({"base": base, "spec": spec, "inputs": inputs, "outputs": outputs})
+        old = (prev or {}).get("maps", [])
+        if k < len(old) and old[k].get("map_sha256") == msha and _stored_sha(out, "map_sha256") == msha:
+            log.info("fit_vehicle: %s map %d is fitted with this configuration; kept.", data.name, k)
+            entries.append(old[k])
+            continue
         static = spec.get("kind", "dynamic") == "static"
         # a static map may run every step (stride 1) or at its submodel's rate, extrapolated between
         stride = int(spec.get("stride", 10 if static else 1))
@@ -459,7 +469,7 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
         wall = time.perf_counter() - t0
         model = restride(rep.models[0], stride)
         meta, arrays = model.to_arrays()
-        meta["fit"] = {"config_sha256": sha, "submodel": data.name, "map": k, "kind": "static" if static else "dynamic",
+        meta["fit"] = {"config_sha256": sha, "map_sha256": msha, "submodel": data.name, "map": k, "kind": "static" if static else "dynamic",
                        "members": data.layout["members"], "inputs": inputs, "outputs": outputs,
                        "torn": [c for c in data.layout["feature_roles"]["torn"] if c in inputs],
                        "dt": data.dt, "config": spec}
@@ -468,7 +478,7 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
         sel = _finite(rep.to_dict())
         log.info("fit_vehicle: %s map %d (%s) -> %s (score %.3g, %.1f s).", data.name, k, meta["fit"]["kind"],
                  rep.chosen[0].family, rep.chosen[0].score, wall)
-        entries.append({"kind": meta["fit"]["kind"], "config": spec, "inputs": inputs, "outputs": outputs,
+        entries.append({"kind": meta["fit"]["kind"], "map_sha256": msha, "config": spec, "inputs": inputs, "outputs": outputs,
                         "model": out.name, "chosen": sel["chosen"][0], "candidates": sel["candidates"],
                         "n_folds": sel["n_folds"], "wall_s": wall})
     first = entries[0]

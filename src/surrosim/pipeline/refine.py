@@ -136,9 +136,12 @@ def _action(configs: dict[str, Any], fit_doc: dict[str, Any], output: str) -> st
         spec["outputs"] = [c for c in produced if c not in group]
         cfg["maps"].append({"kind": "static", "outputs": group, "symmetric": True, "families": list(WIDE_FAMILIES)})
         return f"{name}: {', '.join(group)} split into a dedicated static map (family by CV)"
+    if int(spec.get("stride", 1)) == 1 and spec.get("kind", "dynamic") == "dynamic":
+        # a map at every step trains on every data row (~10^6): a wider search is out of any budget
+        return None
     if not spec.get("widened"):
         spec["families"] = list(WIDE_FAMILIES)
-        spec["n_trials"] = 2 * int(spec.get("n_trials") or 4)
+        spec["n_trials"] = 2 * int(spec.get("n_trials") or 1)
         spec["widened"] = True
         return f"{name} map {k}: candidates widened to Polynomial, ANN, Kriging (300 centres), {spec['n_trials']} trials"
     return None
@@ -198,7 +201,11 @@ def refine_vehicle(study_dir: str | Path, *, acceptance: Sequence[float] = (20.0
         atomic_write_text(state_path, json.dumps(state, indent=1) + "\n")
 
     def round_row(r: int, action: str) -> dict[str, Any]:
-        fit_vehicle(root, configs=_configs_from(state["configs"]), seed=seed, **opts)
+        kw = dict(opts)
+        if r > 0 and time_budget_s is not None and "timeout" not in kw:
+            # Optuna stops starting trials past this (per family); the refit itself is not cut
+            kw["timeout"] = max(10.0, (time_budget_s - (time.perf_counter() - t_start)) / len(WIDE_FAMILIES))
+        fit_vehicle(root, configs=_configs_from(state["configs"]), seed=seed, **kw)
         assemble_vehicle(root)
         ev = evaluate_free_run(root, sc)
         med, p99 = gsbm_step_us(root)

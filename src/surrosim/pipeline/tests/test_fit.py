@@ -142,3 +142,25 @@ def test_mirror_symmetric_map_is_exactly_equivariant_and_zero_on_symmetric_rows(
     assert np.all(np.abs(m.predict(straight)[:, 0]) < 1e-12)    # no yaw without steering or asymmetry
     assert mirror_groups(["lateral_acceleration", "wheel_speed_fl", "roll", "wheel_speed_fr"]) == [
         ["lateral_acceleration"], ["wheel_speed_fl", "wheel_speed_fr"], ["roll"]]
+
+
+def test_changing_one_map_refits_only_that_map(study, tmp_path, caplog):
+    import copy
+    import logging
+    import shutil
+
+    from surrosim.pipeline.fit import STEP_CONFIGS
+
+    root, _, _ = study
+    work = tmp_path / "study"
+    shutil.copytree(root, work)
+    cfg = copy.deepcopy(STEP_CONFIGS)
+    key = ("handling", "tire", "vertical_load")
+    cfg[key]["maps"][-1]["families"] = ["Polynomial"]   # the static map's spec changes
+    with caplog.at_level(logging.INFO, logger="surrosim.pipeline.fit"):
+        res = fit_vehicle(work, quick=True, configs=cfg)
+    kept = [r.getMessage() for r in caplog.records if "kept" in r.getMessage()]
+    n = len(cfg[key]["maps"])
+    assert [m for m in kept if "submodel_2" in m] == [f"fit_vehicle: submodel_2 map {k} is fitted with this "
+                                                     f"configuration; kept." for k in range(n - 1)]
+    assert "submodel_2" not in res.skipped and "submodel_1" in res.skipped

@@ -9,6 +9,7 @@ fallback.  Assumes one vehicle (``n = 1``) and the bundled reference's state lay
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -185,6 +186,9 @@ class VehicleHandover:
         self._ext_cols = np.array([self._v_col[c] for c in g.input_names], dtype=np.int64)
         self._vx = g.signal_names.index("longitudinal_velocity")
         self._dist = self._x_col["handling.distance"]
+        self._pose = tuple(self._x_col[c] for c in ("handling.x_pos", "handling.y_pos", "handling.psi"))
+        self._vy = g.signal_names.index("lateral_velocity") if "lateral_velocity" in g.signal_names else -1
+        self._r = g.signal_names.index("yaw_rate") if "yaw_rate" in g.signal_names else -1
         pt = reference.system.subsystem("powertrain").params
         self._n_gears = len(pt.gear_ratios)
         self._min_time = float(pt.min_time_in_gear)
@@ -241,6 +245,16 @@ class VehicleHandover:
         x = fallback.get_state().x[0].copy()
         x[self._g2x[:, 1]] = v[self._g2x[:, 0]]
         x[self._dist] = s
+        if gs.pose:   # the GSBM's pose, one step back when the reference replays that step
+            px, py, psi = gs.pose
+            if replay:
+                vx = float(v[self._vx])
+                vy = float(v[self._vy]) if self._vy >= 0 else 0.0
+                psi_prev = psi - primary.dt * (float(v[self._r]) if self._r >= 0 else 0.0)
+                px -= primary.dt * (vx * math.cos(psi) - vy * math.sin(psi))
+                py -= primary.dt * (vx * math.sin(psi) + vy * math.cos(psi))
+                psi = psi_prev
+            x[list(self._pose)] = (px, py, psi)
         self._admissible(x)
         u_ref = np.asarray(u_last if replay else u, dtype=np.float64).reshape(-1)
         self._relax_tires(fallback, u_ref, x, t)
@@ -270,7 +284,8 @@ class VehicleHandover:
         hist_y = tuple(rows[0, cols][None, :] - np.arange(h.shape[0])[:, None] * slope[cols][None, :]
                        for h, cols in zip(current.hist_y, self._stage_cols, strict=True))
         state = GSBMState(0, v, v.copy(), tuple(np.zeros_like(h) for h in current.hist_u), hist_y)
-        primary.set_state(VehicleGSBMState(state, float(xk[0, self._dist]), float(saved.t)))
+        primary.set_state(VehicleGSBMState(state, float(xk[0, self._dist]), float(saved.t),
+                                           tuple(float(xk[0, j]) for j in self._pose)))
 
 
 def guarded_vehicle(study_dir: str | Path, road: RoadProfile | None = None, *, fallback: bool,

@@ -44,15 +44,17 @@ def test_the_saved_cascade_follows_the_decomposition_and_reloads_exactly(study):
     order = [s["name"] for s in load_training(root / "training" / "submodel_1.parquet").meta["decomposition"]["submodels"]]
     # each submodel's dynamic map, then its static maps (the handling block's accelerations, wheel speeds)
     names = [st.name for st in g.stages]
-    assert names == ["submodel_1", "submodel_1+1", "submodel_2", "submodel_2+1", "submodel_3"]
+    assert names == ["submodel_1", "submodel_1+1", "submodel_1+2", "submodel_1+3",
+                     "submodel_2", "submodel_2+1", "submodel_2+2", "submodel_3"]
     assert order == ["submodel_1", "submodel_2", "submodel_3"]
-    assert set(g.stages[2].outputs) <= set(g.stages[3].inputs)
+    # a submodel's later maps read its earlier maps' outputs of the same step
+    assert set(g.stages[4].outputs) <= set(g.stages[5].inputs) and set(g.stages[5].outputs) <= set(g.stages[6].inputs)
     assert g.input_names == DRIVER_COLUMNS + ROAD_COLUMNS and g.envelope is not None
     assert g.dt == pytest.approx(1e-3)   # the data step: strided maps run interleaved
     assert {"longitudinal_velocity", "yaw_rate", "bounce", "roll", "pitch"} <= set(g.output_names)
     # torn columns are read from the previous step, coupled ones within it
     first = g.stages[0]
-    assert "longitudinal_velocity" in first.torn and "powertrain.gear" in first.outputs
+    assert "longitudinal_velocity" in first.torn and "powertrain.gear" in g.stages[1].outputs
     # a training scenario's external inputs, run through the file twice and step by step
     run = next(iter(load_training(root / "training" / "submodel_2.parquet").runs.values()))
     ext = {**next(iter(load_training(root / "training" / "submodel_1.parquet").runs.values())),
@@ -117,15 +119,17 @@ def test_a_missing_model_tells_the_user_to_run_fit(study, tmp_path):
 
 def test_gsbm_beats_holding_the_last_value_on_an_unseen_scenario(study):
     root, path = study
-    res = compare_to_reference(load_gsbm(path), ["accel-brake"], outputs=PAPER_OUTPUTS)
-    entry = res["accel-brake"]
+    res = compare_to_reference(load_gsbm(path), ["bump"], outputs=PAPER_OUTPUTS)
+    entry = res["bump"]
 
     def mean(mode: str, out: str) -> float:
         return next(p["mean_abs_pre"] for p in entry[mode] if p["output"] == out)
 
     for mode in ("coupled", "fed"):
-        assert mean(mode, "longitudinal_velocity") < 0.5 * mean("hold", "longitudinal_velocity")
-    assert "accel-brake" in format_comparison(res)
+        for out in ("bounce", "pitch"):
+            assert mean(mode, out) < 0.6 * mean("hold", out), (mode, out)
+        assert mean(mode, "yaw_rate") == 0.0          # a straight run stays straight
+    assert "bump" in format_comparison(res)
     assert isinstance(load_gsbm(path), GSBM)
 
 

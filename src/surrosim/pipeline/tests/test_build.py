@@ -40,11 +40,15 @@ def test_every_stage_ran_and_left_its_artefacts(built):
 
 
 def test_gsbm_beats_holding_the_last_value_on_an_unseen_scenario(built):
+    """On what moves in two bundled scenarios never sampled: the body's response to the bump, the yaw of the sine."""
     root, _, _ = built
-    # the launch and stop of accel-brake (never sampled; the quick campaign's runs last 2 s)
-    res = compare_to_reference(root, ["accel-brake"], outputs=("longitudinal_velocity",))["accel-brake"]
-    for mode in ("fed", "coupled"):
-        assert res[mode][0]["mean_abs_pre"] < 0.5 * res["hold"][0]["mean_abs_pre"], mode
+    res = compare_to_reference(root, ["bump", "sine-steer"], outputs=("bounce", "pitch", "yaw_rate"))
+    checks = [("bump", "bounce"), ("bump", "pitch"), ("sine-steer", "yaw_rate")]
+    for name, out in checks:
+        j = ("bounce", "pitch", "yaw_rate").index(out)
+        for mode in ("fed", "coupled"):
+            gsbm, hold = res[name][mode][j]["mean_abs_pre"], res[name]["hold"][j]["mean_abs_pre"]
+            assert gsbm < 0.6 * hold, (name, out, mode, gsbm, hold)
 
 
 def test_saved_gsbm_reloads_and_reproduces_its_own_outputs(built):

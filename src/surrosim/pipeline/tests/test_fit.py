@@ -46,8 +46,9 @@ def test_a_model_per_submodel_that_reloads_and_reproduces_its_free_run(study):
         assert {"rmse", "r2", "mean_abs_pre", "fit_time_s", "latency_median_us"} <= set(c)
         model, fit = load_fitted(res.models[name])
         assert fit["inputs"] == entry["inputs"] and fit["outputs"] == entry["maps"][0]["outputs"]
-        assert [m["kind"] for m in entry["maps"]] == (["dynamic", "static"] if "suspension" not in entry["members"]
-                                                      else ["dynamic"])
+        kinds = {"engine": ["dynamic"] * 3 + ["static"], "handling": ["dynamic"] * 2 + ["static"],
+                 "suspension": ["dynamic"]}
+        assert [m["kind"] for m in entry["maps"]] == next(v for k, v in kinds.items() if k in entry["members"])
         data = load_training(root / "training" / f"{name}.parquet")
         sims = free_run(model, data.runs, fit["inputs"], fit["outputs"])
         again = free_run(load_fitted(res.models[name])[0], data.runs, fit["inputs"], fit["outputs"])
@@ -154,9 +155,11 @@ def test_changing_one_map_refits_only_that_map(study, tmp_path, caplog):
     root, _, _ = study
     work = tmp_path / "study"
     shutil.copytree(root, work)
+    fit_vehicle(work, quick=True)            # the default maps (an earlier test refitted with another seed)
     cfg = copy.deepcopy(STEP_CONFIGS)
     key = ("handling", "tire", "vertical_load")
     cfg[key]["maps"][-1]["families"] = ["Polynomial"]   # the static map's spec changes
+    caplog.clear()
     with caplog.at_level(logging.INFO, logger="surrosim.pipeline.fit"):
         res = fit_vehicle(work, quick=True, configs=cfg)
     kept = [r.getMessage() for r in caplog.records if "kept" in r.getMessage()]

@@ -72,12 +72,13 @@ def test_fmpy_run_equals_vehicle_gsbm_fed_free_run(study, vehicle_fmu, scenarios
     model = VehicleGSBM(study, road_mode="fed")
     v0, U = fed_inputs(sc, model.dt)
     model.initial_speed = v0
-    expected = model.simulate(U)[:, :-1]          # the FMU has no travelled_distance column
+    cols = list(model.gsbm.output_names)          # the FMU has the GSBM's columns (no pose, no distance)
+    expected = model.simulate(U)[:, :len(cols)]
     actual = simulate_fmu(vehicle_fmu, U, model.dt, parameters={INITIAL_SPEED: v0})
     assert actual.shape == expected.shape
     tol = 1e-9 * np.max(np.abs(expected), axis=0) + 1e-12
     assert np.all(np.abs(actual - expected) <= tol), np.max(np.abs(actual - expected))
-    assert actual[0, list(model.output_names).index("longitudinal_velocity")] == pytest.approx(v0)
+    assert actual[0, cols.index("longitudinal_velocity")] == pytest.approx(v0)
     if sc.road.is_flat:   # then it is also what `surrosim simulate --model` writes
         df = simulate_gsbm(study, sc)
-        np.testing.assert_array_equal(actual, df[list(model.output_names[:-1])].to_numpy())
+        np.testing.assert_array_equal(actual, df[cols].to_numpy())

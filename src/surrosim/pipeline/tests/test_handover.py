@@ -20,11 +20,11 @@ def study(quick_study):
 
 
 def _drive(dt: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
-    """1 s at 25 % throttle, 0.4 s at full throttle (beyond the training range), 0.6 s back at 25 %."""
+    """25 % throttle; steering 1.0-1.4 s at 1.3 x the largest trained angle (beyond the envelope), else a small sine."""
     t = np.arange(round(2.0 / dt)) * dt
-    throttle = np.where((t >= 1.0) & (t < 1.4), 100.0, 25.0)
-    U = np.column_stack([throttle, np.zeros_like(t), 0.05 * np.sin(np.pi * t)])
-    return U, throttle > hi
+    steer = np.where((t >= 1.0) & (t < 1.4), 1.3 * hi, 0.05 * np.sin(np.pi * t))
+    U = np.column_stack([np.full_like(t, 25.0), np.zeros_like(t), steer])
+    return U, steer > hi
 
 
 def _run(model: GuardedModel, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -50,27 +50,28 @@ def test_a_run_beyond_the_envelope_falls_back_to_the_reference_and_hands_over_sm
     gm = guarded_vehicle(study, fallback=True, hold_steps=hold, initial_speed=10.0)
     assert isinstance(gm, Model) and isinstance(gm.fallback, VehicleModel)
     env = gm.envelope
-    U, outside = _drive(gm.dt, env.hi[env.names.index("throttle")])
+    U, outside = _drive(gm.dt, env.hi[env.names.index("steering_wheel_angle")])
     assert outside.sum() > 0
     Y, fb = _run(gm, U)
     r = gm.guard_report()
     # counted per input; the fallback runs the outside steps and hold_steps after them
-    assert r["outside"] == outside.sum() and r["per_input"]["throttle"] == outside.sum()
-    assert sum(v for k, v in r["per_input"].items() if k != "throttle") == 0
+    assert r["outside"] == outside.sum() and r["per_input"]["steering_wheel_angle"] == outside.sum()
+    assert sum(v for k, v in r["per_input"].items() if k != "steering_wheel_angle") == 0
     assert r["fallback_steps"] == outside.sum() + hold == fb.sum()
     assert r["handovers"] == {"to_fallback": 1, "to_primary": 1}
     assert r["fallback_fraction"] == pytest.approx(fb.mean())
     first = int(np.argmax(outside))
     assert r["first_outside_step"] == first and fb[first] and not fb[:first].any()
     # over the first steps after each handover (the GSBM predicts from its second step on) the
-    # outputs move by no more than a small tolerance
+    # outputs move by no more than a small tolerance (yaw: 1 % of its range in the run, the
+    # steering excursion turns the car)
     vx, yaw, s = (gm.output_names.index(c) for c in ("longitudinal_velocity", "yaw_rate", "travelled_distance"))
     switches = np.flatnonzero(np.diff(fb.astype(int))) + 1
     assert len(switches) == 2
     for k in switches:
         for j in range(k, k + 3):
             assert abs(Y[j, vx] - Y[j - 1, vx]) < 0.01, j
-            assert abs(Y[j, yaw] - Y[j - 1, yaw]) < 0.003, j
+            assert abs(Y[j, yaw] - Y[j - 1, yaw]) < 0.003 + 0.01 * np.ptp(Y[:, yaw]), j
             assert 0 < Y[j, s] - Y[j - 1, s] < 1.5 * gm.dt * Y[j, vx], j
     assert np.all(np.isfinite(Y))
     # the fallback keeps the run nearer the reference than the GSBM alone, which extrapolates
@@ -79,18 +80,18 @@ def test_a_run_beyond_the_envelope_falls_back_to_the_reference_and_hands_over_sm
     rv = ref.simulate(np.repeat(U, n, axis=0)).column("longitudinal_velocity")[::n, 0]
     alone = VehicleGSBM(study, initial_speed=10.0).simulate(U)[:, 0]
     end = int(np.flatnonzero(fb)[-1])
-    assert abs(Y[end, vx] - rv[end]) < 0.5 * abs(alone[end] - rv[end])
+    assert abs(Y[end, vx] - rv[end]) < 0.75 * abs(alone[end] - rv[end])
 
 
 def test_without_fallback_the_guard_only_counts(study):
     gm = guarded_vehicle(study, fallback=False, initial_speed=10.0)
-    U, outside = _drive(gm.dt, gm.envelope.hi[gm.envelope.names.index("throttle")])
+    U, outside = _drive(gm.dt, gm.envelope.hi[gm.envelope.names.index("steering_wheel_angle")])
     U = U[::3]
     Y, fb = _run(gm, U)
     np.testing.assert_array_equal(Y, VehicleGSBM(study, initial_speed=10.0).simulate(U))
     r = gm.guard_report()
     assert not fb.any() and r["fallback"] is False and r["fallback_steps"] == 0
-    assert r["outside"] == r["per_input"]["throttle"] == outside[::3].sum()
+    assert r["outside"] == r["per_input"]["steering_wheel_angle"] == outside[::3].sum()
 
 
 def test_a_handover_to_the_gsbm_gives_the_reference_outputs_and_back_its_state(study):

@@ -148,7 +148,9 @@ def bench(
                 res = bench_study(target, scenarios=tuple(scenario) if scenario else _validation_names(), runs=runs,
                                   samples=samples or None, batch=batch, progress=progress)
             if as_json:
-                console.print_json(json.dumps(res, default=str))
+                from .pipeline.report import jsonable
+
+                console.print_json(json.dumps(jsonable(res), allow_nan=False))   # inf -> null: strict JSON
             else:
                 typer.echo(format_bench(res))
             return
@@ -203,7 +205,9 @@ def validate(
     except SurrosimError as exc:
         _fail(exc)
     if as_json:
-        console.print_json(json.dumps(res, default=str))
+        from .pipeline.report import jsonable
+
+        console.print_json(json.dumps(jsonable(res), allow_nan=False))   # inf -> null: strict JSON
     else:
         typer.echo(format_validation(res))
 

@@ -408,11 +408,11 @@ def _families_for(spec: dict[str, Any], fams: list[Any], forced: bool) -> list[A
 
 
 def _wrap(fams: list[Any], inputs: list[str], outputs: list[str], il: int, ol: int, seed: int) -> list[Any]:
-    """Each family inside :class:`Symmetric` with the mirror of a regressor ``[u lags] + [y lags]``."""
+    """Each family instance inside :class:`Symmetric` with the mirror of a regressor ``[u lags] + [y lags]``."""
 
     ui, yo = mirror_maps(inputs), mirror_maps(outputs)
     xp, xs = stack_maps([ui] * il + [yo] * ol)
-    return [Symmetric(_family(f), xp, xs, *yo, random_state=seed) for f in fams]
+    return [Symmetric(f, xp, xs, *yo, random_state=seed) for f in fams]
 
 
 def _family(f: Any) -> Any:

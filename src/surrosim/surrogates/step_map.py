@@ -329,6 +329,7 @@ class StepMap(BaseEstimator):
         for i, y0 in enumerate(y0s):
             Y[i, :t0] = y0[:t0]
         centre, half = 0.5 * (self.y_hi_ + self.y_lo_), 0.5 * (self.y_hi_ - self.y_lo_) + self.y_std_
+        rounded = self.round_ == 1
         alive = np.ones(S, dtype=bool)
         with np.errstate(all="ignore"):
             for t in range(t0, Tmax):
@@ -341,7 +342,7 @@ class StepMap(BaseEstimator):
                 if self.target == "increment":
                     new = new + Y[idx, t - 1]
                 if self.discrete:
-                    new[:, self.round_ == 1] = np.round(new[:, self.round_ == 1])
+                    new[:, rounded] = np.round(new[:, rounded])
                 bad = ~np.all(np.isfinite(new) & (np.abs(new - centre) <= _DIVERGED * half), axis=1)
                 new[bad] = np.nan
                 Y[idx, t] = new

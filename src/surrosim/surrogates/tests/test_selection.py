@@ -109,8 +109,10 @@ def test_select_among_all_five_picks_the_family_built_to_win(f, expected):
 
 @pytest.mark.slow
 def test_latency_budget_excludes_a_slow_model():
-    X, y, g = data(smooth, n=1600, d=2, per_group=20)
-    slow = RBF(kernel="cubic", smoothing=1e-8, max_points=2000)   # ~800 centres per fold
+    # ~3000 centres per fold: about nine times the cubic polynomial's latency, so a budget at
+    # their geometric mean separates them even when the machine is busy (800 centres did not).
+    X, y, g = data(smooth, n=6000, d=2, per_group=20)
+    slow = RBF(kernel="cubic", smoothing=1e-8, max_points=3000)
     fams = (Polynomial(degree=3), slow)
     free = select(X, y, g, families=fams, cv=2, n_trials=1)
     best = free.best_by_family()

@@ -1,12 +1,21 @@
 """The paper's five metamodel families as scikit-learn regressors with compiled fast paths.
 
-Polynomial, Kriging, RBF, MARS and ANN (paper section 4 and 5.4) share one base
+Polynomial, Kriging, RBF, MARS and ANN (paper section 4 and 5.4), and Tree for switching
+logic, share one base
 (:class:`Surrogate`): validation and scaling once, learned state exported to named arrays,
 a Numba single-sample evaluator and safe JSON + NumPy files built from those arrays.
 """
 
 from ._base import Surrogate
-from ._fast import FastEvaluator, eval_ann, eval_kriging, eval_mars, eval_polynomial, eval_rbf
+from ._fast import (
+    FastEvaluator,
+    eval_ann,
+    eval_kriging,
+    eval_mars,
+    eval_polynomial,
+    eval_rbf,
+    eval_tree,
+)
 from ._subset import select_subset
 from .ann import ANN
 from .files import FAMILIES, load_surrogate, save_surrogate
@@ -14,6 +23,7 @@ from .kriging import Kriging
 from .mars import MARS
 from .polynomial import Polynomial
 from .rbf import RBF
+from .residual import Residual
 from .selection import (
     FAMILY_NAMES,
     Candidate,
@@ -33,6 +43,7 @@ from .step_map import (
     save_step_map,
 )
 from .symmetric import Symmetric
+from .tree import Tree
 
 __all__ = [
     "Surrogate", "Polynomial", "Kriging", "RBF", "MARS", "ANN", "FAMILIES",
@@ -40,5 +51,5 @@ __all__ = [
     "save_surrogate", "load_surrogate", "select_subset",
     "StepMap", "StepMapEvaluator", "lagged_matrix", "as_trajectories", "save_step_map", "load_step_map",
     "select", "select_step_map", "SelectionReport", "Candidate", "grouped_folds", "percentage_relative_error",
-    "measure_latency", "FAMILY_NAMES", "Symmetric",
+    "measure_latency", "FAMILY_NAMES", "Symmetric", "Tree", "Residual", "eval_tree",
 ]

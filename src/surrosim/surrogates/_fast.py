@@ -17,8 +17,11 @@ import numpy as np
 from numba import njit
 
 __all__ = ["FastEvaluator", "eval_polynomial", "eval_kriging", "eval_rbf", "eval_mars",
-           "eval_ann"]
+           "eval_ann", "eval_tree"]
 
+#: Fast-math flags that let LLVM reorder sums (vectorised dot products and distances) but keep
+#: NaN and infinity semantics, so a diverging input still shows as non-finite.
+_REASSOC = {"reassoc", "contract"}
 _SQRT3 = math.sqrt(3.0)
 _SQRT5 = math.sqrt(5.0)
 
@@ -35,6 +38,16 @@ def _scale_out(y_mean, y_scale, out):
         out[k] = out[k] * y_scale[k] + y_mean[k]
 
 
+@njit(cache=True, nogil=True, fastmath=_REASSOC)
+def _linear(coef, xs, out):
+    for k in range(out.shape[0]):
+        out[k] = coef[0, k]
+    for j in range(xs.shape[0]):
+        v = xs[j]
+        for k in range(out.shape[0]):
+            out[k] += v * coef[1 + j, k]
+
+
 @njit(cache=True, nogil=True)
 def eval_polynomial(x_mean, x_scale, y_mean, y_scale, exponents, coef, xs, powers, x, out):
     """Total-degree polynomial: ``sum_t coef[t] * prod_j xs_j**exponents[t, j]``.
@@ -43,6 +56,10 @@ def eval_polynomial(x_mean, x_scale, y_mean, y_scale, exponents, coef, xs, power
     """
     _scale_in(x_mean, x_scale, x, xs)
     nf = xs.shape[0]
+    if powers.shape[1] == 2 and exponents.shape[0] == nf + 1:
+        _linear(coef, xs, out)   # degree 1: rows are 1, x_0, ..., x_{nf-1} (monomial_exponents' order)
+        _scale_out(y_mean, y_scale, out)
+        return
     for j in range(nf):
         powers[j, 0] = 1.0
         for p in range(1, powers.shape[1]):
@@ -57,7 +74,7 @@ def eval_polynomial(x_mean, x_scale, y_mean, y_scale, exponents, coef, xs, power
     _scale_out(y_mean, y_scale, out)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_REASSOC)
 def eval_kriging(x_mean, x_scale, y_mean, y_scale, centers, inv_length, alpha, kernel_params,
                  xs, x, out):
     """Kriging mean: ``sum_i k(xs / l, centers_i) * alpha_i``; ``centers`` are already / l.
@@ -89,7 +106,7 @@ def eval_kriging(x_mean, x_scale, y_mean, y_scale, centers, inv_length, alpha, k
     _scale_out(y_mean, y_scale, out)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_REASSOC)
 def eval_rbf(x_mean, x_scale, y_mean, y_scale, centers, coef, tail, kernel_params, xs, x, out):
     """RBF: ``sum_i phi(|xs - c_i|) coef_i + tail[0] + sum_j xs_j tail[1 + j]``.
 
@@ -147,7 +164,7 @@ def eval_mars(x_mean, x_scale, y_mean, y_scale, term_var, term_kind, term_knot, 
     _scale_out(y_mean, y_scale, out)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_REASSOC)
 def eval_ann(x_mean, x_scale, y_mean, y_scale, weights, layout, work, x, out):
     """Tanh MLP with identity output; ``weights`` packs ``W_l`` (row-major) then ``b_l``.
 
@@ -174,6 +191,22 @@ def eval_ann(x_mean, x_scale, y_mean, y_scale, weights, layout, work, x, out):
         src = dst
     for k in range(out.shape[0]):
         out[k] = work[src, k]
+    _scale_out(y_mean, y_scale, out)
+
+
+@njit(cache=True, nogil=True)
+def eval_tree(x_mean, x_scale, y_mean, y_scale, feature, threshold, children, value, xs, x, out):
+    """Regression tree: from the root, go left while ``xs[feature] <= threshold``, to a leaf.
+
+    ``feature[n] < 0`` marks a leaf; ``children[n] = (left, right)``; ``value[n]`` is the
+    node's (standardised) outputs.
+    """
+    _scale_in(x_mean, x_scale, x, xs)
+    n = 0
+    while feature[n] >= 0:
+        n = children[n, 0] if xs[feature[n]] <= threshold[n] else children[n, 1]
+    for k in range(out.shape[0]):
+        out[k] = value[n, k]
     _scale_out(y_mean, y_scale, out)
 
 

@@ -19,6 +19,7 @@ from .kriging import Kriging
 from .mars import MARS
 from .polynomial import Polynomial
 from .rbf import RBF
+from .tree import Tree
 
 __all__ = ["bench_latency"]
 
@@ -28,6 +29,7 @@ _FAMILIES: dict[str, Callable[[], Surrogate]] = {
     "RBF": lambda: RBF(kernel="thin_plate_spline", smoothing=0.0),
     "MARS": lambda: MARS(),
     "ANN": lambda: ANN(hidden_layer_sizes=(32, 32), max_iter=300),
+    "Tree": lambda: Tree(),
 }
 
 

@@ -17,10 +17,11 @@ from .kriging import Kriging
 from .mars import MARS
 from .polynomial import Polynomial
 from .rbf import RBF
+from .tree import Tree
 
 __all__ = ["save_surrogate", "load_surrogate", "FAMILIES"]
 
-FAMILIES: dict[str, type[Surrogate]] = {c.family: c for c in (Polynomial, Kriging, RBF, MARS, ANN)}
+FAMILIES: dict[str, type[Surrogate]] = {c.family: c for c in (Polynomial, Kriging, RBF, MARS, ANN, Tree)}
 _PREFIX = "surrogate/"
 
 

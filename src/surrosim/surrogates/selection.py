@@ -25,6 +25,7 @@ from .._checks import as_2d, check_finite
 from ..errors import ValidationError
 from ._base import Surrogate
 from .polynomial import Polynomial
+from .residual import Residual
 from .step_map import _FAMILIES, StepMap, _lags
 from .symmetric import Symmetric
 
@@ -169,6 +170,9 @@ def _suggest(family: str, trial: optuna.Trial, n_train: int, n_features: int) ->
         width = trial.suggest_categorical("width", [8, 16, 32, 64])
         return {"hidden_layer_sizes": (width,) * trial.suggest_int("layers", 1, 2),
                 "alpha": trial.suggest_float("alpha", 1e-7, 1e-2, log=True)}
+    if family == "Tree":
+        return {"min_samples_leaf": trial.suggest_int("min_samples_leaf", 1, 100, log=True),
+                "max_depth": trial.suggest_int("max_depth", 4, 32, log=True)}
     return {}
 
 
@@ -195,6 +199,9 @@ def _fixed(base: Any) -> dict[str, Any]:
     """Parameters the caller set away from the class defaults: they are not searched."""
     if isinstance(base, Symmetric):   # the mirror maps are structure, not hyperparameters
         return {f"estimator__{k}": v for k, v in _fixed(base.estimator).items()}
+    if isinstance(base, Residual):    # the members are named by the family; their own settings recorded
+        return {**{f"base__{k}": v for k, v in _fixed(base.base).items()},
+                **{f"correction__{k}": v for k, v in _fixed(base.correction).items()}, "max_rows": base.max_rows}
     if not isinstance(base, Surrogate):
         return base.get_params()
     defaults = type(base)().get_params()

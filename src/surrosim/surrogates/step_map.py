@@ -30,15 +30,19 @@ from .kriging import Kriging
 from .mars import MARS
 from .polynomial import Polynomial
 from .rbf import RBF
+from .residual import Residual
 from .symmetric import Symmetric
+from .tree import Tree
 
 __all__ = ["StepMap", "StepMapEvaluator", "lagged_matrix", "as_trajectories",
            "save_step_map", "load_step_map"]
 
 log = logging.getLogger(__name__)
-_FAMILIES: dict[str, type[Surrogate]] = {c.family: c for c in (Polynomial, Kriging, RBF, MARS, ANN)}
-#: Inner models a StepMap file may hold: the five families and their symmetric wrapper.
-_SAVEABLE: dict[str, Any] = {**_FAMILIES, "Symmetric": Symmetric}
+_FAMILIES: dict[str, type[Surrogate]] = {c.family: c for c in (Polynomial, Kriging, RBF, MARS, ANN, Tree)}
+#: Inner models a StepMap file may hold: the families, their symmetric wrapper and the hybrid
+#: of two of them (whose members are any of the others).
+_MEMBERS: dict[str, Any] = {**_FAMILIES, "Symmetric": Symmetric}
+_SAVEABLE: dict[str, Any] = {**_MEMBERS, "Residual": Residual}
 _KIND = "surrogate/StepMap"
 _DIVERGED = 100.0   # free run stops (NaN) beyond this many half-ranges of the training outputs
 _REFINE_CLIP = 3.0  # refinement keeps simulated rows until the error exceeds this many std
@@ -403,7 +407,7 @@ class StepMap(BaseEstimator):
     def to_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """JSON metadata and named arrays (the inner model's under ``estimator.<name>``)."""
         check_is_fitted(self, "estimator_")
-        if not isinstance(self.estimator_, Surrogate | Symmetric):
+        if not isinstance(self.estimator_, Surrogate | Symmetric | Residual):
             raise ValidationError(f"StepMap.to_arrays: inner {type(self.estimator_).__name__} is not a surrosim family; it cannot be saved safely.")
         inner_meta, inner_arrays = self.estimator_.to_arrays()
         params = {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.get_params(deep=False).items() if k != "estimator"}
@@ -420,7 +424,8 @@ class StepMap(BaseEstimator):
         try:
             inner_cls = _SAVEABLE[meta["estimator"]["family"]]
             inner_arrays = {k[len("estimator."):]: v for k, v in arrays.items() if k.startswith("estimator.")}
-            inner = inner_cls.from_arrays(meta["estimator"], inner_arrays)
+            inner = (inner_cls.from_arrays(meta["estimator"], inner_arrays, _MEMBERS) if inner_cls is Residual
+                     else inner_cls.from_arrays(meta["estimator"], inner_arrays))
             sm = cls(clone(inner), **meta["params"])
             learned = meta["learned"]
             sm._setup(int(learned["n_inputs"]), int(learned["n_outputs"]))

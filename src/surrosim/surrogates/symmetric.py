@@ -29,10 +29,11 @@ from .kriging import Kriging
 from .mars import MARS
 from .polynomial import Polynomial
 from .rbf import RBF
+from .tree import Tree
 
 __all__ = ["Symmetric", "check_signed_permutation"]
 
-_INNER: dict[str, type[Surrogate]] = {c.family: c for c in (Polynomial, Kriging, RBF, MARS, ANN)}
+_INNER: dict[str, type[Surrogate]] = {c.family: c for c in (Polynomial, Kriging, RBF, MARS, ANN, Tree)}
 
 
 def check_signed_permutation(who: str, field: str, perm: Any, sign: Any) -> tuple[np.ndarray, np.ndarray]:

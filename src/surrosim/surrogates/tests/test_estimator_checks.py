@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from surrosim.surrogates import ANN, MARS, RBF, Kriging, Polynomial
+from surrosim.surrogates import ANN, MARS, RBF, Kriging, Polynomial, Tree
 
 ESTIMATORS = [
     Polynomial(),
@@ -18,6 +18,7 @@ ESTIMATORS = [
     RBF(),
     MARS(),
     ANN(hidden_layer_sizes=(8,), max_iter=200),
+    Tree(),
 ]
 
 # Every check that cannot apply, with its reason; none is skipped silently.

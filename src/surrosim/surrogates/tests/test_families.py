@@ -13,6 +13,8 @@ from surrosim.surrogates import (
     RBF,
     Kriging,
     Polynomial,
+    StepMap,
+    Tree,
     load_surrogate,
     save_surrogate,
     select_subset,
@@ -40,6 +42,7 @@ FAST = [
     RBF(kernel="thin_plate_spline"),
     MARS(),
     ANN(hidden_layer_sizes=(8, 8), max_iter=200),
+    Tree(min_samples_leaf=2),
 ]
 
 
@@ -269,3 +272,38 @@ def test_mars_row_cap_finds_the_hinge_from_a_sample_and_refits_on_all_rows():
     B = capped._basis((X - capped.x_mean_) / capped.x_scale_)
     ys = (y - capped.y_mean_[0]) / capped.y_scale_[0]
     assert np.linalg.norm(B @ capped.coef_[:, 0] - ys) <= np.linalg.norm(B @ np.linalg.lstsq(B, ys, rcond=None)[0] - ys) * (1 + 1e-9)
+
+
+def test_tree_keeps_a_rare_switch_that_a_smooth_family_rounds_away():
+    # a 4-gear shift schedule: up one gear when the speed passes 8 m/s per gear, at most once
+    # every 20 steps; the gear is rounded after each step (StepMap(discrete=...))
+    rng = np.random.default_rng(3)
+    runs_u, runs_y = [], []
+    for _ in range(30):
+        v = np.cumsum(np.clip(rng.normal(0.12, 0.2, 400), -0.3, 0.5)).clip(0, 40)
+        g, timer, gears = 1.0, 20, []
+        for vk in v:
+            if timer >= 20 and g < 4 and vk > 8 * g:
+                g, timer = g + 1, 0
+            timer += 1
+            gears.append(g)
+        runs_u.append(v[:, None])
+        runs_y.append(np.array(gears)[:, None])
+    fit_u, fit_y = runs_u[:20], runs_y[:20]
+    hits = {}
+    for name, est in (("Tree", Tree(min_samples_leaf=1)), ("Polynomial", Polynomial(degree=2))):
+        m = StepMap(est, input_lags=[0], output_lags=[1], discrete=[0]).fit(fit_u, fit_y)
+        free = [m.simulate(u, y[:1]) for u, y in zip(runs_u[20:], runs_y[20:], strict=True)]
+        hits[name] = float(np.mean([np.mean(f[:, 0] == y[:, 0]) for f, y in zip(free, runs_y[20:], strict=True)]))
+    assert hits["Tree"] > 0.97, hits         # shifts within a few steps of the schedule
+    assert hits["Polynomial"] < 0.6, hits    # the averaged jump rounds to "no shift": stuck in a low gear
+
+
+def test_tree_nodes_are_exported_and_leaves_are_piecewise_constant():
+    X = np.linspace(-1, 1, 200)[:, None]
+    y = np.where(X[:, 0] > 0.3, 2.0, -1.0)
+    m = Tree(min_samples_leaf=1).fit(X, y)
+    assert m.depth_ == 1 and m.feature_.tolist() == [0, -1, -1]
+    np.testing.assert_allclose(m.predict(np.array([[0.29], [0.31]])), [-1.0, 2.0])
+    with pytest.raises(ValueError, match="min_samples_leaf"):
+        Tree(min_samples_leaf=0).fit(X, y)

@@ -25,7 +25,8 @@ def run_batch(stages: list[dict[str, Any]], V0: np.ndarray, oi: np.ndarray, U: n
         Per stage: ``estimator`` (fitted regressor), ``gi``, ``gt``, ``si`` (gather indices,
         torn flags, scatter indices), ``il``, ``ol`` (lags in map steps), ``increment`` (bool),
         ``stride`` (cascade steps per map step: the map runs at the steps divisible by it and
-        its outputs continue linearly in between), ``round`` (int8 flags of rounded outputs).
+        its outputs continue linearly in between), ``phase`` (the map runs at the steps ``t`` with
+        ``t - phase`` divisible by ``stride``), ``round`` (int8 flags of rounded outputs).
     V0 : ndarray of shape (n_signals,)
         Signals after reset (initial stage outputs in place).
     oi : ndarray of int, shape (n_out,)
@@ -50,9 +51,10 @@ def run_batch(stages: list[dict[str, Any]], V0: np.ndarray, oi: np.ndarray, U: n
         for k, st in enumerate(stages):
             gi = np.asarray(st["gi"], dtype=np.int64)
             r = st["round"] == 1
-            if t > 0 and t % st["stride"]:   # between the map's steps: along its last slope
+            m = (t - st["phase"]) % st["stride"]
+            if t > 0 and m:   # between the map's steps: along its last slope
                 y0, y1 = last[k]
-                w = (t % st["stride"]) / st["stride"]
+                w = m / st["stride"]
                 V[:, st["si"]] = np.where(r, y1, y1 + (y1 - y0) * w)
                 continue
             u = np.where(torn[k], VP[:, gi], V[:, gi])

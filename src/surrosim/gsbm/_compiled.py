@@ -76,17 +76,18 @@ def _no_stage(args, V, VP, k):
 def _make_stage(fn: Any):
     """One stage over its box: ``b.a = (kernel arrays, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, stride, YX)``.
 
-    A map of ``stride`` s runs at the steps ``k`` divisible by s on histories of its own steps;
-    in between its outputs continue along the slope of its last step (``YX``: the outputs of
-    its last two steps; rounded outputs are held).
+    A map of ``stride`` s and ``phase`` p runs at the steps ``k`` with ``k - p`` divisible by
+    s, on histories of its own steps; in between its outputs continue along the slope of its
+    last step (``YX``: the outputs of its last two steps; rounded outputs are held).
     """
     @njit(nogil=True)
     def stage(b, V, VP, k):
         s = b.s
-        if k != 0 and k % s != 0:
+        m = (k + s - b.p) % s
+        if k != 0 and m != 0:
             # between map steps: only these members are read (each access is a refcount)
             si, rnd, YX = b.si, b.rnd, b.YX
-            w = (k % s) / s
+            w = m / s
             for c in range(si.shape[0]):
                 V[si[c]] = YX[1, c] if rnd[c] else YX[1, c] + (YX[1, c] - YX[0, c]) * w
             return None
@@ -121,9 +122,10 @@ def _chain(prev: Any, cur: Any):
 
 
 class _StageTemplate:
-    def __init__(self, a, s, si, rnd, YX):
+    def __init__(self, a, s, p, si, rnd, YX):
         self.a = a
         self.s = s
+        self.p = p
         self.si = si
         self.rnd = rnd
         self.YX = YX
@@ -131,7 +133,7 @@ class _StageTemplate:
 
 @cache
 def _stage_box_class(a_type: Any):
-    spec = [("a", a_type), ("s", numba.int64), ("si", numba.int64[::1]), ("rnd", numba.int8[::1]),
+    spec = [("a", a_type), ("s", numba.int64), ("p", numba.int64), ("si", numba.int64[::1]), ("rnd", numba.int8[::1]),
             ("YX", numba.float64[:, ::1])]
     return jitclass(spec)(_StageTemplate)
 
@@ -179,7 +181,15 @@ def _make_top(chain: Any):
         for t in range(U.shape[0]):
             advance(box, U[t], Y[t])
 
-    return step, run
+    @njit(nogil=True)
+    def call(box, u):
+        advance(box, u, box.y)
+        res = np.empty((1, box.y.shape[0]))
+        for c in range(box.y.shape[0]):
+            res[0, c] = box.y[c]
+        return res
+
+    return step, run, call, advance
 
 
 class CompiledCascade:
@@ -189,9 +199,9 @@ class CompiledCascade:
     ----------
     specs : sequence of tuple
         Per stage in cascade order: ``(fn, arrays, gather_idx, gather_torn, scatter_idx,
-        input_lags, output_lags, increment, stride, round)`` where ``fn(*arrays, x, out)`` is the family
-        kernel, the map runs every ``stride`` steps (lags count its own steps; in between its
-        outputs are extrapolated linearly), ``round`` (n_y,) int8 1 where an output is rounded, ``gather_idx`` (n_u,) the signal indices of the stage's inputs,
+        input_lags, output_lags, increment, stride, round, phase)`` where ``fn(*arrays, x, out)`` is
+        the family kernel, the map runs every ``stride`` steps, at the steps ``phase`` modulo
+        ``stride`` (lags count its own steps; in between its outputs are extrapolated linearly), ``round`` (n_y,) int8 1 where an output is rounded, ``gather_idx`` (n_u,) the signal indices of the stage's inputs,
         ``gather_torn`` (n_u,) 1 where the input is read from the previous step, and
         ``scatter_idx`` (n_y,) the signal indices of its outputs.
     n_inputs : int
@@ -204,7 +214,8 @@ class CompiledCascade:
     Notes
     -----
     Write the external inputs into ``u``; ``step()`` then writes the outputs into the reused
-    buffer ``y`` and returns it.  Every buffer lives in one jitclass instance, so a call
+    buffer ``y`` and returns it (``call(u)`` does both in one compiled call; ``advance`` is
+    the njit step ``advance(box, u, y)`` for callers composing it into their own njit code).  Every buffer lives in one jitclass instance, so a call
     crosses the Python boundary with one argument, and nothing is allocated inside.  State is
     ``V`` (signals), ``VP`` (previous step's signals), ``K`` (steps taken), and per stage
     ``HU`` (input history, row ``l`` = lag ``l``), ``HY`` (output history, row ``l - 1``), in
@@ -221,7 +232,7 @@ class CompiledCascade:
         self.HY: list[np.ndarray] = []
         self.YX: list[np.ndarray] = []
         chain, args = _no_stage, ()
-        for fn, arrays, gi, gt, si, il, ol, inc, stride, rnd in specs:
+        for fn, arrays, gi, gt, si, il, ol, inc, stride, rnd, phase in specs:
             n_u, n_y = len(gi), len(si)
             HU = np.zeros((max(il, default=0) + 1, n_u))
             HY = np.zeros((max(ol, default=1), n_y))
@@ -234,17 +245,21 @@ class CompiledCascade:
                           np.asarray(ol, dtype=np.int64), np.zeros(len(il) * n_u + len(ol) * n_y),
                           np.zeros(n_y), 0 if inc else -1, np.ascontiguousarray(rnd, dtype=np.int8),
                           np.int64(max(1, int(stride))), YX)
-            sbox = _stage_box_class(numba.typeof(stage_args))(stage_args, stage_args[12], stage_args[3],
-                                                               stage_args[11], YX)
+            sbox = _stage_box_class(numba.typeof(stage_args))(stage_args, stage_args[12], np.int64(phase),
+                                                               stage_args[3], stage_args[11], YX)
             chain, args = _chain(chain, _make_stage(fn)), (args, sbox)
         self.u = np.zeros(n_inputs)
         self.box = _box_class(numba.typeof(args))(args, self.V, self.VP, self.K, self.u, self.y, self.oi)
-        self._step, self._run = _make_top(chain)
+        self._step, self._run, self._call, self.advance = _make_top(chain)
 
     def step(self) -> np.ndarray:
         """Advance one step with the external inputs written into ``u``; returns the ``y`` buffer."""
         self._step(self.box)
         return self.y
+
+    def call(self, u: np.ndarray) -> np.ndarray:
+        """One step with external inputs ``u`` (n_in,) float64, unchecked; a new ``(1, n_out)`` array."""
+        return self._call(self.box, u)
 
     def run(self, U: np.ndarray, Y: np.ndarray) -> None:
         """``T`` steps with inputs ``U`` (T, n_in) C-contiguous, outputs written into ``Y`` (T, n_out)."""

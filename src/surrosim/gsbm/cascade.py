@@ -50,6 +50,11 @@ class Stage:
     torn : tuple of str, default=()
         Inputs read from the previous step (any stage's output, this one's or a later one's
         included): the decomposition's torn couplings.
+    phase : int, default=0
+        A map of ``stride`` s > 1 runs at the steps ``k`` with ``k - phase`` divisible by s
+        (0 <= phase < s).  Submodels at different phases share out the steps that evaluate a
+        map, which bounds the slowest step (its p99); between its steps a map's outputs are
+        extrapolated, so a later stage at another phase reads that extrapolation.
     """
 
     name: str
@@ -57,6 +62,7 @@ class Stage:
     inputs: tuple[str, ...]
     outputs: tuple[str, ...]
     torn: tuple[str, ...] = field(default=())
+    phase: int = 0
 
     def __post_init__(self) -> None:
         for f in ("inputs", "outputs", "torn"):
@@ -92,6 +98,10 @@ def _check_stage(who: str, st: Stage, problems: list[str]) -> bool:
         problems.append(f"stage {st.name!r}: {len(st.inputs)} input names {list(st.inputs)} for a StepMap with {sm.n_inputs_} inputs.")
     if sm.n_outputs_ != len(st.outputs):
         problems.append(f"stage {st.name!r}: {len(st.outputs)} output names {list(st.outputs)} for a StepMap with {sm.n_outputs_} outputs.")
+    stride = int(sm.stride)
+    if isinstance(st.phase, bool) or not isinstance(st.phase, int | np.integer) or not 0 <= st.phase < stride:
+        problems.append(f"stage {st.name!r}: phase = {st.phase!r}, expected an integer in [0, {stride - 1}] "
+                        f"(the map's stride is {stride}).")
     return True
 
 
@@ -189,11 +199,12 @@ class GSBM:
                     "gt": np.array([c in st.torn for c in st.inputs], dtype=np.int8),
                     "si": np.array([self._index[c] for c in st.outputs], dtype=np.int64),
                     "il": tuple(sm.input_lags_), "ol": tuple(sm.output_lags_), "increment": sm.target == "increment",
-                    "stride": int(sm.stride), "round": np.asarray(sm.round_, dtype=np.int8)}
+                    "stride": int(sm.stride), "round": np.asarray(sm.round_, dtype=np.int8), "phase": int(st.phase)}
             self._plan.append(plan)
             specs.append((fn, arrays, plan["gi"], plan["gt"], plan["si"], plan["il"], plan["ol"], plan["increment"],
-                          plan["stride"], plan["round"]))
+                          plan["stride"], plan["round"], plan["phase"]))
         self._c = CompiledCascade(specs, len(self.input_names), len(self.signal_names), self._oi)
+        self._in_shape = (len(self.input_names),)
         self.reset()
 
     # ------------------------------------------------------------------ protocol
@@ -251,8 +262,9 @@ class GSBM:
 
     def step(self, u: Any) -> np.ndarray:
         """Outputs ``(1, n_out)`` at the current step for external inputs ``u`` (n_in,); advance by dt."""
-        self._c.u[:] = self._vector("GSBM.step", u)
-        return self._c.step().reshape(1, -1).copy()
+        if type(u) is not np.ndarray or u.dtype != np.float64 or u.shape != self._in_shape:
+            u = np.ascontiguousarray(self._vector("GSBM.step", u))
+        return self._c.call(u)   # one compiled call: inputs in, cascade, outputs out
 
     def get_state(self) -> GSBMState:
         """A copy of the step count, signals and every stage's lag histories."""

@@ -41,7 +41,7 @@ def _contents(gsbm: GSBM) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     for k, st in enumerate(gsbm.stages):
         meta, arr = st.step_map.to_arrays()
         stages.append({"name": st.name, "inputs": list(st.inputs), "outputs": list(st.outputs),
-                       "torn": list(st.torn), "step_map": meta})
+                       "torn": list(st.torn), "phase": int(st.phase), "step_map": meta})
         arrays.update({f"stage{k}.{name}": a for name, a in arr.items()})
     env = None
     if gsbm.envelope is not None:
@@ -96,7 +96,7 @@ def load_gsbm(path: str | os.PathLike) -> GSBM:
             prefix = f"stage{k}."
             arr = {n[len(prefix):]: a for n, a in arrays.items() if n.startswith(prefix)}
             stages.append(Stage(s["name"], StepMap.from_arrays(s["step_map"], arr), tuple(s["inputs"]),
-                                tuple(s["outputs"]), tuple(s["torn"])))
+                                tuple(s["outputs"]), tuple(s["torn"]), int(s.get("phase", 0))))
         env = None
         if wiring["envelope"] is not None:
             arr = {n[len("envelope."):]: a for n, a in arrays.items() if n.startswith("envelope.")}

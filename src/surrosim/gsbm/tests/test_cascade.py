@@ -188,6 +188,33 @@ def test_strided_map_runs_at_its_own_step_and_continues_linearly_between():
     np.testing.assert_array_equal(np.vstack([g.step(v) for v in u[7:20]]), a)
 
 
+def test_a_phased_map_runs_at_its_own_steps_and_every_path_agrees(tmp_path):
+    """Stride 3, phase 1: the map runs at steps 1, 4, 7, ... (its first from the initial state),
+    holds the initial value before; the compiled step, the batch path and a reloaded file agree."""
+    from surrosim.gsbm import load_gsbm, save_gsbm
+    U = [inputs(600, s) for s in range(3)]
+    sm = StepMap(Polynomial(degree=1, alpha=1e-12), stride=3).fit([u[:, :1] for u in U],
+                                                                   [system(u)[:, :1] for u in U])
+    g = GSBM([Stage("s", sm, ("u1",), ("y1",), phase=1)], dt=DT, input_names=("u1",), output_names=("y1",))
+    u = inputs(100, 7)[:, :1]
+    y0 = float(u[0, 0])
+    Y = g.simulate(u, initial={"y1": y0})[:, 0]
+    est = sm.estimator_
+    # map steps k = 1 + 3j read u at k and at its previous map step (clamped to step 0), y at its previous
+    coarse, prev_u = [y0], u[0, 0]
+    for k in range(1, 100, 3):
+        coarse.append(coarse[-1] + est.predict(np.array([[u[k, 0], prev_u, coarse[-1]]]))[0, 0])
+        prev_u = u[k, 0]
+    np.testing.assert_allclose(Y[1::3], coarse[1:], rtol=1e-12, atol=1e-12)
+    assert Y[0] == y0
+    np.testing.assert_allclose(g.simulate(np.stack([u, u]), initial={"y1": y0})[0, :, 0], Y, rtol=1e-12, atol=1e-12)
+    back = load_gsbm(tmp_path / "g.npz") if save_gsbm(g, tmp_path / "g.npz") else None
+    assert back.stages[0].phase == 1
+    np.testing.assert_array_equal(back.simulate(u, initial={"y1": y0})[:, 0], Y)
+    with pytest.raises(WiringError, match=r"phase = 3, expected an integer in \[0, 2\]"):
+        GSBM([Stage("s", sm, ("u1",), ("y1",), phase=3)], dt=DT, input_names=("u1",), output_names=("y1",))
+
+
 def test_refuses_unfitted_and_bad_arguments(cascade):
     s1, s2 = fit_stages()
     with pytest.raises(NotFittedError, match="stage 'x'"):

@@ -12,7 +12,6 @@ GSBM's own travelled distance (``road_mode="coupled"``) or fed by the caller (``
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ from ..vehicle.road import (
     default_wheelbase,
 )
 from ..vehicle.scenario import DRIVER_COLUMNS, Scenario
+from ._vehicle_step import VehicleStep
 from .fit import load_fitted, load_training, map_file, submodel_maps
 
 __all__ = ["assemble_vehicle", "VehicleGSBM", "VehicleGSBMState", "simulate_gsbm", "compare_to_reference",
@@ -55,7 +55,21 @@ def _decomposition(root: Path) -> list[dict[str, Any]]:
     return list(load_training(files[0]).meta["decomposition"]["submodels"])
 
 
-def assemble_vehicle(study_dir: str | Path) -> Path:
+def _phases(strides: list[int], stagger: bool) -> list[int]:
+    """Phase of each submodel: those with strided maps share out the steps of the longest stride evenly.
+
+    Strides 10, 10, 5 give phases 0, 3, 1: map steps 0, 10, ...; 3, 13, ...; 1, 6, 11, ...
+    """
+    strided = [i for i, s in enumerate(strides) if s > 1]
+    out = [0] * len(strides)
+    if stagger and strided:
+        span = max(strides)
+        for j, i in enumerate(strided):
+            out[i] = ((j * span) // len(strided)) % strides[i]
+    return out
+
+
+def assemble_vehicle(study_dir: str | Path, *, stagger: bool = True) -> Path:
     """Chain the study's fitted submodels into a GSBM, save ``models/gsbm.npz``, return its path.
 
     Parameters
@@ -63,6 +77,11 @@ def assemble_vehicle(study_dir: str | Path) -> Path:
     study_dir : path-like
         Study folder with ``training/<submodel>.parquet`` (``surrosim sample``) and
         ``models/<submodel>.npz`` (``surrosim fit``).
+    stagger : bool, default=True
+        Spread the submodels whose maps run every s steps evenly over the s phases (the
+        engine's maps at steps 0, 10, ..., the handling block's at 5, 15, ... for two such
+        submodels), so no step evaluates every map: the slowest step, and so the p99, is
+        about halved.  False evaluates them all at the same steps.
 
     Returns
     -------
@@ -79,24 +98,21 @@ def assemble_vehicle(study_dir: str | Path) -> Path:
     Notes
     -----
     The cascade runs at the data step (1 ms, the reference's): a map fitted with ``stride``
-    s (10 by default) predicts every step from histories s steps back, as s interleaved
-    free runs.  A torn input is the producing stage's output one step earlier, as in the
-    training rows.
+    s (10 by default) runs every s steps on its own histories, and its outputs are
+    extrapolated linearly in between (:class:`~surrosim.gsbm.Stage`).  A torn input is the
+    producing stage's output one step earlier, as in the training rows.
     External inputs are the driver and road columns; the envelope boxes every training row's.
     """
     root = Path(study_dir)
     subs = _decomposition(root)
-    stages, dts, runs = [], set(), {}
+    fitted, dts, runs = [], set(), {}
     for s in subs:
         paths = submodel_maps(root, s["name"])
         if not paths:
             raise ModelFileError(f"assemble_vehicle: submodel {s['name']!r} ({', '.join(s['members'])}) has no fitted "
                                  f"model {str(root / 'models' / map_file(s['name'], 0))!r}; run `surrosim fit {root}` first.")
-        for path in paths:   # the dynamic map, then its static maps (same step)
-            model, fit = load_fitted(path)
-            dts.add(float(fit["dt"]))
-            stages.append(Stage(path.stem, model, inputs=tuple(fit["inputs"]), outputs=tuple(fit["outputs"]),
-                                torn=tuple(fit["torn"])))
+        fitted.append([(path, *load_fitted(path)) for path in paths])   # the dynamic map, then its static maps
+        dts.update(float(fit["dt"]) for _, _, fit in fitted[-1])
         for name, cols in load_training(root / "training" / f"{s['name']}.parquet").runs.items():
             runs.setdefault(name, {}).update({c: v for c, v in cols.items() if c in _EXTERNAL})
     if len(dts) != 1:
@@ -106,6 +122,11 @@ def assemble_vehicle(study_dir: str | Path) -> Path:
     if missing:
         raise ValidationError(f"assemble_vehicle: the training sets of {str(root)!r} lack external columns {missing}.")
     dt = dts.pop()
+    # a submodel's maps share one phase (its static maps read its dynamic map's same-step outputs)
+    strides = [min((int(m.stride) for _, m, _ in maps if int(m.stride) > 1), default=1) for maps in fitted]
+    stages = [Stage(path.stem, model, inputs=tuple(fit["inputs"]), outputs=tuple(fit["outputs"]), torn=tuple(fit["torn"]),
+                    phase=ph if int(model.stride) > 1 else 0)
+              for maps, ph in zip(fitted, _phases(strides, stagger), strict=True) for path, model, fit in maps]
     envelope = Envelope.from_data(_EXTERNAL, [np.column_stack([cols[c] for c in _EXTERNAL]) for cols in runs.values()])
     produced = {c for st in stages for c in st.outputs}
     outputs = tuple(c for c in OUTPUT_COLUMNS + EXTRA_COLUMNS if c in produced)
@@ -182,9 +203,8 @@ class VehicleGSBM:
             raise ValidationError(f"VehicleGSBM: the GSBM takes {list(g.input_names)} and gives {list(g.output_names)}; "
                                   f"expected inputs {list(_EXTERNAL)} and longitudinal_velocity among the outputs.")
         self.road_mode = road_mode
-        self.road = road if road is not None else RoadProfile.flat()
         self.wheelbase = default_wheelbase()
-        self._tables = RoadEnvironment(self.road, wheelbase=self.wheelbase).params
+        self.road = road if road is not None else RoadProfile.flat()
         self.dt = float(g.dt)
         self.input_names = DRIVER_COLUMNS + (ROAD_COLUMNS if road_mode == "fed" else ())
         extra = tuple(c for c in ("x", "y", "heading") if c not in g.output_names)
@@ -193,14 +213,37 @@ class VehicleGSBM:
         self._vx = g.output_names.index("longitudinal_velocity")
         self._vy = g.output_names.index("lateral_velocity") if "lateral_velocity" in g.output_names else -1
         self._r = g.output_names.index("yaw_rate") if "yaw_rate" in g.output_names else -1
-        self._pose = np.zeros(3) if extra else np.zeros(0)   # x, y, heading: integrated from the velocities
-        self._out = np.zeros(len(self.output_names))
-        self._n_g = len(g.output_names)
+        # road lookup, cascade, pose (x, y, heading from the velocities) and distance: one compiled call
+        self._vs = VehicleStep(g._c, self._tables, fed=road_mode == "fed", idx=(self._vx, self._vy, self._r),
+                               pose=bool(extra), dt=self.dt, n_out=len(self.output_names), n_road=len(ROAD_COLUMNS))
+        self._pose, self._s = self._vs.pose, self._vs.s
+        self._in_shape = (len(self.input_names),)
         self._u = np.zeros(len(_EXTERNAL))
-        self._s = np.zeros(1)
         self._road = np.zeros(len(ROAD_COLUMNS))
-        self.t = 0.0
         self.reset()
+
+    @property
+    def road(self) -> RoadProfile:
+        """The road of ``road_mode="coupled"``; assigning one takes effect at the next step."""
+        return self._road_profile
+
+    @road.setter
+    def road(self, road: RoadProfile) -> None:
+        if not isinstance(road, RoadProfile):
+            raise ValidationError(f"VehicleGSBM.road: got a {type(road).__name__}, expected a RoadProfile.")
+        self._road_profile = road
+        self._tables = RoadEnvironment(road, wheelbase=self.wheelbase).params
+        if hasattr(self, "_vs"):
+            self._vs.box.tables = self._tables   # the compiled step's copy of the lookup tables
+
+    @property
+    def t(self) -> float:
+        """Time (s) of the next step."""
+        return float(self._vs.t[0])
+
+    @t.setter
+    def t(self, value: float) -> None:
+        self._vs.t[0] = float(value)
 
     @property
     def distance(self) -> float:
@@ -269,25 +312,9 @@ class VehicleGSBM:
         Pose (``x``, ``y``, ``heading``) and ``travelled_distance`` are the integrals of the
         GSBM's velocities up to the previous step (the road is looked up at that distance).
         """
-        c = self.gsbm._c
-        c.u[:] = self._external(self._vector("VehicleGSBM.step", u))
-        y = c.step()
-        out, n, dt = self._out, self._n_g, self.dt
-        out[:n] = y
-        p = self._pose
-        vx = y[self._vx]
-        if p.size:
-            out[n:n + 3] = p
-            vy = y[self._vy] if self._vy >= 0 else 0.0
-            r = y[self._r] if self._r >= 0 else 0.0
-            psi = p[2] + dt * r
-            p[0] += dt * (vx * math.cos(psi) - vy * math.sin(psi))
-            p[1] += dt * (vx * math.sin(psi) + vy * math.cos(psi))
-            p[2] = psi
-        out[-1] = self._s[0]
-        self._s[0] += dt * vx
-        self.t += dt
-        return out[None, :].copy()
+        if type(u) is not np.ndarray or u.dtype != np.float64 or u.shape != self._in_shape:
+            u = np.ascontiguousarray(self._vector("VehicleGSBM.step", u))
+        return self._vs(u)
 
     def get_state(self) -> VehicleGSBMState:
         """A copy of the cascade's state, the travelled distance and the time."""
@@ -342,7 +369,7 @@ def simulate_gsbm(source: Any, scenario: Scenario | str, *, road_mode: str = "co
             raise ValidationError(f"simulate_gsbm: the model runs road_mode={source.road_mode!r}, asked {road_mode!r}.")
         m = source
         if road_mode == "coupled":
-            m.road, m._tables = sc.road, RoadEnvironment(sc.road, wheelbase=m.wheelbase).params
+            m.road = sc.road
         m.initial_speed = float(sc.initial_speed)
     else:
         m = VehicleGSBM(source, road=sc.road if road_mode == "coupled" else None, road_mode=road_mode,

@@ -26,9 +26,11 @@ from ..errors import ModelFileError, ValidationError
 from ..surrogates.ann import ANN
 from ..surrogates.kriging import Kriging
 from ..surrogates.polynomial import Polynomial
+from ..surrogates.residual import Residual
 from ..surrogates.selection import measure_latency, select_step_map
 from ..surrogates.step_map import StepMap, load_step_map
 from ..surrogates.symmetric import Symmetric
+from ..surrogates.tree import Tree
 from ..vehicle.model import PAPER_OUTPUTS
 from .mirror import mirror_maps, stack_maps
 
@@ -59,8 +61,9 @@ STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
     ("engine", "powertrain"): {"maps": [
         # brake actuators: linear lags; the shift logic (gear rounded); the engine and converter
         {**_DYN, "outputs": [f"powertrain.brake_actuator{w}" for w in _WHEELS], "families": [_LINEAR]},
+        # a tree keeps the rare whole-gear jumps that a smooth family averages away (docs/build.md)
         {**_DYN, "outputs": ["powertrain.gear", "powertrain.shift_timer"], "discrete": ["powertrain.gear"],
-         "families": [_KRIGING, "ANN"]},
+         "symmetric": False, "families": ["Tree"]},
         {**_DYN, "outputs": ["engine.crank_speed", "engine.idle_integrator"], "families": [_KRIGING, "ANN"]},
         {"kind": "static", "outputs": "rest", "symmetric": True, "families": ["ANN", _KRIGING, "Polynomial"]}]},
     ("handling", "tire", "vertical_load"): {"maps": [
@@ -68,8 +71,10 @@ STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
         # wheel spin is a state (a launch spins the driven wheels): a map of its own, fed the body's velocities
         {**_DYN, "outputs": [f"wheel_speed{w}" for w in _WHEELS], "families": [_KRIGING, "ANN"]},
         {"kind": "static", "outputs": "rest", "symmetric": True, "families": [_KRIGING, "ANN", "Polynomial"]}]},
-    ("suspension",): {"maps": [   # near-linear 7-DOF with wheel hop at ~12 Hz: a linear map at every 1 ms step
-        {**_DYN, "outputs": "default", "state": "full", "stride": 1, "families": [_LINEAR]}]},
+    # near-linear 7-DOF with wheel hop at ~12 Hz: a linear map every 5 ms (as accurate as every
+    # 1 ms on the validation set, docs/build.md; a fifth of the per-step cost); 10^5 rows: not widened
+    ("suspension",): {"maps": [
+        {**_DYN, "outputs": "default", "state": "full", "stride": 5, "families": [_LINEAR], "widen": False}]},
 }
 _DEFAULT_CONFIG: dict[str, Any] = {"maps": [{**_DYN, "outputs": "default", "state": "outputs"}]}
 #: Training runs left out of every fit: spin-outs, outside the envelope the GSBM is meant for
@@ -369,7 +374,7 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
             base = {k: v for k, v in key.items() if k not in ("config", "timeout")}
             report["submodels"][data.name] = _fit_submodel(data, config, sha, paths, fams, families is not None or quick,
                                                            trials, folds, timeout, latency_budget_us, int(seed),
-                                                           set(excluded), base=base, prev=prev)
+                                                           set(excluded), base=base, prev=prev, quick=bool(quick))
         atomic_write_text(old_path, json.dumps(report, indent=1, default=_json_default) + "\n")
         if progress is not None:
             progress(i + 1, len(datas), data.name)
@@ -400,10 +405,16 @@ def map_file(submodel: str, k: int) -> str:
     return f"{submodel}.npz" if k == 0 else f"{submodel}+{k}.npz"
 
 
-def _families_for(spec: dict[str, Any], fams: list[Any], forced: bool) -> list[Any]:
-    """The map's own candidates unless the caller (or ``quick``) fixed them."""
+def _families_for(spec: dict[str, Any], fams: list[Any], forced: bool, quick: bool = False) -> list[Any]:
+    """The map's own candidates unless the caller (or ``quick``) fixed them.
+
+    Under the ``quick`` budget a map with rounded outputs keeps its own Tree as well: the
+    budget's smooth families never switch a rounded output (docs/surrogates.md, Tree).
+    """
     if forced or not spec.get("families"):
-        return [_family(f) for f in fams]
+        own = [] if not quick or not spec.get("discrete") else \
+            [f for f in spec.get("families") or () if isinstance(_family(f), Tree)]
+        return [_family(f) for f in fams] + [_family(f) for f in own]
     return [_family(f) for f in spec["families"]]
 
 
@@ -412,7 +423,12 @@ def _wrap(fams: list[Any], inputs: list[str], outputs: list[str], il: int, ol: i
 
     ui, yo = mirror_maps(inputs), mirror_maps(outputs)
     xp, xs = stack_maps([ui] * il + [yo] * ol)
-    return [Symmetric(f, xp, xs, *yo, random_state=seed) for f in fams]
+
+    def wrap(f: Any) -> Any:   # a hybrid is symmetric when both its members are
+        if isinstance(f, Residual):
+            return f.set_params(base=wrap(f.base), correction=wrap(f.correction), random_state=seed)
+        return Symmetric(f, xp, xs, *yo, random_state=seed)
+    return [wrap(f) for f in fams]
 
 
 def _family(f: Any) -> Any:
@@ -421,6 +437,9 @@ def _family(f: Any) -> Any:
 
     if isinstance(f, str) and f in _FAMILIES:
         return _FAMILIES[f]()
+    if isinstance(f, dict) and f.get("family") == "Residual":   # {"family": "Residual", "base": .., "correction": ..}
+        params = {k: v for k, v in f.items() if k not in ("family", "base", "correction")}
+        return Residual(_family(f.get("base")), _family(f.get("correction")), **params)
     if isinstance(f, dict):
         params = {k: v for k, v in f.items() if k != "family"}
         if f.get("family") not in _FAMILIES:
@@ -432,7 +451,7 @@ def _family(f: Any) -> Any:
 def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: list[Path], fams: list[Any],
                   forced: bool, trials: int, folds: int, timeout: float | None, budget: float | None, seed: int,
                   excluded: set[str], base: dict[str, Any] | None = None,
-                  prev: dict[str, Any] | None = None) -> dict[str, Any]:
+                  prev: dict[str, Any] | None = None, quick: bool = False) -> dict[str, Any]:
     runs = {n: r for n, r in data.runs.items() if n not in excluded}
     if len(runs) < 2:
         raise ValidationError(f"fit_vehicle: submodel {data.name!r} has {len(runs)} training scenario(s) after "
@@ -457,7 +476,7 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
         template = StepMap(Polynomial(), input_lags=il, output_lags=ol, target="next" if static else spec["target"],
                            noise=0.0 if static else float(spec["noise"]), discrete=discrete, random_state=seed)
         template._setup(len(inputs), len(outputs))
-        cands = _families_for(spec, fams, forced)
+        cands = _families_for(spec, fams, forced, quick)
         if spec.get("symmetric", False):
             cands = _wrap(cands, inputs, outputs, len(template.input_lags_), len(template.output_lags_), seed)
         # a static map needs no history: every 10th row of each scenario is plenty and keeps fits small

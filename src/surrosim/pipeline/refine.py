@@ -136,8 +136,9 @@ def _action(configs: dict[str, Any], fit_doc: dict[str, Any], output: str) -> st
         spec["outputs"] = [c for c in produced if c not in group]
         cfg["maps"].append({"kind": "static", "outputs": group, "symmetric": True, "families": list(WIDE_FAMILIES)})
         return f"{name}: {', '.join(group)} split into a dedicated static map (family by CV)"
-    if int(spec.get("stride", 1)) == 1 and spec.get("kind", "dynamic") == "dynamic":
-        # a map at every step trains on every data row (~10^6): a wider search is out of any budget
+    if spec.get("widen") is False or (int(spec.get("stride", 1)) == 1 and spec.get("kind", "dynamic") == "dynamic"):
+        # a map at every step trains on every data row (~10^6), a fine-strided one on 10^5: a wider
+        # search is out of any budget (the configuration says so with "widen": False)
         return None
     if not spec.get("widened"):
         spec["families"] = list(WIDE_FAMILIES)

@@ -68,7 +68,7 @@ def _emit(V, si, HY, out, inc, rnd):
 
 
 @njit(nogil=True)
-def _no_stage(args, V, VP, k):
+def _no_stage(args, V, VP, k, due):
     return None
 
 
@@ -76,21 +76,12 @@ def _no_stage(args, V, VP, k):
 def _make_stage(fn: Any):
     """One stage over its box: ``b.a = (kernel arrays, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, stride, YX)``.
 
-    A map of ``stride`` s and ``phase`` p runs at the steps ``k`` with ``k - p`` divisible by
-    s, on histories of its own steps; in between its outputs continue along the slope of its
-    last step (``YX``: the outputs of its last two steps; rounded outputs are held).
+    Called only at the steps where its map runs (``k - phase`` divisible by its stride) and at
+    ``k = 0``; in between the top-level step extrapolates its outputs from ``YX`` (the outputs
+    of its last two map steps), a view of the cascade's flat buffer.
     """
     @njit(nogil=True)
     def stage(b, V, VP, k):
-        s = b.s
-        m = (k + s - b.p) % s
-        if k != 0 and m != 0:
-            # between map steps: only these members are read (each access is a refcount)
-            si, rnd, YX = b.si, b.rnd, b.YX
-            w = m / s
-            for c in range(si.shape[0]):
-                V[si[c]] = YX[1, c] if rnd[c] else YX[1, c] + (YX[1, c] - YX[0, c]) * w
-            return None
         A, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, s, YX = b.a
         if k == 0:
             _gather(V, VP, gi, gt, HU, True)
@@ -109,14 +100,27 @@ def _make_stage(fn: Any):
     return stage
 
 
+class _LinkTemplate:
+    def __init__(self, prev, cur):
+        self.prev = prev
+        self.cur = cur
+
+
 @cache
-def _chain(prev: Any, cur: Any):
-    # the chain carries stage boxes (pointers): a nested tuple of the stages' arrays passed by
-    # value through the chain cost O(stages^2) copies and refcounts per step
+def _link_class(prev_type: Any, cur_type: Any):
+    return jitclass([("prev", prev_type), ("cur", cur_type)])(_LinkTemplate)
+
+
+@cache
+def _chain(prev: Any, cur: Any, i: int):
+    # the chain walks linked boxes (link.prev: the stages before, link.cur: this one), one
+    # pointer per level: passing the stages as a tuple costs every level a refcount per stage,
+    # O(stages^2) per step (16 stages: 11 µs per step, most of it)
     @njit(nogil=True)
-    def chained(boxes, V, VP, k):
-        prev(boxes[0], V, VP, k)
-        cur(boxes[1], V, VP, k)
+    def chained(link, V, VP, k, due):
+        prev(link.prev, V, VP, k, due)
+        if due[i]:   # a stage between its map steps is not even called
+            cur(link.cur, V, VP, k)
         return None
     return chained
 
@@ -134,12 +138,12 @@ class _StageTemplate:
 @cache
 def _stage_box_class(a_type: Any):
     spec = [("a", a_type), ("s", numba.int64), ("p", numba.int64), ("si", numba.int64[::1]), ("rnd", numba.int8[::1]),
-            ("YX", numba.float64[:, ::1])]
+            ("YX", numba.float64[:, :])]
     return jitclass(spec)(_StageTemplate)
 
 
 class _BoxTemplate:
-    def __init__(self, args, V, VP, K, u, y, oi):
+    def __init__(self, args, V, VP, K, u, y, oi, S, P, due, xs, xst, xr, YX):
         self.args = args
         self.V = V
         self.VP = VP
@@ -147,6 +151,13 @@ class _BoxTemplate:
         self.u = u
         self.y = y
         self.oi = oi
+        self.S = S
+        self.P = P
+        self.due = due
+        self.xs = xs
+        self.xst = xst
+        self.xr = xr
+        self.YX = YX
 
 
 @cache
@@ -154,7 +165,9 @@ def _box_class(args_type: Any):
     """A jitclass holding every buffer, so a call from Python unboxes one object, not ~40 arrays."""
     spec = [("args", args_type), ("V", numba.float64[::1]), ("VP", numba.float64[::1]),
             ("K", numba.int64[::1]), ("u", numba.float64[::1]), ("y", numba.float64[::1]),
-            ("oi", numba.int64[::1])]
+            ("oi", numba.int64[::1]), ("S", numba.int64[::1]), ("P", numba.int64[::1]), ("due", numba.int8[::1]),
+            ("xs", numba.int64[::1]), ("xst", numba.int64[::1]), ("xr", numba.int8[::1]),
+            ("YX", numba.float64[:, ::1])]
     return jitclass(spec)(_BoxTemplate)
 
 
@@ -167,7 +180,18 @@ def _make_top(chain: Any):
             VP[c] = V[c]
         for c in range(u.shape[0]):
             V[c] = u[c]
-        chain(box.args, V, VP, box.K[0])
+        k = box.K[0]
+        S, P, due = box.S, box.P, box.due
+        for j in range(S.shape[0]):
+            due[j] = 1 if k == 0 or (k + S[j] - P[j]) % S[j] == 0 else 0
+        # outputs of the stages between their map steps: along the slope of their last two
+        xs, xst, xr, YX = box.xs, box.xst, box.xr, box.YX
+        for c in range(xs.shape[0]):
+            j = xst[c]
+            if not due[j]:
+                w = ((k + S[j] - P[j]) % S[j]) / S[j]
+                V[xs[c]] = YX[1, c] if xr[c] else YX[1, c] + (YX[1, c] - YX[0, c]) * w
+        chain(box.args, V, VP, k, due)
         for c in range(box.oi.shape[0]):
             y[c] = V[box.oi[c]]
         box.K[0] += 1
@@ -231,12 +255,17 @@ class CompiledCascade:
         self.HU: list[np.ndarray] = []
         self.HY: list[np.ndarray] = []
         self.YX: list[np.ndarray] = []
-        chain, args = _no_stage, ()
-        for fn, arrays, gi, gt, si, il, ol, inc, stride, rnd, phase in specs:
+        # every stage's last two map-step outputs in one buffer (views per stage), so the step
+        # extrapolates all stages between their map steps in one loop
+        widths = [len(sp[4]) for sp in specs]
+        self._YX = np.zeros((2, sum(widths)))
+        offsets = np.concatenate([[0], np.cumsum(widths)]).astype(int)
+        chain, args = _no_stage, np.zeros(0)   # the first link's "stages before": nothing
+        for j, (fn, arrays, gi, gt, si, il, ol, inc, stride, rnd, phase) in enumerate(specs):
             n_u, n_y = len(gi), len(si)
             HU = np.zeros((max(il, default=0) + 1, n_u))
             HY = np.zeros((max(ol, default=1), n_y))
-            YX = np.zeros((2, n_y))
+            YX = self._YX[:, offsets[j]:offsets[j + 1]]
             self.HU.append(HU)
             self.HY.append(HY)
             self.YX.append(YX)
@@ -247,9 +276,16 @@ class CompiledCascade:
                           np.int64(max(1, int(stride))), YX)
             sbox = _stage_box_class(numba.typeof(stage_args))(stage_args, stage_args[12], np.int64(phase),
                                                                stage_args[3], stage_args[11], YX)
-            chain, args = _chain(chain, _make_stage(fn)), (args, sbox)
+            chain = _chain(chain, _make_stage(fn), j)
+            args = _link_class(numba.typeof(args), numba.typeof(sbox))(args, sbox)
         self.u = np.zeros(n_inputs)
-        self.box = _box_class(numba.typeof(args))(args, self.V, self.VP, self.K, self.u, self.y, self.oi)
+        S = np.array([max(1, int(sp[8])) for sp in specs], dtype=np.int64)
+        P = np.array([int(sp[10]) for sp in specs], dtype=np.int64)
+        xs = np.concatenate([np.asarray(sp[4], dtype=np.int64) for sp in specs])
+        xst = np.repeat(np.arange(len(specs), dtype=np.int64), widths)
+        xr = np.concatenate([np.ascontiguousarray(sp[9], dtype=np.int8) for sp in specs])
+        self.box = _box_class(numba.typeof(args))(args, self.V, self.VP, self.K, self.u, self.y, self.oi, S, P,
+                                                  np.zeros(len(specs), dtype=np.int8), xs, xst, xr, self._YX)
         self._step, self._run, self._call, self.advance = _make_top(chain)
 
     def step(self) -> np.ndarray:

@@ -295,7 +295,7 @@ class GSBM:
                 YX[:] = c.V[plan["si"]]
 
     # --------------------------------------------------------------------- runs
-    def simulate(self, inputs: Any, initial: Mapping[str, float] | None = None) -> np.ndarray:
+    def simulate(self, inputs: Any, initial: Mapping[str, float] | None = None, *, method: str = "compiled") -> np.ndarray:
         """Free run from a fresh start, equal to ``reset(initial=initial)`` and ``T`` calls of ``step``.
 
         Parameters
@@ -304,6 +304,11 @@ class GSBM:
             External inputs per step; a 3-D array runs ``S`` scenarios in lockstep.
         initial : mapping of str to float or None, default=None
             As in :meth:`reset` (the same for every scenario).
+        method : {"compiled", "numpy"}, default="compiled"
+            ``"compiled"``: each trajectory through the compiled step (one call per trajectory,
+            bit-identical to ``step``); ``"numpy"``: the scenarios in lockstep through the
+            NumPy batch path (one matrix prediction per stage and step for all of them; the
+            independent implementation the compiled one is tested against).
 
         Returns
         -------
@@ -311,9 +316,9 @@ class GSBM:
 
         Notes
         -----
-        One trajectory runs through the compiled step in one call; several run through the
-        NumPy batch path (one matrix prediction per stage and step for all scenarios).  The
-        model's own step state is left untouched.
+        The model's own step state is left untouched.  Measured (default vehicle build, 2-core
+        machine): the compiled path runs 32 vehicles several times faster than the NumPy one,
+        whose per-step Python overhead only pays off for thousands of scenarios.
         """
         E = np.asarray(inputs, dtype=np.float64)
         n_in = len(self.input_names)
@@ -322,14 +327,18 @@ class GSBM:
                                   f"(S, T, {n_in}) with columns {list(self.input_names)}.")
         if not np.all(np.isfinite(E)):
             raise ValidationError("GSBM.simulate: inputs hold non-finite values.")
+        if method not in ("compiled", "numpy"):
+            raise ValidationError(f"GSBM.simulate: method = {method!r}, expected 'compiled' or 'numpy'.")
         V0 = self._initial_signals(initial)
-        if E.ndim == 3:
+        if E.ndim == 3 and method == "numpy":
             return run_batch(self._plan, V0, self._oi, np.ascontiguousarray(E))
+        runs = E if E.ndim == 3 else E[None]
         saved = self.get_state()
+        Y = np.empty((*runs.shape[:2], len(self.output_names)))
         try:
-            self.reset(initial=initial)
-            Y = np.empty((E.shape[0], len(self.output_names)))
-            self._c.run(np.ascontiguousarray(E), Y)
+            for s in range(runs.shape[0]):
+                self.reset(initial=initial)
+                self._c.run(np.ascontiguousarray(runs[s]), Y[s])
         finally:
             self.set_state(saved)
-        return Y
+        return Y if E.ndim == 3 else Y[0]

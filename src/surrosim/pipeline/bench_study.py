@@ -99,7 +99,7 @@ class _Core:
 
 
 class _GSBMBatch:
-    """``bench_batch``'s model protocol over the GSBM's lockstep batch path (``GSBM.simulate`` on (n, T, n_in))."""
+    """``bench_batch``'s model protocol over the GSBM's batch path (``GSBM.simulate`` on (n, T, n_in), compiled)."""
 
     def __init__(self, gsbm: GSBM, n: int, initial: dict[str, float]):
         self.gsbm, self.n, self.initial = gsbm, n, initial
@@ -246,7 +246,7 @@ def _batch(study: Path, name: str, ref_sys: System, n: int) -> dict[str, Any]:
         d["sim_ms_per_second"] = d["instance_steps_per_second"] * dt / 1e-3
     return {"scenario": sc.name, "instances": n, "reference": r, "gsbm": gb,
             "speedup": gb["sim_ms_per_second"] / r["sim_ms_per_second"],
-            "note": "simulated vehicle-milliseconds per wall second; GSBM through its NumPy lockstep batch path, road fed"}
+            "note": "simulated vehicle-milliseconds per wall second; GSBM through its compiled batch path (one compiled run per vehicle), road fed"}
 
 
 def plot_timing(result: dict[str, Any], path: str | Path) -> Path:

@@ -83,12 +83,16 @@ def test_compiled_step_equals_numpy_path_and_batch_equals_steps(which, request):
     init = {"y1": 0.1, "y2": 0.05}
     g.reset(initial=init)
     steps = np.vstack([g.step(u) for u in U])
-    numpy_path = g.simulate(U[None], initial=init)[0]
+    numpy_path = g.simulate(U[None], initial=init, method="numpy")[0]
     compiled_run = g.simulate(U, initial=init)
     np.testing.assert_allclose(steps, numpy_path, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(steps, compiled_run)
     batch = g.simulate(np.stack([U, inputs(200, 4)]), initial=init)
-    np.testing.assert_allclose(batch[0], steps, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(batch[0], steps)
+    np.testing.assert_allclose(g.simulate(np.stack([U, inputs(200, 4)]), initial=init, method="numpy"), batch,
+                               rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValidationError, match="method = 'gpu'"):
+        g.simulate(U, method="gpu")
 
 
 def test_compiled_equals_numpy_with_an_ann_and_longer_lags():
@@ -102,7 +106,7 @@ def test_compiled_equals_numpy_with_an_ann_and_longer_lags():
              dt=DT, input_names=("u1", "u2"), output_names=("y2",))
     U = inputs(150, 11)
     steps = np.vstack([g.step(u) for u in U])
-    np.testing.assert_allclose(steps, g.simulate(U[None])[0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(steps, g.simulate(U[None], method="numpy")[0], rtol=1e-12, atol=1e-12)
 
 
 def test_first_step_returns_initial_and_state_round_trips(cascade):
@@ -172,7 +176,7 @@ def test_strided_map_runs_at_its_own_step_and_continues_linearly_between():
         if ph:
             prev = coarse[j - 1] if j >= 1 else coarse[0]
             np.testing.assert_allclose(Y[k], coarse[j] + (coarse[j] - prev) * ph / 3, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(g.simulate(np.stack([u, u]), initial={"y1": y0})[1, :, 0], Y, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(g.simulate(np.stack([u, u]), initial={"y1": y0}, method="numpy")[1, :, 0], Y, rtol=1e-12, atol=1e-12)
     # and the whole run tracks the 1-step system it was fitted to (between map steps the
     # extrapolation overshoots where the input jumps, by up to a step's change)
     truth = system(np.c_[u, u], y0=(y0, 0.0))[:, 0]
@@ -207,7 +211,7 @@ def test_a_phased_map_runs_at_its_own_steps_and_every_path_agrees(tmp_path):
         prev_u = u[k, 0]
     np.testing.assert_allclose(Y[1::3], coarse[1:], rtol=1e-12, atol=1e-12)
     assert Y[0] == y0
-    np.testing.assert_allclose(g.simulate(np.stack([u, u]), initial={"y1": y0})[0, :, 0], Y, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(g.simulate(np.stack([u, u]), initial={"y1": y0}, method="numpy")[0, :, 0], Y, rtol=1e-12, atol=1e-12)
     back = load_gsbm(tmp_path / "g.npz") if save_gsbm(g, tmp_path / "g.npz") else None
     assert back.stages[0].phase == 1
     np.testing.assert_array_equal(back.simulate(u, initial={"y1": y0})[:, 0], Y)

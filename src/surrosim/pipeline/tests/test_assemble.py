@@ -67,6 +67,25 @@ def test_the_saved_cascade_follows_the_decomposition_and_reloads_exactly(study):
     g.reset(initial=initial)
     np.testing.assert_array_equal(np.vstack([g.step(u) for u in U]), a)
     assert np.all(np.isfinite(a))
+    # submodels are staggered: after t0 no step runs the maps of two submodels (it bounds the slowest step)
+    runs_at = {k: {st.name.split("+")[0] for st in g.stages
+                   if st.step_map.stride > 1 and (k - st.phase) % st.step_map.stride == 0} for k in range(1, 60)}
+    assert max(len(v) for v in runs_at.values()) == 1, runs_at
+    assert len({st.phase for st in g.stages if st.step_map.stride > 1}) == 3
+
+
+def test_reassigning_the_road_moves_the_compiled_lookup_too(study):
+    root, _ = study
+    sc = get_scenario("bump")
+    m = VehicleGSBM(root, initial_speed=sc.initial_speed)   # built on the flat road
+    flat = simulate_gsbm(m, "accel-brake")
+    m.road = sc.road
+    bumped = simulate_gsbm(m, sc)
+    fresh = simulate_gsbm(VehicleGSBM(root, road=sc.road, initial_speed=sc.initial_speed), sc)
+    np.testing.assert_array_equal(bumped["bounce"].to_numpy(), fresh["bounce"].to_numpy())
+    assert np.abs(bumped["bounce"]).max() > 0.01 and np.abs(flat["bounce"]).max() < 0.01
+    with pytest.raises(ValidationError, match="expected a RoadProfile"):
+        m.road = "bumpy"
 
 
 def test_vehicle_gsbm_meets_the_model_protocol_and_runs_a_bundled_scenario(study):

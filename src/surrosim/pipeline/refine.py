@@ -23,6 +23,7 @@ from __future__ import annotations
 import copy
 import json
 import logging
+import shutil
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -184,7 +185,16 @@ def refine_vehicle(study_dir: str | Path, *, acceptance: Sequence[float] = (20.0
     -------
     dict
         ``rows`` (Table 3: ``round``, ``action``, ``n_surrogates``, ``step_us``, ``step_p99_us``,
-        ``pre`` {output: mean/max}), ``accepted``, ``stopped`` (why), ``configs``, ``scenarios``.
+        ``pre`` {output: mean/max}; a refinement round also ``target``, the output it was for,
+        and ``reverted`` when undone), ``accepted``, ``stopped`` (why), ``configs``, ``scenarios``.
+
+    Notes
+    -----
+    A round is kept only if it lowers the total excess over acceptance, the sum over the six
+    outputs of ``max(0, max|PRE| / 20 % - 1) + max(0, mean|PRE| / 10 % - 1)``; otherwise its
+    maps, ``fit.json`` and configuration go back to the previous round's and its output gets
+    no further action (a widened vx map that trades a passing lateral acceleration for a
+    doubled vx error is not progress).
     """
     root = Path(study_dir)
     amax, amean = (float(a) for a in acceptance)
@@ -214,6 +224,30 @@ def refine_vehicle(study_dir: str | Path, *, acceptance: Sequence[float] = (20.0
         return {"round": r, "action": action, "n_surrogates": n_maps, "step_us": med, "step_p99_us": p99,
                 "pre": ev["pre"], "per_scenario": ev["per_scenario"]}
 
+    def excess(row: dict[str, Any]) -> float:
+        """Total excess over acceptance of the six outputs (0 when all pass): what a round must lower."""
+        return float(sum(max(0.0, p["max_abs_pre"] / amax - 1.0) + max(0.0, p["mean_abs_pre"] / amean - 1.0)
+                         for p in row["pre"].values()))
+
+    def kept() -> dict[str, Any]:
+        return next(row for row in reversed(state["rows"]) if not row.get("reverted"))
+
+    backup = root / ".refine-backup"
+
+    def snapshot() -> None:   # the fitted maps and fit.json a reverted round goes back to
+        if backup.exists():
+            shutil.rmtree(backup)
+        shutil.copytree(root / "models", backup / "models")
+        shutil.copy2(root / "fit.json", backup / "fit.json")
+
+    def restore() -> None:
+        for f in (root / "models").glob("*.npz"):
+            if not (backup / "models" / f.name).exists():
+                f.unlink()
+        for f in (backup / "models").iterdir():
+            shutil.copy2(f, root / "models" / f.name)
+        shutil.copy2(backup / "fit.json", root / "fit.json")
+
     def failing(row: dict[str, Any]) -> list[str]:
         bad = [(max(p["max_abs_pre"] / amax, p["mean_abs_pre"] / amean), o) for o, p in row["pre"].items()
                if p["max_abs_pre"] > amax or p["mean_abs_pre"] > amean]
@@ -226,8 +260,8 @@ def refine_vehicle(study_dir: str | Path, *, acceptance: Sequence[float] = (20.0
         state["rows"].append(round_row(0, "default decomposition and maps"))
         save()
     while state["stopped"] is None:
-        last = state["rows"][-1]
-        r = last["round"] + 1
+        last = kept()
+        r = state["rows"][-1]["round"] + 1
         bad = [o for o in failing(last) if o not in state["exhausted"]]
         if not failing(last):
             state["stopped"] = "every output passes"
@@ -242,6 +276,7 @@ def refine_vehicle(study_dir: str | Path, *, acceptance: Sequence[float] = (20.0
         else:
             action = None
             fit_doc = _fit_doc(root)
+            before = copy.deepcopy(state["configs"])
             for o in bad:
                 action = _action(state["configs"], fit_doc, o)
                 if action is not None:
@@ -253,10 +288,26 @@ def refine_vehicle(study_dir: str | Path, *, acceptance: Sequence[float] = (20.0
                 if progress:
                     progress(r, total, f"round {r}: {action}")
                 log.info("refine: round %d: %s", r, action)
-                state["rows"].append(round_row(r, action))
+                snapshot()
+                row = round_row(r, action)
+                row["target"] = o
+                if excess(row) >= excess(last):
+                    # a change that does not lower the total excess over acceptance is undone: the
+                    # maps, fit.json and configuration go back, and this output has no action left
+                    restore()
+                    assemble_vehicle(root)
+                    state["configs"] = before
+                    state["exhausted"].append(o)
+                    row["reverted"] = True
+                    row["action"] += (f" (reverted: total excess over acceptance {excess(last):.2f} -> "
+                                      f"{excess(row):.2f})")
+                    log.info("refine: round %d reverted (excess %.2f -> %.2f)", r, excess(last), excess(row))
+                state["rows"].append(row)
         save()
+    if backup.exists():
+        shutil.rmtree(backup)
     if progress:
         progress(total, total, state["stopped"])
-    state["accepted"] = not failing(state["rows"][-1])
+    state["accepted"] = not failing(kept())
     save()
     return state

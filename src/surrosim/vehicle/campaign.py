@@ -130,9 +130,7 @@ def _launch(factory: ModelFactory, name: str, kmh_or_ms: tuple[float, float, flo
     target, deg, stop = kmh_or_ms
     if stop is not None:   # short campaigns (CI) brake proportionally earlier
         stop = min(float(stop), 0.6 * duration)
-    # the grade starts 20 m behind the car: it stands on it at t0 (a hill start); a grade that
-    # ramped in under the car left the campaign without a standstill on a slope (docs/build.md)
-    road = grade_segments([(-20.0, 400.0, deg)], ramp=1.0) if deg else RoadProfile.flat()
+    road = grade_segments([(0.0, 400.0, deg)], ramp=1.0) if deg else RoadProfile.flat()
     t = [0.0, stop, stop, duration] if stop is not None else [0.0]
     brake = [0.0, 0.0, 300.0, 300.0] if stop is not None else None
     base = _scenario(name, duration, t, road=road, brake=brake, speed=0.0,

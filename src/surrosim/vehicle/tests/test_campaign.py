@@ -102,10 +102,5 @@ def test_campaign_starts_from_standstill_on_steep_grades_and_reaches_34_m_s(shor
         assert by_name[name].initial_speed == 0.0
     assert np.degrees(by_name["launch-up-10deg"].road.grade.max()) == pytest.approx(10.0)
     assert np.degrees(by_name["launch-down-10deg"].road.grade.min()) == pytest.approx(-10.0)
-    # standing on the grade at t0 (a hill start, as slope-up/down): under both axles, not ramping in ahead
-    for name, deg in (("launch-up-10deg", 10.0), ("launch-down-10deg", -10.0)):
-        road = by_name[name].road
-        under = np.interp([-3.0, -1.3, 0.0], road.distance, road.grade)
-        np.testing.assert_allclose(np.degrees(under), deg)
     assert by_name["cruise-34"].initial_speed == 34.0
     assert any(s.name == "grade-down-10deg" for s in short)

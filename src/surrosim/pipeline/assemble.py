@@ -177,7 +177,7 @@ class VehicleGSBM:
     Attributes
     ----------
     dt : float
-        Step (s), the cascade's (10 ms for the default fit).
+        Step (s), the cascade's: the data step, 1 ms for the bundled vehicle.
     input_names, output_names : tuple of str
         Outputs: the reference's columns the stages produce (``OUTPUT_COLUMNS`` then
         ``EXTRA_COLUMNS`` order), then ``travelled_distance`` (integral of the GSBM's

@@ -70,8 +70,8 @@ class Residual(RegressorMixin, BaseEstimator):
     @property
     def family(self) -> str:
         """``Residual[<base>+<correction>]``."""
-        name = lambda e: getattr(e, "family", type(e).__name__)   # noqa: E731
-        return f"Residual[{name(self.base)}+{name(self.correction)}]"
+        base, corr = (getattr(e, "family", type(e).__name__) for e in (self.base, self.correction))
+        return f"Residual[{base}+{corr}]"
 
     def _members(self) -> None:
         for field in ("base", "correction"):

@@ -51,7 +51,7 @@ def test_a_round_that_raises_the_excess_is_reverted_and_its_output_exhausted(tmp
     monkeypatch.setattr(refine, "load_gsbm", lambda path: SimpleNamespace(stages=[0] * 8))
     monkeypatch.setattr(refine, "_fit_doc", lambda root: {})
     monkeypatch.setattr(refine, "_action", fake_action)
-    state = refine.refine_vehicle(tmp_path, scenarios=[], max_rounds=3)
+    state = refine.refine_vehicle(tmp_path, scenarios=[], max_rounds=3, revert_worse=True)
     rows = state["rows"]
     assert [r["round"] for r in rows] == [0, 1]
     assert rows[1]["reverted"] and "reverted: total excess over acceptance 1.45 -> 3.75" in rows[1]["action"]
@@ -63,3 +63,22 @@ def test_a_round_that_raises_the_excess_is_reverted_and_its_output_exhausted(tmp
     assert "longitudinal_velocity" in state["exhausted"] and not state["accepted"]
     assert state["stopped"].startswith("no refinement action left")
     assert not (tmp_path / ".refine-backup").exists()
+
+
+def test_without_revert_worse_the_round_is_kept(tmp_path, monkeypatch):
+    models = tmp_path / "models"
+    models.mkdir()
+    (tmp_path / "fit.json").write_text("{}")
+    calls = []
+    monkeypatch.setattr(refine, "fit_vehicle", lambda root, *, configs, **kw: calls.append(1))
+    monkeypatch.setattr(refine, "assemble_vehicle", lambda root: None)
+    worse = iter([_pre(longitudinal_velocity=(7.0, 44.0)), _pre(longitudinal_velocity=(7.0, 95.0))])
+    monkeypatch.setattr(refine, "evaluate_free_run", lambda root, sc: {"pre": next(worse), "per_scenario": {}})
+    monkeypatch.setattr(refine, "gsbm_step_us", lambda root: (3.0, 20.0))
+    monkeypatch.setattr(refine, "load_gsbm", lambda path: SimpleNamespace(stages=[0] * 8))
+    monkeypatch.setattr(refine, "_fit_doc", lambda root: {})
+    acts = iter(["widened", None])
+    monkeypatch.setattr(refine, "_action", lambda configs, doc, o: next(acts, None))
+    state = refine.refine_vehicle(tmp_path, scenarios=[], max_rounds=3)
+    assert [r["round"] for r in state["rows"]] == [0, 1] and not state["rows"][1].get("reverted")
+    assert state["rows"][1]["pre"]["longitudinal_velocity"]["max_abs_pre"] == 95.0 and len(calls) == 2

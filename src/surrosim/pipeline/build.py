@@ -30,9 +30,11 @@ log = logging.getLogger(__name__)
 BUILD_FILE = "build.json"
 _FORMAT = 1
 STAGES = ("analyze", "sample", "fit", "assemble", "refine", "validate", "bench", "report")
-#: Time budget per stage (s) of the default build on a 2-core machine (20 minutes in all).
-BUDGETS = {"analyze": 90, "sample": 240, "fit": 420, "assemble": 30, "refine": 240, "validate": 90, "bench": 60,
-           "report": 30}
+#: Time budget per stage (s) of the default build on a 2-core machine (19.5 minutes in all):
+#: from the measured default builds (docs/build.md), validate's 600 s free run and bench's grid
+#: of coarsened references given what sample and fit do not use.  Only refine acts on its budget.
+BUDGETS = {"analyze": 40, "sample": 120, "fit": 380, "assemble": 20, "refine": 240, "validate": 150, "bench": 200,
+           "report": 20}
 #: Budgets of ``--quick`` (3 minutes in all, a cold Numba compile included).
 QUICK_BUDGETS = {"analyze": 30, "sample": 30, "fit": 60, "assemble": 10, "refine": 20, "validate": 15, "bench": 10,
                  "report": 5}

@@ -74,7 +74,7 @@ def _no_stage(args, V, VP, k, due):
 
 @cache
 def _make_stage(fn: Any):
-    """One stage over its box: ``b.a = (kernel arrays, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, stride, YX)``.
+    """One stage over its box: ``b.a = (kernel arrays, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, YX)``.
 
     Called only at the steps where its map runs (``k - phase`` divisible by its stride) and at
     ``k = 0``; in between the top-level step extrapolates its outputs from ``YX`` (the outputs
@@ -82,7 +82,7 @@ def _make_stage(fn: Any):
     """
     @njit(nogil=True)
     def stage(b, V, VP, k):
-        A, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, s, YX = b.a
+        A, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, YX = b.a
         if k == 0:
             _gather(V, VP, gi, gt, HU, True)
             for c in range(si.shape[0]):
@@ -126,20 +126,14 @@ def _chain(prev: Any, cur: Any, i: int):
 
 
 class _StageTemplate:
-    def __init__(self, a, s, p, si, rnd, YX):
+    def __init__(self, a):
         self.a = a
-        self.s = s
-        self.p = p
-        self.si = si
-        self.rnd = rnd
-        self.YX = YX
 
 
 @cache
 def _stage_box_class(a_type: Any):
-    spec = [("a", a_type), ("s", numba.int64), ("p", numba.int64), ("si", numba.int64[::1]), ("rnd", numba.int8[::1]),
-            ("YX", numba.float64[:, :])]
-    return jitclass(spec)(_StageTemplate)
+    """A stage's arrays behind one pointer (its schedule and extrapolation live in the top box)."""
+    return jitclass([("a", a_type)])(_StageTemplate)
 
 
 class _BoxTemplate:
@@ -261,7 +255,7 @@ class CompiledCascade:
         self._YX = np.zeros((2, sum(widths)))
         offsets = np.concatenate([[0], np.cumsum(widths)]).astype(int)
         chain, args = _no_stage, np.zeros(0)   # the first link's "stages before": nothing
-        for j, (fn, arrays, gi, gt, si, il, ol, inc, stride, rnd, phase) in enumerate(specs):
+        for j, (fn, arrays, gi, gt, si, il, ol, inc, _stride, rnd, _phase) in enumerate(specs):
             n_u, n_y = len(gi), len(si)
             HU = np.zeros((max(il, default=0) + 1, n_u))
             HY = np.zeros((max(ol, default=1), n_y))
@@ -272,10 +266,8 @@ class CompiledCascade:
             stage_args = (tuple(arrays), np.asarray(gi, dtype=np.int64), np.asarray(gt, dtype=np.int8),
                           np.asarray(si, dtype=np.int64), HU, HY, np.asarray(il, dtype=np.int64),
                           np.asarray(ol, dtype=np.int64), np.zeros(len(il) * n_u + len(ol) * n_y),
-                          np.zeros(n_y), 0 if inc else -1, np.ascontiguousarray(rnd, dtype=np.int8),
-                          np.int64(max(1, int(stride))), YX)
-            sbox = _stage_box_class(numba.typeof(stage_args))(stage_args, stage_args[12], np.int64(phase),
-                                                               stage_args[3], stage_args[11], YX)
+                          np.zeros(n_y), 0 if inc else -1, np.ascontiguousarray(rnd, dtype=np.int8), YX)
+            sbox = _stage_box_class(numba.typeof(stage_args))(stage_args)
             chain = _chain(chain, _make_stage(fn), j)
             args = _link_class(numba.typeof(args), numba.typeof(sbox))(args, sbox)
         self.u = np.zeros(n_inputs)

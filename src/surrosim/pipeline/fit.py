@@ -412,9 +412,8 @@ def _families_for(spec: dict[str, Any], fams: list[Any], forced: bool, quick: bo
     budget's smooth families never switch a rounded output (docs/surrogates.md, Tree).
     """
     if forced or not spec.get("families"):
-        own = [] if not quick or not spec.get("discrete") else \
-            [f for f in spec.get("families") or () if isinstance(_family(f), Tree)]
-        return [_family(f) for f in fams] + [_family(f) for f in own]
+        own = [_family(f) for f in spec.get("families") or ()] if quick and spec.get("discrete") else []
+        return [_family(f) for f in fams] + [f for f in own if isinstance(f, Tree)]
     return [_family(f) for f in spec["families"]]
 
 

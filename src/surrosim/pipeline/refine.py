@@ -294,7 +294,8 @@ def refine_vehicle(study_dir: str | Path, *, acceptance: Sequence[float] = (20.0
                 if progress:
                     progress(r, total, f"round {r}: {action}")
                 log.info("refine: round %d: %s", r, action)
-                snapshot()
+                if revert_worse:   # only a round that may be undone needs the copy
+                    snapshot()
                 row = round_row(r, action)
                 row["target"] = o
                 if revert_worse and excess(row) >= excess(last):

@@ -52,13 +52,13 @@ def _assemble(HU, HY, il, ol, x):
 
 
 @njit(cache=True, nogil=True)
-def _emit(V, si, HY, out, inc, rnd):
-    """New outputs (``out``, or ``HY[inc] + out`` when ``inc >= 0``; rounded where ``rnd``) into the history and the signals."""
+def _emit(V, si, HY, out, inc, rnd, lo, hi):
+    """New outputs (``out``, or ``HY[inc] + out`` when ``inc >= 0``; rounded into ``[lo, hi]`` where ``rnd``) into the history and the signals."""
     for c in range(out.shape[0]):
         if inc >= 0:
             out[c] += HY[inc, c]
         if rnd[c]:
-            out[c] = np.round(out[c])
+            out[c] = min(max(np.round(out[c]), lo[c]), hi[c])
     for j in range(HY.shape[0] - 1, 0, -1):
         for c in range(HY.shape[1]):
             HY[j, c] = HY[j - 1, c]
@@ -74,7 +74,7 @@ def _no_stage(args, V, VP, k, due):
 
 @cache
 def _make_stage(fn: Any):
-    """One stage over its box: ``b.a = (kernel arrays, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, YX)``.
+    """One stage over its box: ``b.a = (kernel arrays, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, lo, hi, YX)``.
 
     Called only at the steps where its map runs (``k - phase`` divisible by its stride) and at
     ``k = 0``; in between the top-level step extrapolates its outputs from ``YX`` (the outputs
@@ -82,7 +82,7 @@ def _make_stage(fn: Any):
     """
     @njit(nogil=True)
     def stage(b, V, VP, k):
-        A, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, YX = b.a
+        A, gi, gt, si, HU, HY, il, ol, x, out, inc, rnd, lo, hi, YX = b.a
         if k == 0:
             _gather(V, VP, gi, gt, HU, True)
             for c in range(si.shape[0]):
@@ -92,7 +92,7 @@ def _make_stage(fn: Any):
         _gather(V, VP, gi, gt, HU, False)
         _assemble(HU, HY, il, ol, x)
         fn(*A, x, out)
-        _emit(V, si, HY, out, inc, rnd)
+        _emit(V, si, HY, out, inc, rnd, lo, hi)
         for c in range(si.shape[0]):
             YX[0, c] = YX[1, c]
             YX[1, c] = out[c]
@@ -217,9 +217,9 @@ class CompiledCascade:
     ----------
     specs : sequence of tuple
         Per stage in cascade order: ``(fn, arrays, gather_idx, gather_torn, scatter_idx,
-        input_lags, output_lags, increment, stride, round, phase)`` where ``fn(*arrays, x, out)`` is
+        input_lags, output_lags, increment, stride, round, phase, lo, hi)`` where ``fn(*arrays, x, out)`` is
         the family kernel, the map runs every ``stride`` steps, at the steps ``phase`` modulo
-        ``stride`` (lags count its own steps; in between its outputs are extrapolated linearly), ``round`` (n_y,) int8 1 where an output is rounded, ``gather_idx`` (n_u,) the signal indices of the stage's inputs,
+        ``stride`` (lags count its own steps; in between its outputs are extrapolated linearly), ``round`` (n_y,) int8 1 where an output is rounded (into ``[lo, hi]``, (n_y,) float64 each), ``gather_idx`` (n_u,) the signal indices of the stage's inputs,
         ``gather_torn`` (n_u,) 1 where the input is read from the previous step, and
         ``scatter_idx`` (n_y,) the signal indices of its outputs.
     n_inputs : int
@@ -255,7 +255,7 @@ class CompiledCascade:
         self._YX = np.zeros((2, sum(widths)))
         offsets = np.concatenate([[0], np.cumsum(widths)]).astype(int)
         chain, args = _no_stage, np.zeros(0)   # the first link's "stages before": nothing
-        for j, (fn, arrays, gi, gt, si, il, ol, inc, _stride, rnd, _phase) in enumerate(specs):
+        for j, (fn, arrays, gi, gt, si, il, ol, inc, _stride, rnd, _phase, lo, hi) in enumerate(specs):
             n_u, n_y = len(gi), len(si)
             HU = np.zeros((max(il, default=0) + 1, n_u))
             HY = np.zeros((max(ol, default=1), n_y))
@@ -266,7 +266,8 @@ class CompiledCascade:
             stage_args = (tuple(arrays), np.asarray(gi, dtype=np.int64), np.asarray(gt, dtype=np.int8),
                           np.asarray(si, dtype=np.int64), HU, HY, np.asarray(il, dtype=np.int64),
                           np.asarray(ol, dtype=np.int64), np.zeros(len(il) * n_u + len(ol) * n_y),
-                          np.zeros(n_y), 0 if inc else -1, np.ascontiguousarray(rnd, dtype=np.int8), YX)
+                          np.zeros(n_y), 0 if inc else -1, np.ascontiguousarray(rnd, dtype=np.int8),
+                          np.ascontiguousarray(lo, dtype=np.float64), np.ascontiguousarray(hi, dtype=np.float64), YX)
             sbox = _stage_box_class(numba.typeof(stage_args))(stage_args)
             chain = _chain(chain, _make_stage(fn), j)
             args = _link_class(numba.typeof(args), numba.typeof(sbox))(args, sbox)

@@ -200,9 +200,10 @@ class GSBM:
                     "si": np.array([self._index[c] for c in st.outputs], dtype=np.int64),
                     "il": tuple(sm.input_lags_), "ol": tuple(sm.output_lags_), "increment": sm.target == "increment",
                     "stride": int(sm.stride), "round": np.asarray(sm.round_, dtype=np.int8), "phase": int(st.phase)}
+            plan["lo"], plan["hi"] = sm.discrete_bounds()
             self._plan.append(plan)
             specs.append((fn, arrays, plan["gi"], plan["gt"], plan["si"], plan["il"], plan["ol"], plan["increment"],
-                          plan["stride"], plan["round"], plan["phase"]))
+                          plan["stride"], plan["round"], plan["phase"], plan["lo"], plan["hi"]))
         self._c = CompiledCascade(specs, len(self.input_names), len(self.signal_names), self._oi)
         self._in_shape = (len(self.input_names),)
         self.reset()

@@ -47,7 +47,9 @@ _FORMAT = 1
 #: submodel's inputs and the earlier maps' outputs (accelerations, forces: algebraic given the
 #: states; feeding them back only adds loops).  ``outputs="default"``: the columns other
 #: submodels read and the paper's outputs (``state="full"`` adds the members' states);
-#: ``discrete``: outputs rounded to integers each step (the gear); ``symmetric``: wrap the family in :class:`~surrosim.surrogates.Symmetric` with the vehicle's
+#: ``discrete``: outputs rounded to integers each step (the gear), within their training range;
+#: ``inputs``: the columns the map reads, when not all it could; ``every_offset``: fit on every
+#: offset of the stride (``stride`` times the rows); ``symmetric``: wrap the family in :class:`~surrosim.surrogates.Symmetric` with the vehicle's
 #: left-right mirror; ``families``: candidates (None: the budget's).  Lags count map steps of
 #: ``stride`` data rows.
 _WHEELS = ("_fl", "_fr", "_rl", "_rr")
@@ -61,9 +63,10 @@ STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
     ("engine", "powertrain"): {"maps": [
         # brake actuators: linear lags; the shift logic (gear rounded); the engine and converter
         {**_DYN, "outputs": [f"powertrain.brake_actuator{w}" for w in _WHEELS], "families": [_LINEAR]},
-        # a tree keeps the rare whole-gear jumps that a smooth family averages away (docs/build.md)
+        # a tree keeps the rare whole-gear jumps that a smooth family averages away; it reads only
+        # what the shift schedule reads, and learns from every offset of its 10-row step (docs/build.md)
         {**_DYN, "outputs": ["powertrain.gear", "powertrain.shift_timer"], "discrete": ["powertrain.gear"],
-         "symmetric": False, "families": ["Tree"]},
+         "inputs": ["throttle", "longitudinal_velocity"], "every_offset": True, "symmetric": False, "families": ["Tree"]},
         {**_DYN, "outputs": ["engine.crank_speed", "engine.idle_integrator"], "families": [_KRIGING, "ANN"]},
         {"kind": "static", "outputs": "rest", "symmetric": True, "families": ["ANN", _KRIGING, "Polynomial"]}]},
     ("handling", "tire", "vertical_load"): {"maps": [
@@ -72,9 +75,11 @@ STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
         {**_DYN, "outputs": [f"wheel_speed{w}" for w in _WHEELS], "families": [_KRIGING, "ANN"]},
         {"kind": "static", "outputs": "rest", "symmetric": True, "families": [_KRIGING, "ANN", "Polynomial"]}]},
     # near-linear 7-DOF with wheel hop at ~12 Hz: a linear map every 5 ms (as accurate as every
-    # 1 ms on the validation set, docs/build.md; a fifth of the per-step cost); 10^5 rows: not widened
+    # 1 ms on the validation set, docs/build.md; a fifth of the per-step cost), and a tree of its
+    # residual for the bump stops and tire lift-off (piecewise: near zero where the ride is linear)
     ("suspension",): {"maps": [
-        {**_DYN, "outputs": "default", "state": "full", "stride": 5, "families": [_LINEAR], "widen": False}]},
+        {**_DYN, "outputs": "default", "state": "full", "stride": 5, "widen": False,
+         "families": [{"family": "Residual", "base": _LINEAR, "correction": {"family": "Tree", "min_samples_leaf": 10}}]}]},
 }
 _DEFAULT_CONFIG: dict[str, Any] = {"maps": [{**_DYN, "outputs": "default", "state": "outputs"}]}
 #: Training runs left out of every fit: spin-outs, outside the envelope the GSBM is meant for
@@ -183,7 +188,8 @@ def map_columns(data: SubmodelData, maps: Sequence[dict[str, Any]]) -> list[tupl
     A map reads the submodel's inputs and the earlier maps' outputs (same step): a submodel
     is a small cascade of its own, its first map dynamic.  ``outputs`` is a list of columns, ``"default"`` (:func:`submodel_signals`),
     ``"states"`` (the members' dynamic states) or ``"rest"`` (the default columns no earlier map
-    produces).
+    produces).  ``inputs``, when given, is the list of columns the map reads instead (a subset
+    of those it could read: a switching logic that reads two signals splits on nothing else).
     """
     have = set(next(iter(data.runs.values())))
     out: list[tuple[list[str], list[str]]] = []
@@ -213,6 +219,14 @@ def map_columns(data: SubmodelData, maps: Sequence[dict[str, Any]]) -> list[tupl
             raise ValidationError(f"map_columns: submodel {data.name!r} maps[{k}] is static but no dynamic map "
                                   f"comes before it.")
         inputs = inputs + produced   # the earlier maps' outputs of the same step
+        if spec.get("inputs") is not None:
+            chosen = spec["inputs"]
+            bad = [c for c in chosen if c not in inputs] if isinstance(chosen, list | tuple) else chosen
+            if not isinstance(chosen, list | tuple) or not chosen or bad:
+                raise ValidationError(f"map_columns: submodel {data.name!r} maps[{k}].inputs = {chosen!r}; expected a "
+                                      f"non-empty list of the columns it can read: {inputs}"
+                                      + (f" ({bad} are not among them)." if isinstance(bad, list) and bad else "."))
+            inputs = [c for c in inputs if c in chosen]
         out.append((inputs, outputs))
         produced += outputs
     return out
@@ -480,9 +494,16 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
             cands = _wrap(cands, inputs, outputs, len(template.input_lags_), len(template.output_lags_), seed)
         # a static map needs no history: every 10th row of each scenario is plenty and keeps fits small
         trajs = trajectories(runs, inputs, outputs, decimate=max(stride, 10) if static else stride)
+        groups = list(runs)
+        if not static and spec.get("every_offset") and stride > 1:
+            # each stride offset is its own trajectory: a one-row event (a shift) then gives
+            # ``stride`` training rows instead of one, so a tree leaf can hold it on its own
+            full = trajectories(runs, inputs, outputs)
+            trajs = [(u[j::stride], y[j::stride]) for j in range(stride) for u, y in full]
+            groups = groups * stride
         t0 = time.perf_counter()
         n_trials = trials if forced or not spec.get("n_trials") else int(spec["n_trials"])
-        rep = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=folds, n_trials=n_trials,
+        rep = select_step_map(trajs, groups, step_map=template, families=cands, cv=folds, n_trials=n_trials,
                               timeout=timeout, latency_budget_us=budget, seed=seed)
         wall = time.perf_counter() - t0
         model = restride(rep.models[0], stride)

@@ -150,7 +150,8 @@ class StepMap(BaseEstimator):
     refine_horizon : int, default=20
         Steps of each refinement window.
     discrete : sequence of int, default=()
-        Outputs that take integer values (a gear, a mode): rounded to the nearest integer
+        Outputs that take integer values (a gear, a mode): rounded to the nearest integer and
+        held within the range seen in training
         after every step of a free run (``simulate``, the fast path, the GSBM), so a smooth
         regressor of a discrete state cannot drift between its values.
     random_state : int or None, default=None
@@ -346,7 +347,8 @@ class StepMap(BaseEstimator):
                 if self.target == "increment":
                     new = new + Y[idx, t - 1]
                 if self.discrete:
-                    new[:, rounded] = np.round(new[:, rounded])
+                    lo, hi = self.discrete_bounds()
+                    new[:, rounded] = np.clip(np.round(new[:, rounded]), lo[rounded], hi[rounded])
                 bad = ~np.all(np.isfinite(new) & (np.abs(new - centre) <= _DIVERGED * half), axis=1)
                 new[bad] = np.nan
                 Y[idx, t] = new
@@ -395,6 +397,16 @@ class StepMap(BaseEstimator):
         return res[0] if single else res
 
     # -- fast path, arrays, files ----------------------------------------------------------
+    def discrete_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)`` (n_outputs,) each: the training range of the rounded outputs, +-inf for the others.
+
+        A regression tree's leaf may hold a jump seen from another value (a shift up from the
+        top gear): clipping keeps a rounded output on the values it was trained on.
+        """
+        check_is_fitted(self, "estimator_")
+        r = self.round_ == 1
+        return np.where(r, self.y_lo_, -np.inf), np.where(r, self.y_hi_, np.inf)
+
     def fast_evaluator(self) -> StepMapEvaluator:
         """Allocation-free single-step evaluator over the inner family's compiled kernel."""
         check_is_fitted(self, "estimator_")
@@ -402,7 +414,8 @@ class StepMap(BaseEstimator):
             raise ValidationError(f"StepMap.fast_evaluator: inner {type(self.estimator_).__name__} has no fast_spec (use a surrosim family).")
         fn, arrays = self.estimator_.fast_spec()
         return StepMapEvaluator(fn, arrays, self.input_lags_, self.output_lags_, self.n_inputs_,
-                                self.n_outputs_, self.target == "increment", self._t0, int(self.stride), self.round_)
+                                self.n_outputs_, self.target == "increment", self._t0, int(self.stride), self.round_,
+                                *self.discrete_bounds())
 
     def to_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """JSON metadata and named arrays (the inner model's under ``estimator.<name>``)."""
@@ -465,11 +478,11 @@ def _push_inputs(hist_u, hist_y, in_lags, out_lags, u, x):
 
 
 @njit(cache=True, nogil=True)
-def _push_outputs(hist_y, out, increment, rnd, y):
+def _push_outputs(hist_y, out, increment, rnd, lo, hi, y):
     for c in range(out.shape[0]):
         y[c] = out[c] + hist_y[0, c] if increment else out[c]
         if rnd[c]:
-            y[c] = np.round(y[c])
+            y[c] = min(max(np.round(y[c]), lo[c]), hi[c])
     for j in range(hist_y.shape[0] - 1, 0, -1):
         hist_y[j, :] = hist_y[j - 1, :]
     hist_y[0, :] = y
@@ -484,9 +497,12 @@ class StepMapEvaluator:
     internal step of the map (``stride`` data rows).
     """
 
-    def __init__(self, fn, arrays, input_lags, output_lags, n_u, n_y, increment, t0, stride, rnd=None):
+    def __init__(self, fn, arrays, input_lags, output_lags, n_u, n_y, increment, t0, stride, rnd=None,
+                 lo=None, hi=None):
         self.fn, self.arrays, self.increment, self.t0, self.stride = fn, arrays, bool(increment), t0, stride
         self.rnd = np.zeros(n_y, dtype=np.int8) if rnd is None else np.ascontiguousarray(rnd, dtype=np.int8)
+        self.lo = np.full(n_y, -np.inf) if lo is None else np.ascontiguousarray(lo, dtype=np.float64)
+        self.hi = np.full(n_y, np.inf) if hi is None else np.ascontiguousarray(hi, dtype=np.float64)
         self.in_lags = np.asarray(input_lags, dtype=np.int64)
         self.out_lags = np.asarray(output_lags, dtype=np.int64)
         self.hist_u = np.zeros((max(input_lags, default=0) + 1, n_u))
@@ -510,5 +526,5 @@ class StepMapEvaluator:
         """Advance one step with the inputs ``u`` (n_u,) of the new time; returns its outputs."""
         _push_inputs(self.hist_u, self.hist_y, self.in_lags, self.out_lags, u, self.x)
         self.fn(*self.arrays, self.x, self.out)
-        _push_outputs(self.hist_y, self.out, self.increment, self.rnd, self.y)
+        _push_outputs(self.hist_y, self.out, self.increment, self.rnd, self.lo, self.hi, self.y)
         return self.y

@@ -219,6 +219,22 @@ def test_a_phased_map_runs_at_its_own_steps_and_every_path_agrees(tmp_path):
         GSBM([Stage("s", sm, ("u1",), ("y1",), phase=3)], dt=DT, input_names=("u1",), output_names=("y1",))
 
 
+def test_a_rounded_output_stays_in_its_training_range_in_the_cascade(tmp_path):
+    """The compiled step, the batch path and a reloaded file all hold a rounded output to the
+    values it was trained on (a counter that learned "one up per step" stops at 4)."""
+    from surrosim.gsbm import load_gsbm, save_gsbm
+    from surrosim.surrogates import Tree
+    sm = StepMap(Tree(min_samples_leaf=1), input_lags=[0], output_lags=[1], discrete=[0]).fit(
+        [np.zeros((4, 1))] * 3, [np.arange(1.0, 5.0)[:, None]] * 3)
+    g = GSBM([Stage("s", sm, ("u1",), ("gear",))], dt=DT, input_names=("u1",), output_names=("gear",))
+    u = np.zeros((10, 1))
+    want = [1, 2, 3] + [4] * 7
+    assert g.simulate(u, initial={"gear": 1.0})[:, 0].tolist() == want
+    assert g.simulate(np.stack([u, u]), initial={"gear": 1.0}, method="numpy")[1, :, 0].tolist() == want
+    save_gsbm(g, tmp_path / "g.npz")
+    assert load_gsbm(tmp_path / "g.npz").simulate(u, initial={"gear": 1.0})[:, 0].tolist() == want
+
+
 def test_refuses_unfitted_and_bad_arguments(cascade):
     s1, s2 = fit_stages()
     with pytest.raises(NotFittedError, match="stage 'x'"):

@@ -167,3 +167,26 @@ def test_changing_one_map_refits_only_that_map(study, tmp_path, caplog):
     assert [m for m in kept if "submodel_2" in m] == [f"fit_vehicle: submodel_2 map {k} is fitted with this "
                                                      f"configuration; kept." for k in range(n - 1)]
     assert "submodel_2" not in res.skipped and "submodel_1" in res.skipped
+
+
+def test_a_map_reads_only_its_declared_inputs(study):
+    """The default shift map reads what the shift schedule reads; a name it cannot read is refused by name."""
+    import copy
+
+    from surrosim.pipeline.fit import STEP_CONFIGS, map_columns
+
+    root, _, _ = study
+    data = load_training(root / "training" / "submodel_1.parquet")
+    key = ("engine", "powertrain")
+    maps = copy.deepcopy(STEP_CONFIGS[key]["maps"])
+    cols = map_columns(data, maps)
+    assert cols[1] == (["throttle", "longitudinal_velocity"], ["powertrain.gear", "powertrain.shift_timer"])
+    _, meta = load_fitted(root / "models" / "submodel_1+1.npz")
+    assert meta["inputs"] == ["throttle", "longitudinal_velocity"]
+    assert len(cols[2][0]) > 2                                 # the next map still reads everything
+    maps[1]["inputs"] = ["throttle", "engine.crank_speed"]     # produced only after this map
+    with pytest.raises(ValidationError, match=r"maps\[1\]\.inputs .*\['engine.crank_speed'\] are not among them"):
+        map_columns(data, maps)
+    maps[1]["inputs"] = []
+    with pytest.raises(ValidationError, match=r"maps\[1\]\.inputs = \[\]; expected a non-empty list"):
+        map_columns(data, maps)

@@ -189,3 +189,25 @@ def test_discrete_outputs_stay_integers_in_every_free_run_path():
     np.testing.assert_allclose(steps, sim[1:], rtol=1e-9, atol=1e-9)
     with pytest.raises(ValidationError, match="discrete"):
         StepMap(Polynomial(), discrete=[2]).fit(U, Y)
+
+
+def test_a_rounded_output_stays_within_its_training_range_in_every_path():
+    """A counter trained on 1 -> 2 -> 3 -> 4 learns "one up per step"; from 4 it would count on
+    to gears that do not exist: rounded outputs are held to the range seen in training."""
+    from surrosim.surrogates import Tree
+
+    U = [np.zeros((4, 1)) for _ in range(3)]
+    Y = [np.arange(1.0, 5.0)[:, None] for _ in range(3)]
+    sm = StepMap(Tree(min_samples_leaf=1), input_lags=[0], output_lags=[1], discrete=[0]).fit(U, Y)
+    u = np.zeros((12, 1))
+    sim = sm.simulate(u, np.array([[1.0]]))[:, 0]
+    assert sim.tolist() == [1, 2, 3] + [4] * 9
+    lo, hi = sm.discrete_bounds()
+    assert (lo[0], hi[0]) == (1.0, 4.0)
+    ev = sm.fast_evaluator()
+    ev.reset(u, np.array([[1.0]]))
+    assert [float(ev.step(np.zeros(1))[0]) for _ in range(11)] == sim[1:].tolist()
+    free = StepMap(Tree(min_samples_leaf=1), input_lags=[0], output_lags=[1]).fit(U, Y)
+    assert free.simulate(u, np.array([[1.0]]))[-1, 0] == 12.0   # not rounded: not held either
+    lo, hi = free.discrete_bounds()
+    assert np.isinf(lo).all() and np.isinf(hi).all()

@@ -26,7 +26,7 @@ def run_batch(stages: list[dict[str, Any]], V0: np.ndarray, oi: np.ndarray, U: n
         torn flags, scatter indices), ``il``, ``ol`` (lags in map steps), ``increment`` (bool),
         ``stride`` (cascade steps per map step: the map runs at the steps divisible by it and
         its outputs continue linearly in between), ``phase`` (the map runs at the steps ``t`` with
-        ``t - phase`` divisible by ``stride``), ``round`` (int8 flags of rounded outputs), ``lo``, ``hi`` (their range).
+        ``t - phase`` divisible by ``stride``), ``round`` (int8 flags of rounded outputs), ``lo``, ``hi`` (the range each output is held in).
     V0 : ndarray of shape (n_signals,)
         Signals after reset (initial stage outputs in place).
     oi : ndarray of int, shape (n_out,)
@@ -68,7 +68,8 @@ def run_batch(stages: list[dict[str, Any]], V0: np.ndarray, oi: np.ndarray, U: n
             if st["increment"]:
                 out = out + HY[k][:, 0]
             if r.any():
-                out[:, r] = np.clip(np.round(out[:, r]), st["lo"][r], st["hi"][r])
+                out[:, r] = np.round(out[:, r])
+            out = np.clip(out, st["lo"], st["hi"])
             HY[k][:, 1:] = HY[k][:, :-1].copy()
             HY[k][:, 0] = out
             V[:, st["si"]] = out

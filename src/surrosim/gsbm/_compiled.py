@@ -53,12 +53,13 @@ def _assemble(HU, HY, il, ol, x):
 
 @njit(cache=True, nogil=True)
 def _emit(V, si, HY, out, inc, rnd, lo, hi):
-    """New outputs (``out``, or ``HY[inc] + out`` when ``inc >= 0``; rounded into ``[lo, hi]`` where ``rnd``) into the history and the signals."""
+    """New outputs (``out``, or ``HY[inc] + out`` when ``inc >= 0``; rounded where ``rnd``, held in ``[lo, hi]``) into the history and the signals."""
     for c in range(out.shape[0]):
         if inc >= 0:
             out[c] += HY[inc, c]
         if rnd[c]:
-            out[c] = min(max(np.round(out[c]), lo[c]), hi[c])
+            out[c] = np.round(out[c])
+        out[c] = min(max(out[c], lo[c]), hi[c])   # +-inf where not held
     for j in range(HY.shape[0] - 1, 0, -1):
         for c in range(HY.shape[1]):
             HY[j, c] = HY[j - 1, c]
@@ -219,7 +220,7 @@ class CompiledCascade:
         Per stage in cascade order: ``(fn, arrays, gather_idx, gather_torn, scatter_idx,
         input_lags, output_lags, increment, stride, round, phase, lo, hi)`` where ``fn(*arrays, x, out)`` is
         the family kernel, the map runs every ``stride`` steps, at the steps ``phase`` modulo
-        ``stride`` (lags count its own steps; in between its outputs are extrapolated linearly), ``round`` (n_y,) int8 1 where an output is rounded (into ``[lo, hi]``, (n_y,) float64 each), ``gather_idx`` (n_u,) the signal indices of the stage's inputs,
+        ``stride`` (lags count its own steps; in between its outputs are extrapolated linearly), ``round`` (n_y,) int8 1 where an output is rounded, ``lo``, ``hi`` (n_y,) float64 the range each output is held in (+-inf: free), ``gather_idx`` (n_u,) the signal indices of the stage's inputs,
         ``gather_torn`` (n_u,) 1 where the input is read from the previous step, and
         ``scatter_idx`` (n_y,) the signal indices of its outputs.
     n_inputs : int

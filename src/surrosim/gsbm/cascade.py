@@ -200,7 +200,7 @@ class GSBM:
                     "si": np.array([self._index[c] for c in st.outputs], dtype=np.int64),
                     "il": tuple(sm.input_lags_), "ol": tuple(sm.output_lags_), "increment": sm.target == "increment",
                     "stride": int(sm.stride), "round": np.asarray(sm.round_, dtype=np.int8), "phase": int(st.phase)}
-            plan["lo"], plan["hi"] = sm.discrete_bounds()
+            plan["lo"], plan["hi"] = sm.output_bounds()
             self._plan.append(plan)
             specs.append((fn, arrays, plan["gi"], plan["gt"], plan["si"], plan["il"], plan["ol"], plan["increment"],
                           plan["stride"], plan["round"], plan["phase"], plan["lo"], plan["hi"]))

@@ -48,6 +48,7 @@ _FORMAT = 1
 #: states; feeding them back only adds loops).  ``outputs="default"``: the columns other
 #: submodels read and the paper's outputs (``state="full"`` adds the members' states);
 #: ``discrete``: outputs rounded to integers each step (the gear), within their training range;
+#: ``bounded``: outputs (or ``"all"``) held within their training range each step;
 #: ``inputs``: the columns the map reads, when not all it could; ``every_offset``: fit on every
 #: offset of the stride (``stride`` times the rows); ``symmetric``: wrap the family in :class:`~surrosim.surrogates.Symmetric` with the vehicle's
 #: left-right mirror; ``families``: candidates (None: the budget's).  Lags count map steps of
@@ -57,8 +58,10 @@ _WHEELS = ("_fl", "_fr", "_rl", "_rr")
 #: when symmetric): 200 keeps a map near 5 µs; the study found 300 accurate.
 _KRIGING = {"family": "Kriging", "max_points": 200}
 _LINEAR = {"family": "Polynomial", "degree": 1}
+# "bounded": every fed-back output stays in its training range (an anti-windup integrator that
+# a map carried below its clamp took the crank speed with it: docs/build.md)
 _DYN = {"kind": "dynamic", "input_lags": 1, "output_lags": 1, "stride": 10, "target": "increment", "noise": 0.0,
-        "symmetric": True, "families": None}
+        "symmetric": True, "families": None, "bounded": "all"}
 STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
     ("engine", "powertrain"): {"maps": [
         # brake actuators: linear lags; the shift logic (gear rounded); the engine and converter
@@ -78,7 +81,9 @@ STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
     # 1 ms on the validation set, docs/build.md; a fifth of the per-step cost), and a tree of its
     # residual for the bump stops and tire lift-off (piecewise: near zero where the ride is linear)
     ("suspension",): {"maps": [
-        {**_DYN, "outputs": "default", "state": "full", "stride": 5, "widen": False,
+        # not bounded: a bump at the edge of the training heights drives the states to its range,
+        # and holding them there cost pitch 5.8 -> 40.8 % max on the bump (docs/build.md)
+        {**_DYN, "outputs": "default", "state": "full", "stride": 5, "widen": False, "bounded": (),
          "families": [{"family": "Residual", "base": _LINEAR, "correction": {"family": "Tree", "min_samples_leaf": 10}}]}]},
 }
 _DEFAULT_CONFIG: dict[str, Any] = {"maps": [{**_DYN, "outputs": "default", "state": "outputs"}]}
@@ -486,8 +491,11 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
         stride = int(spec.get("stride", 10 if static else 1))
         il, ol = ([0], 0) if static else (spec["input_lags"], spec["output_lags"])
         discrete = [outputs.index(c) for c in spec.get("discrete", ()) if c in outputs]
+        held = spec.get("bounded", ())
+        bounded = "all" if held == "all" else [outputs.index(c) for c in held if c in outputs]
         template = StepMap(Polynomial(), input_lags=il, output_lags=ol, target="next" if static else spec["target"],
-                           noise=0.0 if static else float(spec["noise"]), discrete=discrete, random_state=seed)
+                           noise=0.0 if static else float(spec["noise"]), discrete=discrete, bounded=bounded,
+                           random_state=seed)
         template._setup(len(inputs), len(outputs))
         cands = _families_for(spec, fams, forced, quick)
         if spec.get("symmetric", False):
@@ -507,6 +515,8 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
                               timeout=timeout, latency_budget_us=budget, seed=seed)
         wall = time.perf_counter() - t0
         model = restride(rep.models[0], stride)
+        if spec.get("symmetric", False):
+            _mirror_bounds(model, outputs)
         meta, arrays = model.to_arrays()
         meta["fit"] = {"config_sha256": sha, "map_sha256": msha, "submodel": data.name, "map": k, "kind": "static" if static else "dynamic",
                        "members": data.layout["members"], "inputs": inputs, "outputs": outputs,
@@ -526,6 +536,19 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
             "excluded_scenarios": sorted(excluded & set(data.runs)), "model": first["model"], "chosen": first["chosen"],
             "candidates": first["candidates"], "n_folds": first["n_folds"], "maps": entries,
             "latency_budget_us": budget, "wall_s": time.perf_counter() - t_all}
+
+
+def _mirror_bounds(model: StepMap, outputs: list[str]) -> None:
+    """Widen the training range of each output to its mirror image's (a roll range and its negative).
+
+    A bounded output held at a range that is not mirror-invariant breaks the map's exact
+    equivariance where the range is hit: a straight run on a symmetric road then rolls.
+    """
+    perm, sign = mirror_maps(outputs)
+    lo, hi = model.y_lo_, model.y_hi_
+    mlo = np.where(sign > 0, lo[perm], -hi[perm])
+    mhi = np.where(sign > 0, hi[perm], -lo[perm])
+    model.y_lo_, model.y_hi_ = np.minimum(lo, mlo), np.maximum(hi, mhi)
 
 
 def _first_estimator(fams: list[Any]) -> Any:

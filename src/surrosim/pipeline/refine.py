@@ -156,7 +156,7 @@ def _configs_from(raw: dict[str, Any]) -> dict[tuple[str, ...], dict[str, Any]]:
 def refine_vehicle(study_dir: str | Path, *, acceptance: Sequence[float] = (20.0, 10.0), max_rounds: int = 3,
                    max_surrogates: int = 12, max_step_us: float = 50.0, time_budget_s: float | None = None,
                    scenarios: Sequence[Scenario] | None = None, fit_options: dict[str, Any] | None = None,
-                   seed: int = 0, revert_worse: bool = False, progress: Progress | None = None) -> dict[str, Any]:
+                   seed: int = 0, revert_worse: bool = True, progress: Progress | None = None) -> dict[str, Any]:
     """Refine the study's GSBM until the six paper outputs pass on the refinement set, or a budget stops it.
 
     Parameters
@@ -179,7 +179,7 @@ def refine_vehicle(study_dir: str | Path, *, acceptance: Sequence[float] = (20.0
         Keyword arguments of :func:`~surrosim.pipeline.fit.fit_vehicle` (``n_trials``, ``cv``,
         ``timeout``, ``quick``, ...).
     seed : int, default=0
-    revert_worse : bool, default=False
+    revert_worse : bool, default=True
         Undo a round that does not lower the total excess over acceptance (see Notes).
     progress : callable or None, default=None
 
@@ -195,12 +195,11 @@ def refine_vehicle(study_dir: str | Path, *, acceptance: Sequence[float] = (20.0
     With ``revert_worse``, a round is kept only if it lowers the total excess over acceptance,
     the sum over the six outputs of ``max(0, max|PRE| / 20 % - 1) + max(0, mean|PRE| / 10 % - 1)``
     on the refinement set; otherwise its maps, ``fit.json`` and configuration go back to the
-    previous round's and its output gets no further action.  Off by default: on the default
-    build the four-scenario refinement set scored the widened vx/vy/r map worse (vx max 44.6 ->
-    95 % on its hill launch) while the validation set scored it clearly better (random-38s
-    lateral acceleration max 21.6 -> 14.0 %, roll 20.6 -> 13.6 %, slope-up vx 29.5 -> 20.7 %,
-    the 600 s fed free run bounded instead of diverging); the refinement set is too small to
-    veto a change on its own (docs/build.md).
+    previous round's and its output gets no further action.  On by default: a default build kept
+    a widened vx/vy/r map whose free run fell apart on the refinement set (yaw rate max 12.7 ->
+    145 %), and the validation set fell apart with it.  The set is small, so it can also veto a
+    change the validation set would have liked (an earlier build: vx max 44.6 -> 95 % on its
+    hill launch while random-38s roll went 20.6 -> 13.6 %); docs/build.md has both.
     """
     root = Path(study_dir)
     amax, amean = (float(a) for a in acceptance)

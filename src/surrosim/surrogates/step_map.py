@@ -154,6 +154,10 @@ class StepMap(BaseEstimator):
         held within the range seen in training
         after every step of a free run (``simulate``, the fast path, the GSBM), so a smooth
         regressor of a discrete state cannot drift between its values.
+    bounded : sequence of int or "all", default=()
+        Outputs held within the range seen in training after every step of a free run (a
+        clamped state such as an anti-windup integrator; "all": every output). A map's error
+        then cannot carry a state into a region it has no data for.
     random_state : int or None, default=None
         Seed of the injected noise and of the inner estimator (None means 0).
 
@@ -179,11 +183,13 @@ class StepMap(BaseEstimator):
         "refine_iters": [Interval(Integral, 0, None, closed="left")],
         "refine_horizon": [Interval(Integral, 1, None, closed="left")],
         "discrete": [list, tuple],
+        "bounded": [list, tuple, StrOptions({"all"})],
         "random_state": [Interval(Integral, 0, None, closed="left"), None],
     }
 
     def __init__(self, estimator, *, input_lags=1, output_lags=1, target="increment", stride=1,
-                 noise=0.0, noise_copies=1, refine_iters=0, refine_horizon=20, discrete=(), random_state=None):
+                 noise=0.0, noise_copies=1, refine_iters=0, refine_horizon=20, discrete=(), bounded=(),
+                 random_state=None):
         self.estimator = estimator
         self.input_lags = input_lags
         self.output_lags = output_lags
@@ -194,6 +200,7 @@ class StepMap(BaseEstimator):
         self.refine_iters = refine_iters
         self.refine_horizon = refine_horizon
         self.discrete = discrete
+        self.bounded = bounded
         self.random_state = random_state
 
     # -- set-up ----------------------------------------------------------------------------
@@ -211,6 +218,13 @@ class StepMap(BaseEstimator):
                                   f"0..{n_y - 1}.")
         self.round_ = np.zeros(n_y, dtype=np.int8)
         self.round_[[int(d) for d in self.discrete]] = 1
+        bounded = range(n_y) if isinstance(self.bounded, str) else self.bounded
+        bad = [d for d in bounded if not isinstance(d, Integral) or not 0 <= int(d) < n_y]
+        if bad:
+            raise ValidationError(f"{who}: bounded = {self.bounded!r} holds {bad}, expected output indices "
+                                  f"0..{n_y - 1} or 'all'.")
+        self.bound_ = self.round_.copy()
+        self.bound_[[int(d) for d in bounded]] = 1
         self._t0 = max((1, *self.input_lags_, *self.output_lags_))
         self.n_initial_ = self._t0 * int(self.stride)
 
@@ -334,7 +348,8 @@ class StepMap(BaseEstimator):
         for i, y0 in enumerate(y0s):
             Y[i, :t0] = y0[:t0]
         centre, half = 0.5 * (self.y_hi_ + self.y_lo_), 0.5 * (self.y_hi_ - self.y_lo_) + self.y_std_
-        rounded = self.round_ == 1
+        rounded, held = self.round_ == 1, self.bound_ == 1
+        lo, hi = self.output_bounds()
         alive = np.ones(S, dtype=bool)
         with np.errstate(all="ignore"):
             for t in range(t0, Tmax):
@@ -347,8 +362,9 @@ class StepMap(BaseEstimator):
                 if self.target == "increment":
                     new = new + Y[idx, t - 1]
                 if self.discrete:
-                    lo, hi = self.discrete_bounds()
-                    new[:, rounded] = np.clip(np.round(new[:, rounded]), lo[rounded], hi[rounded])
+                    new[:, rounded] = np.round(new[:, rounded])
+                if held.any():
+                    new[:, held] = np.clip(new[:, held], lo[held], hi[held])
                 bad = ~np.all(np.isfinite(new) & (np.abs(new - centre) <= _DIVERGED * half), axis=1)
                 new[bad] = np.nan
                 Y[idx, t] = new
@@ -397,15 +413,16 @@ class StepMap(BaseEstimator):
         return res[0] if single else res
 
     # -- fast path, arrays, files ----------------------------------------------------------
-    def discrete_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(lo, hi)`` (n_outputs,) each: the training range of the rounded outputs, +-inf for the others.
+    def output_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)`` (n_outputs,) each: the training range of the rounded and ``bounded`` outputs, +-inf for the others.
 
         A regression tree's leaf may hold a jump seen from another value (a shift up from the
-        top gear): clipping keeps a rounded output on the values it was trained on.
+        top gear), and a smooth map may carry a clamped integrator past its clamp: holding
+        them to the values they were trained on keeps the map on its data.
         """
         check_is_fitted(self, "estimator_")
-        r = self.round_ == 1
-        return np.where(r, self.y_lo_, -np.inf), np.where(r, self.y_hi_, np.inf)
+        b = self.bound_ == 1
+        return np.where(b, self.y_lo_, -np.inf), np.where(b, self.y_hi_, np.inf)
 
     def fast_evaluator(self) -> StepMapEvaluator:
         """Allocation-free single-step evaluator over the inner family's compiled kernel."""
@@ -415,7 +432,7 @@ class StepMap(BaseEstimator):
         fn, arrays = self.estimator_.fast_spec()
         return StepMapEvaluator(fn, arrays, self.input_lags_, self.output_lags_, self.n_inputs_,
                                 self.n_outputs_, self.target == "increment", self._t0, int(self.stride), self.round_,
-                                *self.discrete_bounds())
+                                *self.output_bounds())
 
     def to_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """JSON metadata and named arrays (the inner model's under ``estimator.<name>``)."""
@@ -482,7 +499,8 @@ def _push_outputs(hist_y, out, increment, rnd, lo, hi, y):
     for c in range(out.shape[0]):
         y[c] = out[c] + hist_y[0, c] if increment else out[c]
         if rnd[c]:
-            y[c] = min(max(np.round(y[c]), lo[c]), hi[c])
+            y[c] = np.round(y[c])
+        y[c] = min(max(y[c], lo[c]), hi[c])   # +-inf where not held: NaN passes through
     for j in range(hist_y.shape[0] - 1, 0, -1):
         hist_y[j, :] = hist_y[j - 1, :]
     hist_y[0, :] = y

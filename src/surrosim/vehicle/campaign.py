@@ -24,7 +24,7 @@ from .road import RoadProfile, bump, grade_segments, iso8608_profile
 from .scenario import Scenario
 from .scenarios import VALIDATION_SEEDS, build_scenario, list_scenarios, random_scenario
 
-__all__ = ["training_campaign", "check_separation", "scenario_seed", "TABLE2_RANGES", "LAUNCHES", "launch_scenario",
+__all__ = ["training_campaign", "check_separation", "scenario_seed", "TABLE2_RANGES", "LAUNCHES", "HILL_STARTS", "launch_scenario",
            "SINE_SPEEDS_KMH", "STEP_SPEEDS_KMH", "BRAKE_LEVELS", "VALIDATION_DURATIONS"]
 
 _KMH = 1.0 / 3.6
@@ -140,6 +140,21 @@ def _launch(factory: ModelFactory, name: str, kmh_or_ms: tuple[float, float, flo
     return drive(factory(), base, [SpeedDriver(target, active=active)])
 
 
+#: Open-loop hill starts (name: grade deg, peak throttle %): standing on the grade at t0, the
+#: throttle opened to its peak, held, then eased to a third; the launches above ramp into
+#: their grade ahead of the car, so they never start on it (docs/build.md, hill starts).
+HILL_STARTS = {"hill-start-up-7deg": (7.0, 100.0), "hill-start-up-12deg": (12.0, 85.0),
+               "hill-start-down-7deg": (-7.0, 70.0)}
+
+
+def _hill_start(name: str, deg: float, peak: float, duration: float) -> Scenario:
+    t = [0.0, 0.3, 0.45 * duration, 0.7 * duration, duration]
+    thr = [0.0, peak, peak, peak / 3.0, peak / 3.0]
+    return _scenario(name, duration, t, throttle=thr, road=RoadProfile([0.0], grade=[np.radians(deg)]), speed=0.0,
+                     description=f"from standstill on a {deg:+g} deg grade: throttle to {peak:g} % in 0.3 s, "
+                                 f"held to {0.45 * duration:g} s, eased to {peak / 3:.3g} % by {0.7 * duration:g} s")
+
+
 def _cruise_fast(factory: ModelFactory, duration: float) -> Scenario:
     v = 34.0
     t = np.round(np.arange(0.0, duration + 1e-9, 0.01), 10)
@@ -221,8 +236,8 @@ def training_campaign(*, n_random: int = 20, seed: int = 1, model_factory: Model
     -------
     list of Scenario
         In a fixed order: sine steer, step steer, braking, bumps, grades, uneven roads,
-        standstill launches (flat, +-10 deg, to 34 m/s, to a stop; one with ``quick``) and a
-        34 m/s cruise (not with ``quick``), design points, random runs. Seeded ones carry ``(seed N)`` in their description
+        standstill launches (flat, +-10 deg, to 34 m/s, to a stop; one with ``quick``), open-loop
+        hill starts and a 34 m/s cruise (not with ``quick``), design points, random runs. Seeded ones carry ``(seed N)`` in their description
         (:func:`scenario_seed`). The list has passed :func:`check_separation`.
 
     Notes
@@ -257,6 +272,7 @@ def training_campaign(*, n_random: int = 20, seed: int = 1, model_factory: Model
         out += [_launch(factory, "launch-15", LAUNCHES["launch-15"], duration)]
     else:
         out += [_launch(factory, name, spec, duration) for name, spec in LAUNCHES.items()]
+        out += [_hill_start(name, deg, peak, duration) for name, (deg, peak) in HILL_STARTS.items()]
         out += [_cruise_fast(factory, duration)]
     if n_design:
         pts = table2_design(n_design, s_design)

@@ -190,3 +190,20 @@ def test_a_map_reads_only_its_declared_inputs(study):
     maps[1]["inputs"] = []
     with pytest.raises(ValidationError, match=r"maps\[1\]\.inputs = \[\]; expected a non-empty list"):
         map_columns(data, maps)
+
+
+def test_a_symmetric_map_holds_its_outputs_in_a_mirror_invariant_range(study):
+    """Held outputs keep the map exactly equivariant: a lateral output's range is symmetric about
+    zero, and a left wheel's range is its right partner's."""
+    root, _, _ = study
+    model, meta = load_fitted(root / "models" / "submodel_2.npz")
+    assert model.bounded == "all" and (model.bound_ == 1).all()
+    out = meta["outputs"]
+    lo, hi = model.output_bounds()
+    for c in ("lateral_velocity", "yaw_rate"):
+        assert lo[out.index(c)] == -hi[out.index(c)] < 0
+    for a, b in (("wheel_speed_fl", "wheel_speed_fr"), ("wheel_speed_rl", "wheel_speed_rr")):
+        if a in out:
+            assert (lo[out.index(a)], hi[out.index(a)]) == (lo[out.index(b)], hi[out.index(b)])
+    perm, sign = mirror_maps(out)
+    np.testing.assert_array_equal(np.sort(np.c_[lo, hi] * sign[:, None], axis=1), np.c_[lo, hi][perm])

@@ -79,6 +79,6 @@ def test_without_revert_worse_the_round_is_kept(tmp_path, monkeypatch):
     monkeypatch.setattr(refine, "_fit_doc", lambda root: {})
     acts = iter(["widened", None])
     monkeypatch.setattr(refine, "_action", lambda configs, doc, o: next(acts, None))
-    state = refine.refine_vehicle(tmp_path, scenarios=[], max_rounds=3)
+    state = refine.refine_vehicle(tmp_path, scenarios=[], max_rounds=3, revert_worse=False)
     assert [r["round"] for r in state["rows"]] == [0, 1] and not state["rows"][1].get("reverted")
     assert state["rows"][1]["pre"]["longitudinal_velocity"]["max_abs_pre"] == 95.0 and len(calls) == 2

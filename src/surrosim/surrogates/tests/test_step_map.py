@@ -202,12 +202,41 @@ def test_a_rounded_output_stays_within_its_training_range_in_every_path():
     u = np.zeros((12, 1))
     sim = sm.simulate(u, np.array([[1.0]]))[:, 0]
     assert sim.tolist() == [1, 2, 3] + [4] * 9
-    lo, hi = sm.discrete_bounds()
+    lo, hi = sm.output_bounds()
     assert (lo[0], hi[0]) == (1.0, 4.0)
     ev = sm.fast_evaluator()
     ev.reset(u, np.array([[1.0]]))
     assert [float(ev.step(np.zeros(1))[0]) for _ in range(11)] == sim[1:].tolist()
     free = StepMap(Tree(min_samples_leaf=1), input_lags=[0], output_lags=[1]).fit(U, Y)
     assert free.simulate(u, np.array([[1.0]]))[-1, 0] == 12.0   # not rounded: not held either
-    lo, hi = free.discrete_bounds()
+    lo, hi = free.output_bounds()
     assert np.isinf(lo).all() and np.isinf(hi).all()
+
+
+def test_a_bounded_output_cannot_leave_its_training_range():
+    """An anti-windup integrator, clamped to [0, 1]: a linear map of its increments integrates
+    straight through the clamp under a held input; ``bounded`` holds it on its data."""
+    rng = np.random.default_rng(11)
+
+    def clamped(u):
+        y = np.zeros((u.shape[0], 1))
+        for k in range(1, u.shape[0]):
+            y[k] = min(max(y[k - 1, 0] + 0.05 * u[k, 0], 0.0), 1.0)
+        return y
+
+    U = [np.repeat(rng.uniform(-1, 1, size=(20, 1)), 25, axis=0) for _ in range(6)]
+    Y = [clamped(u) for u in U]
+    u = np.r_[np.ones((200, 1)), -np.ones((300, 1))]    # up into the top clamp, then down into the bottom one
+    truth = clamped(u)[:, 0]
+    free = StepMap(Polynomial(degree=1), input_lags=[0], output_lags=[1]).fit(U, Y).simulate(u, truth[:1, None])[:, 0]
+    held_map = StepMap(Polynomial(degree=1), input_lags=[0], output_lags=[1], bounded="all").fit(U, Y)
+    held = held_map.simulate(u, truth[:1, None])[:, 0]
+    assert free.max() > 1.5 and free.min() < -0.5                          # through both clamps
+    assert held.min() >= 0.0 and held.max() <= 1.0
+    assert np.abs(held - truth).max() < 0.4 * np.abs(free - truth).max()
+    assert np.all(held[-100:] == 0.0) and np.all(truth[-100:] == 0.0)      # on the bottom clamp, as the system
+    ev = held_map.fast_evaluator()
+    ev.reset(u, truth[:1, None])
+    np.testing.assert_allclose([float(ev.step(np.ascontiguousarray(r))[0]) for r in u[1:]], held[1:], atol=1e-12)
+    with pytest.raises(ValidationError, match="bounded"):
+        StepMap(Polynomial(), bounded=[3]).fit(U, Y)

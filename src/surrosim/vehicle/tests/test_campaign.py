@@ -104,3 +104,10 @@ def test_campaign_starts_from_standstill_on_steep_grades_and_reaches_34_m_s(shor
     assert np.degrees(by_name["launch-down-10deg"].road.grade.min()) == pytest.approx(-10.0)
     assert by_name["cruise-34"].initial_speed == 34.0
     assert any(s.name == "grade-down-10deg" for s in short)
+    # the hill starts stand on their grade at t0 (under both axles) and open the throttle
+    from surrosim.vehicle.campaign import HILL_STARTS
+    for name, (deg, peak) in HILL_STARTS.items():
+        sc = by_name[name]
+        assert sc.initial_speed == 0.0
+        np.testing.assert_allclose(np.degrees(np.interp([-3.0, -1.3, 0.0, 50.0], sc.road.distance, sc.road.grade)), deg)
+        assert sc.throttle[0] == 0.0 and max(sc.throttle) == peak

@@ -84,7 +84,7 @@ STEP_CONFIGS: dict[tuple[str, ...], dict[str, Any]] = {
         # not bounded: a bump at the edge of the training heights drives the states to its range,
         # and holding them there cost pitch 5.8 -> 40.8 % max on the bump (docs/build.md)
         {**_DYN, "outputs": "default", "state": "full", "stride": 5, "widen": False, "bounded": (),
-         "families": [{"family": "Residual", "base": _LINEAR, "correction": {"family": "Tree", "min_samples_leaf": 10}}]}]},
+         "families": [{"family": "Residual", "base": _LINEAR, "correction": {"family": "Tree", "min_samples_leaf": 5}}]}]},
 }
 _DEFAULT_CONFIG: dict[str, Any] = {"maps": [{**_DYN, "outputs": "default", "state": "outputs"}]}
 #: Training runs left out of every fit: spin-outs, outside the envelope the GSBM is meant for

@@ -1,6 +1,7 @@
 """Evaluation: accuracy (PRE, paper eq. 1) in free run, and timing benchmarks of any Model."""
 
-from .bench import StepTiming, bench_batch, bench_steps
+from .bench import StepTiming, bench_batch, bench_steps, sample_steps
 from .metrics import DEFAULT_FLOORS, PreSummary, pre_series, pre_summary
 
-__all__ = ["pre_series", "pre_summary", "PreSummary", "DEFAULT_FLOORS", "bench_steps", "bench_batch", "StepTiming"]
+__all__ = ["pre_series", "pre_summary", "PreSummary", "DEFAULT_FLOORS", "bench_steps", "bench_batch", "StepTiming",
+           "sample_steps"]

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["StepTiming", "bench_steps", "bench_batch"]
+__all__ = ["StepTiming", "bench_steps", "bench_batch", "sample_steps"]
 
 
 @dataclass(frozen=True)
@@ -34,8 +34,22 @@ class StepTiming:
         return asdict(self)
 
 
+def sample_steps(T: int, samples: int | None, seed: int = 0) -> np.ndarray:
+    """Boolean mask (T,) of the steps :func:`bench_steps` keeps: ``samples`` of them, a seeded random choice.
+
+    Not evenly spaced: a multi-rate cascade runs its maps on a 10-step cycle, and every 5th
+    step of a 5,000-step run lands on two of its ten phases only (the timing then depends on
+    which two).  None or ``samples >= T``: every step.
+    """
+    pick = np.ones(int(T), dtype=bool)
+    if samples is not None and samples < T:
+        pick[:] = False
+        pick[np.random.default_rng(seed).choice(int(T), int(samples), replace=False)] = True
+    return pick
+
+
 def bench_steps(model: Any, inputs: np.ndarray, *, label: str = "", runs: int = 4, samples: int | None = None,
-                warmup: int = 200) -> StepTiming:
+                warmup: int = 200, seed: int = 0) -> StepTiming:
     """Time ``model.step`` over ``inputs`` (T, n_in), ``runs`` times from a reset.
 
     Parameters
@@ -47,16 +61,16 @@ def bench_steps(model: Any, inputs: np.ndarray, *, label: str = "", runs: int = 
     runs : int, default=4
         Repetitions (paper 5.7: 4 runs).
     samples : int or None, default=None
-        Steps timed per run (paper 5.7: 1,000), evenly spread over the series; None times all.
+        Steps kept per run (paper 5.7: 1,000), a seeded random choice over the series
+        (:func:`sample_steps`); None keeps all. Every step is run and timed either way.
+    seed : int, default=0
+        Seed of that choice.
     warmup : int, default=200
         Untimed steps before the first run (compilation, caches).
     """
     U = np.ascontiguousarray(np.asarray(inputs, dtype=np.float64))
     T = U.shape[0]
-    pick = np.ones(T, dtype=bool)
-    if samples is not None and samples < T:
-        pick[:] = False
-        pick[np.linspace(0, T - 1, samples).astype(int)] = True
+    pick = sample_steps(T, samples, seed)
     model.reset(U[0])
     for k in range(min(warmup, T)):
         model.step(U[k])

@@ -224,13 +224,13 @@ def map_columns(data: SubmodelData, maps: Sequence[dict[str, Any]]) -> list[tupl
             raise ValidationError(f"map_columns: submodel {data.name!r} maps[{k}] is static but no dynamic map "
                                   f"comes before it.")
         inputs = inputs + produced   # the earlier maps' outputs of the same step
-        if spec.get("inputs") is not None:
-            chosen = spec["inputs"]
-            bad = [c for c in chosen if c not in inputs] if isinstance(chosen, list | tuple) else chosen
+        chosen = spec.get("inputs")
+        if chosen is not None:
+            bad = [c for c in chosen if c not in inputs] if isinstance(chosen, list | tuple) else []
             if not isinstance(chosen, list | tuple) or not chosen or bad:
                 raise ValidationError(f"map_columns: submodel {data.name!r} maps[{k}].inputs = {chosen!r}; expected a "
                                       f"non-empty list of the columns it can read: {inputs}"
-                                      + (f" ({bad} are not among them)." if isinstance(bad, list) and bad else "."))
+                                      + (f" ({bad} are not among them)." if bad else "."))
             inputs = [c for c in inputs if c in chosen]
         out.append((inputs, outputs))
         produced += outputs
@@ -500,8 +500,6 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
         cands = _families_for(spec, fams, forced, quick)
         if spec.get("symmetric", False):
             cands = _wrap(cands, inputs, outputs, len(template.input_lags_), len(template.output_lags_), seed)
-        # a static map needs no history: every 10th row of each scenario is plenty and keeps fits small
-        trajs = trajectories(runs, inputs, outputs, decimate=max(stride, 10) if static else stride)
         groups = list(runs)
         if not static and spec.get("every_offset") and stride > 1:
             # each stride offset is its own trajectory: a one-row event (a shift) then gives
@@ -509,6 +507,8 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
             full = trajectories(runs, inputs, outputs)
             trajs = [(u[j::stride], y[j::stride]) for j in range(stride) for u, y in full]
             groups = groups * stride
+        else:   # a static map needs no history: every 10th row of each scenario is plenty and keeps fits small
+            trajs = trajectories(runs, inputs, outputs, decimate=max(stride, 10) if static else stride)
         t0 = time.perf_counter()
         n_trials = trials if forced or not spec.get("n_trials") else int(spec["n_trials"])
         rep = select_step_map(trajs, groups, step_map=template, families=cands, cv=folds, n_trials=n_trials,

@@ -4,6 +4,7 @@ Works on any model meeting ``surrosim.system.Model`` (reference or surrogate). M
 counts deadline misses; it cannot promise hard real time on a general-purpose OS.
 """
 
+from .auth import KEY_ENV, PacketMac, load_key
 from .bench import bench_pacing
 from .client import InputSender, StateReceiver, StateSample
 from .fmu import InitialTable, MissingDependencyError, export_fmu, simulate_fmu
@@ -14,10 +15,13 @@ from .packets import InputCodec, StateCodec, decode_description, encode_descript
 from .recording import Recording, read_recording
 from .runner import ArrayInput, InputSource, LiveStatus, RunReport, RunResult, run_realtime
 from .udp import (
+    DEFAULT_RESYNC_AFTER,
     DEFAULT_STATE_NAMES,
+    DEFAULT_WINDOW,
     PacketCounts,
     UdpInputSource,
     UdpStatePublisher,
+    format_address,
     input_ranges,
     parse_address,
     state_names,
@@ -26,7 +30,8 @@ from .udp import (
 __all__ = ["Pacer", "LATE_POLICIES", "run_realtime", "ArrayInput", "InputSource", "RunReport",
            "RunResult", "LiveStatus", "Recording", "read_recording", "UdpInputSource",
            "UdpStatePublisher", "PacketCounts", "DEFAULT_STATE_NAMES", "input_ranges",
-           "parse_address", "state_names", "InputSender", "StateReceiver", "StateSample",
+           "parse_address", "format_address", "state_names", "DEFAULT_WINDOW", "DEFAULT_RESYNC_AFTER",
+           "KEY_ENV", "PacketMac", "load_key", "InputSender", "StateReceiver", "StateSample",
            "InputCodec", "StateCodec", "encode_description", "decode_description", "layout_id",
            "PACKET_VERSION", "bench_pacing", "InitialTable", "MissingDependencyError", "export_fmu", "simulate_fmu",
            "CopyState", "GuardedModel", "GuardedState", "Handover"]

@@ -26,7 +26,7 @@ __all__ = ["InputSender", "StateReceiver", "StateSample"]
 
 
 class InputSender:
-    """Sends input packets (``SSIN``) to a runner's ``--udp-in`` address.
+    """Sends input packets (``SSIN``, or ``SSIA`` signed with a key) to a runner's ``--udp-in`` address.
 
     Parameters
     ----------
@@ -34,14 +34,33 @@ class InputSender:
         The runner's ``"HOST:PORT"``.
     input_names : sequence of str
         The model's ``input_names``, in order (both ends derive the layout id from them).
+    key : bytes or None, default=None
+        Shared key (see :func:`~surrosim.realtime.auth.load_key`): every packet is signed.
+    source : str or (str, int) or None, default=None
+        Where to send from, ``"HOST:PORT"`` (a fixed port keeps the runner's peer lock across
+        restarts of the sender); None lets the OS choose.
     """
 
-    def __init__(self, address: str | tuple[str, int], input_names: Sequence[str]):
-        self.codec = InputCodec(input_names, [(float("-inf"), float("inf"))] * len(tuple(input_names)))
+    def __init__(self, address: str | tuple[str, int], input_names: Sequence[str], *,
+                 key: bytes | None = None, source: str | tuple[str, int] | None = None):
+        self.codec = InputCodec(input_names, [(float("-inf"), float("inf"))] * len(tuple(input_names)), key=key)
         self.destination = _as_address(address, "InputSender")
         self.sock = socket.socket(_family(self.destination[0]), socket.SOCK_DGRAM)
+        if source is not None:
+            src = _as_address(source, "InputSender: source")
+            try:
+                self.sock.bind(src)
+            except OSError as exc:
+                self.sock.close()
+                raise ValidationError(f"InputSender: cannot send from {src[0]}:{src[1]} ({exc}).") from exc
         self.seq = 0
         self.sent = 0
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The ``(host, port)`` packets are sent from (the runner's peer); port 0 before the first send."""
+        a = self.sock.getsockname()
+        return a[0], a[1]
 
     def packet(self, values: Sequence[float], *, seq: int | None = None, stamp_ns: int | None = None) -> bytes:
         """Encode one packet; the next sequence number and the current wall time by default."""

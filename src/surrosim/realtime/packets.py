@@ -1,7 +1,8 @@
 """The versioned UDP packet formats (input, state, description): encode and validate.
 
-Every packet is a fixed little-endian struct: a 24-byte header, then float64 values.
-The format is documented in ``docs/realtime.md``; bump ``VERSION`` on any change.
+Every packet is a fixed little-endian struct: a 24-byte header, then float64 values; an
+authenticated input packet (magic ``SSIA``) ends with a 32-byte HMAC-SHA256 tag over every
+byte before it. The format is documented in ``docs/realtime.md``; bump ``VERSION`` on any change.
 """
 
 from __future__ import annotations
@@ -14,13 +15,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..errors import ValidationError
+from .auth import MAC_SIZE, PacketMac
 
-__all__ = ["VERSION", "INPUT_MAGIC", "STATE_MAGIC", "DESCRIBE_MAGIC", "HEADER", "layout_id",
+__all__ = ["VERSION", "INPUT_MAGIC", "SIGNED_INPUT_MAGIC", "STATE_MAGIC", "DESCRIBE_MAGIC", "HEADER", "layout_id",
            "InputCodec", "StateCodec", "encode_description", "decode_description", "Header",
            "unpack_header", "MAX_PACKET"]
 
 VERSION = 1
 INPUT_MAGIC = b"SSIN"
+SIGNED_INPUT_MAGIC = b"SSIA"
 STATE_MAGIC = b"SSST"
 DESCRIBE_MAGIC = b"SSDS"
 #: magic (4s), version (u16), count n (u16), sequence (u32), layout id (u32), stamp (i64, ns)
@@ -53,7 +56,10 @@ def unpack_header(buf: bytes | bytearray | memoryview, nbytes: int) -> Header | 
 
 
 class InputCodec:
-    """Input packet (driver → runner): header with magic ``SSIN``, then ``n`` float64 values.
+    """Input packet (driver → runner): header, ``n`` float64 values, with a key a 32-byte tag.
+
+    Without a key the magic is ``SSIN``; with one it is ``SSIA`` and the packet ends with
+    the HMAC-SHA256 tag of every byte before it, so the two layouts never read as each other.
 
     Parameters
     ----------
@@ -61,41 +67,67 @@ class InputCodec:
         The input names in packet order (the model's ``input_names``).
     ranges : sequence of (float, float)
         Accepted closed range of each value, in the same order (use ±inf for none).
+    key : bytes or None, default=None
+        Shared key (see :func:`~surrosim.realtime.auth.load_key`): packets are signed and
+        only correctly signed ones decode.
     """
 
-    def __init__(self, names: Sequence[str], ranges: Sequence[tuple[float, float]]):
+    def __init__(self, names: Sequence[str], ranges: Sequence[tuple[float, float]], *, key: bytes | None = None):
         self.names = tuple(names)
         if len(ranges) != len(self.names):
             raise ValidationError(f"InputCodec: {len(ranges)} ranges for {len(self.names)} inputs {list(self.names)}.")
         self.ranges = tuple((float(lo), float(hi)) for lo, hi in ranges)
         self.layout = layout_id(self.names)
         self.n = len(self.names)
-        self.size = HEADER.size + 8 * self.n
+        self._mac = None if key is None else PacketMac(key)
+        self.signed = self._mac is not None
+        self.magic = SIGNED_INPUT_MAGIC if self.signed else INPUT_MAGIC
+        self.body = HEADER.size + 8 * self.n
+        self.size = self.body + (MAC_SIZE if self.signed else 0)
         self._values = struct.Struct(f"<{self.n}d")
+        self._views: tuple[object, memoryview, memoryview] | None = None
 
     def encode(self, values: Sequence[float], seq: int, stamp_ns: int) -> bytes:
-        """Pack ``values`` (one per name) with sequence number and sender time (ns since the epoch)."""
+        """Pack ``values`` (one per name) with sequence number and sender time (ns since the epoch); signed with a key."""
         if len(values) != self.n:
             raise ValidationError(f"InputCodec.encode: {len(values)} values for inputs {list(self.names)}.")
-        return HEADER.pack(INPUT_MAGIC, VERSION, self.n, seq & 0xFFFFFFFF, self.layout, int(stamp_ns)) + \
+        pkt = HEADER.pack(self.magic, VERSION, self.n, seq & 0xFFFFFFFF, self.layout, int(stamp_ns)) + \
             self._values.pack(*(float(v) for v in values))
+        return pkt + self._mac.sign(pkt) if self._mac is not None else pkt
+
+    def _tag_views(self, buf: bytes | bytearray | memoryview) -> tuple[memoryview, memoryview]:
+        # views of the signed bytes and the tag, made once per receive buffer (no per-packet allocation)
+        v = self._views
+        if v is None or v[0] is not buf:
+            mv = memoryview(buf)
+            v = self._views = (buf, mv[:self.body], mv[self.body:self.size])
+        return v[1], v[2]
 
     def decode(self, buf: bytes | bytearray | memoryview, nbytes: int) -> tuple[str, Header | None, tuple[float, ...]]:
         """Validate a received packet: return ``(verdict, header, values)``.
 
         ``verdict`` is ``"ok"``, ``"short"`` (fewer bytes than the header says),
-        ``"malformed"`` (wrong magic, version, count, layout or length) or ``"out_of_range"``
-        (a value outside its range or not finite). ``values`` is empty unless ``"ok"``.
+        ``"malformed"`` (wrong magic, version, count, layout or length), ``"bad_mac"`` (with
+        a key: unsigned, or a tag that does not match; without one: a signed packet, which
+        cannot be checked) or ``"out_of_range"`` (a value outside its range or not
+        finite). ``values`` is empty unless ``"ok"``.
         """
         h = unpack_header(buf, nbytes)
         if h is None:
             return "short", None, ()
-        if h.magic != INPUT_MAGIC or h.version != VERSION or h.count != self.n or h.layout != self.layout:
+        if h.magic not in (INPUT_MAGIC, SIGNED_INPUT_MAGIC) or h.version != VERSION or h.count != self.n \
+                or h.layout != self.layout:
             return "malformed", h, ()
+        if h.magic != self.magic:
+            return "bad_mac", h, ()
         if nbytes < self.size:
             return "short", h, ()
         if nbytes > self.size:
             return "malformed", h, ()
+        if self._mac is not None:
+            signed, tag = self._tag_views(buf)
+            if not self._mac.verify(signed, tag):
+                return "bad_mac", h, ()
         vals = self._values.unpack_from(buf, HEADER.size)
         for v, (lo, hi) in zip(vals, self.ranges, strict=True):
             if not math.isfinite(v) or not lo <= v <= hi:

@@ -23,6 +23,7 @@ from ..system import Model
 from .guard import GuardedModel
 from .pacing import Pacer
 from .recording import Recorder, Recording
+from .udp import format_address
 
 __all__ = ["InputSource", "ArrayInput", "RunReport", "LiveStatus", "RunResult", "run_realtime",
            "summarize"]
@@ -110,8 +111,11 @@ class RunReport:
     interrupted : bool
         True if Ctrl-C ended the run.
     input_packets : dict or None
-        Counts of the UDP input source (received, accepted, short, malformed, stale,
-        out_of_range, dropped), None for array input.
+        Counts of the UDP input source (received, accepted, wrong_peer, short, malformed,
+        bad_mac, out_of_range, stale, too_far_ahead, resyncs, dropped), None for array input.
+    input_peer : str or None
+        The sender the UDP input source accepted, ``"HOST:PORT"`` (configured, or locked to
+        the first valid sender; port 0: any port), None for array input or before any packet.
     published, send_errors : int
         State packets sent, and sends that failed.
     initial_inputs : dict of str to float
@@ -134,6 +138,7 @@ class RunReport:
     sim_s: float
     interrupted: bool = False
     input_packets: dict[str, int] | None = None
+    input_peer: str | None = None
     published: int = 0
     send_errors: int = 0
     initial_inputs: dict[str, float] = field(default_factory=dict)
@@ -146,6 +151,7 @@ class RunReport:
                 "compute_us": dict(self.compute_us), "real_time_factor": self.real_time_factor,
                 "wall_s": self.wall_s, "sim_s": self.sim_s, "interrupted": self.interrupted,
                 "input_packets": dict(self.input_packets) if self.input_packets is not None else None,
+                "input_peer": self.input_peer,
                 "published": self.published, "send_errors": self.send_errors,
                 "initial_inputs": dict(self.initial_inputs),
                 "guard": dict(self.guard) if self.guard is not None else None}
@@ -164,6 +170,7 @@ class LiveStatus:
     compute_us: dict[str, float]
     real_time_factor: float
     input_packets: dict[str, int] | None = None
+    input_peer: str | None = None
 
 
 @dataclass(frozen=True)
@@ -272,7 +279,7 @@ def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
             t_end = time.perf_counter_ns()
             if on_status is not None and t_end >= next_status:
                 next_status = t_end + status_ns
-                on_status(_status(rec, k, dt, t0, t_end, pacer, counts))
+                on_status(_status(rec, k, dt, t0, t_end, pacer, counts, source))
     except KeyboardInterrupt:
         interrupted = True
         t_end = time.perf_counter_ns()
@@ -287,16 +294,23 @@ def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
                        lateness_us=lat, compute_us=comp, real_time_factor=k * dt_ns / wall_ns, wall_s=wall,
                        sim_s=k * dt, interrupted=interrupted,
                        input_packets=counts.to_dict() if counts is not None else None,
+                       input_peer=_peer(source),
                        published=getattr(publisher, "sent", 0), send_errors=getattr(publisher, "send_errors", 0),
                        initial_inputs={n: float(v) for n, v in zip(model.input_names, u0, strict=True)},
                        guard=model.guard_report() if isinstance(model, GuardedModel) else None)
     return RunResult(report, recording)
 
 
-def _status(rec: Recorder, k: int, dt: float, t0: int, now: int, pacer: Pacer, counts: Any) -> LiveStatus:
+def _peer(source: Any) -> str | None:
+    peer = getattr(source, "peer", None)
+    return None if peer is None else format_address(peer)
+
+
+def _status(rec: Recorder, k: int, dt: float, t0: int, now: int, pacer: Pacer, counts: Any, source: Any) -> LiveStatus:
     lat, comp = rec.window()
     lat_us, comp_us = summarize(lat, comp)
     wall = max(now - t0, 1) * 1e-9
     return LiveStatus(steps=k, sim_s=k * dt, wall_s=wall, misses=pacer.misses, skipped=pacer.skipped,
                       lateness_us=lat_us, compute_us=comp_us, real_time_factor=k * dt / wall,
-                      input_packets=counts.to_dict() if counts is not None else None)
+                      input_packets=counts.to_dict() if counts is not None else None,
+                      input_peer=_peer(source))

@@ -1,7 +1,8 @@
 """UDP ends of the runner: a live driver-input source and a state publisher (non-blocking).
 
 Neither ever raises from inside the loop on bad traffic: every packet that is malformed,
-short, stale or out of range is counted and dropped, and the last good input holds.
+short, from another sender, badly signed, stale, too far ahead or out of range is counted
+and dropped, and the last good input holds.
 """
 
 from __future__ import annotations
@@ -20,8 +21,16 @@ from .._checks import check_positive, did_you_mean
 from ..errors import ValidationError
 from .packets import MAX_PACKET, InputCodec, StateCodec, encode_description
 
-__all__ = ["DEFAULT_STATE_NAMES", "PacketCounts", "UdpInputSource", "UdpStatePublisher",
-           "parse_address", "input_ranges", "state_names"]
+__all__ = ["DEFAULT_STATE_NAMES", "DEFAULT_WINDOW", "DEFAULT_RESYNC_AFTER", "PacketCounts",
+           "UdpInputSource", "UdpStatePublisher", "parse_address", "format_address", "input_ranges",
+           "state_names"]
+
+#: Sequence numbers accepted ahead of the last accepted one (see :class:`UdpInputSource`).
+DEFAULT_WINDOW = 1000
+#: Consecutive in-order packets from the peer, all outside the window, that resynchronise.
+DEFAULT_RESYNC_AFTER = 20
+_SEQ_MASK = 0xFFFFFFFF
+_SEQ_HALF = 0x80000000
 
 #: What a visual and a motion system need, in packet order, if the model has them.
 DEFAULT_STATE_NAMES = ("x", "y", "heading", "longitudinal_velocity", "lateral_velocity",
@@ -36,6 +45,12 @@ def parse_address(text: str, *, who: str = "address") -> tuple[str, int]:
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ValidationError(f"{who}: {text!r} is not HOST:PORT (e.g. '127.0.0.1:5600').")
     return host, int(port)
+
+
+def format_address(address: tuple[str, int]) -> str:
+    """``(host, port)`` as ``"HOST:PORT"`` (``"[::1]:PORT"`` for IPv6), as :func:`parse_address` reads it."""
+    host, port = address[0], address[1]
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
 
 
 def _as_address(a: str | tuple[str, int], who: str) -> tuple[str, int]:
@@ -95,14 +110,22 @@ def state_names(output_names: Sequence[str], names: Sequence[str] | None = None)
 
 @dataclass
 class PacketCounts:
-    """Received input packets by verdict; ``received`` = accepted + every dropped kind."""
+    """Received input packets by verdict; ``received`` = accepted + every dropped kind.
+
+    ``resyncs`` counts accepted packets that resynchronised the sequence (part of
+    ``accepted``, not a verdict of its own).
+    """
 
     received: int = 0
     accepted: int = 0
+    wrong_peer: int = 0
     short: int = 0
     malformed: int = 0
-    stale: int = 0
+    bad_mac: int = 0
     out_of_range: int = 0
+    stale: int = 0
+    too_far_ahead: int = 0
+    resyncs: int = 0
 
     @property
     def dropped(self) -> int:
@@ -114,10 +137,15 @@ class PacketCounts:
         return {**asdict(self), "dropped": self.dropped}
 
 
-def _newer(seq: int, last: int) -> bool:
-    # serial-number arithmetic (RFC 1982) on 32 bits: survives wrap-around
-    d = (seq - last) & 0xFFFFFFFF
-    return 0 < d < 0x80000000
+def _resolve_peer(peer: str | tuple[str, int], family: socket.AddressFamily) -> tuple[str, int]:
+    host, port = _as_address(peer, "UdpInputSource: peer")
+    try:
+        infos = socket.getaddrinfo(host, port, family, socket.SOCK_DGRAM)
+    except (OSError, UnicodeError) as exc:
+        kind = "IPv6" if family == socket.AF_INET6 else "IPv4"
+        raise ValidationError(f"UdpInputSource: peer {format_address((host, port))!r} is not an {kind} address "
+                              f"of the listening socket's family ({exc}); give the sender's numeric address.") from exc
+    return str(infos[0][4][0]), port
 
 
 class UdpInputSource:
@@ -139,23 +167,45 @@ class UdpInputSource:
         Values held until the first good packet (default zeros, clipped into the ranges).
     clock : callable, default=time.time_ns
         Wall clock (ns since the epoch) that packet stamps are compared with.
+    peer : str or (str, int) or None, default=None
+        The only sender accepted, ``"HOST:PORT"`` (a name is resolved once, here; port 0:
+        any port of that host). None locks to the first sender of a valid packet (see
+        ``peer``).
+    window : int, default=DEFAULT_WINDOW (1000)
+        A packet is accepted if its sequence number is 1 to ``window`` ahead of the last
+        accepted one (32-bit serial arithmetic); further ahead it is ``too_far_ahead``.
+    resync_after : int, default=DEFAULT_RESYNC_AFTER (20)
+        That many consecutive valid packets from the peer, each 1 to ``window`` ahead of the
+        one before, all refused by the sequence check (a sender that restarted its count),
+        resynchronise: the last of them is accepted and its number becomes the last one.
+    key : bytes or None, default=None
+        Shared key: only packets signed with it (HMAC-SHA256, magic ``SSIA``) are accepted.
 
     Notes
     -----
-    A packet is stale if its sequence number is not newer than the last accepted one
-    (32-bit serial arithmetic, so wrap-around is fine; a sender that restarts its count is
-    ignored until it passes the old number, or until the source is re-created).
+    Checks, in order: sender (``wrong_peer``), size, magic, version, count and layout
+    (``short``, ``malformed``), signature (``bad_mac``), ranges (``out_of_range``), stamp
+    age and sequence number (``stale``, ``too_far_ahead``). One packet can at most take
+    the sequence ``window`` ahead, and the sender's next ``resync_after`` packets take it
+    back; with a key, nobody without it can send one.
     """
 
     def __init__(self, address: str | tuple[str, int], input_names: Sequence[str], *,
                  ranges: Sequence[tuple[float, float]] | None = None, max_age: float | None = 1.0,
-                 initial: Sequence[float] | None = None, clock: Callable[[], int] = time.time_ns):
+                 initial: Sequence[float] | None = None, clock: Callable[[], int] = time.time_ns,
+                 peer: str | tuple[str, int] | None = None, window: int = DEFAULT_WINDOW,
+                 resync_after: int = DEFAULT_RESYNC_AFTER, key: bytes | None = None):
         self.input_names = tuple(input_names)
         n = len(self.input_names)
         rng = tuple(ranges) if ranges is not None else ((-math.inf, math.inf),) * n
-        self.codec = InputCodec(self.input_names, rng)
+        self.codec = InputCodec(self.input_names, rng, key=key)
         self.max_age = None if max_age is None else check_positive("UdpInputSource", "max_age", max_age)
         self._max_age_ns = None if self.max_age is None else round(self.max_age * 1e9)
+        if isinstance(window, bool) or not isinstance(window, int) or not 1 <= window < _SEQ_HALF:
+            raise ValidationError(f"UdpInputSource: window = {window!r} must be an integer in [1, {_SEQ_HALF - 1}] (sequence numbers ahead accepted).")
+        if isinstance(resync_after, bool) or not isinstance(resync_after, int) or resync_after < 2:
+            raise ValidationError(f"UdpInputSource: resync_after = {resync_after!r} must be an integer >= 2 (packets before a resynchronisation).")
+        self.window, self.resync_after = window, resync_after
         if initial is None:
             u0 = np.clip(np.zeros(n), [lo for lo, _ in rng], [hi for _, hi in rng]) if n else np.zeros(0)
         else:
@@ -172,8 +222,13 @@ class UdpInputSource:
         self.last_stamp_ns: int | None = None
         self._clock = clock
         self._buf = bytearray(MAX_PACKET + 1)
+        self._run = 0       # consecutive in-order packets refused by the sequence check
+        self._run_seq = 0   # the last of them
         host, port = _as_address(address, "UdpInputSource")
-        self.sock = socket.socket(_family(host), socket.SOCK_DGRAM)
+        family = _family(host)
+        self.peer_fixed = peer is not None
+        self._peer: tuple[str, int] | None = None if peer is None else _resolve_peer(peer, family)
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
             self.sock.bind((host, port))
@@ -189,6 +244,16 @@ class UdpInputSource:
         return a[0], a[1]
 
     @property
+    def peer(self) -> tuple[str, int] | None:
+        """The accepted sender ``(host, port)``: the configured one, or the locked first sender (None before)."""
+        return self._peer
+
+    @property
+    def signed(self) -> bool:
+        """Whether packets must be signed with the shared key."""
+        return self.codec.signed
+
+    @property
     def steps(self) -> int | None:
         """A live source has no length: the run ends by duration or Ctrl-C."""
         return None
@@ -197,15 +262,27 @@ class UdpInputSource:
         """The values held before the first good packet, shape ``(n_in,)``."""
         return self._initial.copy()
 
+    def _resync(self, seq: int) -> bool:
+        # a run of in-order packets that the window refuses: a sender that restarted its count
+        if self._run and 0 < ((seq - self._run_seq) & _SEQ_MASK) <= self.window:
+            self._run += 1
+        else:
+            self._run = 1
+        self._run_seq = seq
+        if self._run < self.resync_after:
+            return False
+        self._run = 0
+        return True
+
     def poll(self, k: int) -> np.ndarray:
         """Drain every pending packet, keep the newest valid one; return the held inputs ``(n_in,)``.
 
         ``k`` (the step index) is unused: a live source does not know the schedule.
         """
-        buf, codec, counts = self._buf, self.codec, self.counts
+        buf, codec, counts, window = self._buf, self.codec, self.counts, self.window
         while True:
             try:
-                nbytes = self.sock.recv_into(buf)
+                nbytes, sender = self.sock.recvfrom_into(buf)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as exc:
@@ -213,16 +290,30 @@ class UdpInputSource:
                     continue
                 raise
             counts.received += 1
+            peer = self._peer
+            if peer is not None and (sender[0] != peer[0] or (peer[1] and sender[1] != peer[1])):
+                counts.wrong_peer += 1
+                continue
             verdict, h, vals = codec.decode(buf, nbytes)
             if verdict != "ok":
                 setattr(counts, verdict, getattr(counts, verdict) + 1)
                 continue
-            if self.last_seq is not None and not _newer(h.seq, self.last_seq):
-                counts.stale += 1
-                continue
             if self._max_age_ns is not None and abs(self._clock() - h.stamp_ns) > self._max_age_ns:
                 counts.stale += 1
                 continue
+            if self.last_seq is not None:
+                ahead = (h.seq - self.last_seq) & _SEQ_MASK
+                if not 0 < ahead <= window:
+                    if not self._resync(h.seq):
+                        if ahead == 0 or ahead >= _SEQ_HALF:
+                            counts.stale += 1
+                        else:
+                            counts.too_far_ahead += 1
+                        continue
+                    counts.resyncs += 1
+            if peer is None:
+                self._peer = (sender[0], sender[1])
+            self._run = 0
             counts.accepted += 1
             self.last_seq, self.last_stamp_ns = h.seq, h.stamp_ns
             self.value[:] = vals

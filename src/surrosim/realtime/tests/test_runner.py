@@ -142,3 +142,39 @@ def test_wrong_models_and_sources_are_refused():
         run_realtime(KinematicCar(), ArrayInput(np.zeros((3, 2))))
     with pytest.raises(ValidationError, match="non-finite"):
         ArrayInput([[np.nan, 0.0, 0.0]])
+
+
+def test_a_forged_packet_does_not_take_the_car_in_a_loopback_run():
+    # the capture at small scale: one packet at sequence +2**31-1 (full throttle,
+    # steering 1.5 rad) from the driver's own port, amid 300 legitimate ones
+    model = KinematicCar()
+    forged = [100.0, 0.0, 1.5]
+    sent: list[list[float]] = []
+    sender: list[tuple[str, int]] = []
+    src = UdpInputSource("127.0.0.1:0", model.input_names, ranges=input_ranges(model))
+
+    def drive() -> None:
+        with InputSender(src.address, model.input_names) as snd:
+            for i in range(300):
+                values = [20.0 + 0.1 * i, 0.0, 0.2 * math.sin(0.05 * i)]
+                snd.send(values)
+                sent.append(values)
+                if i == 40:
+                    snd.send(forged, seq=snd.seq + 2**31 - 1)
+                    sender.append(snd.address)
+                time.sleep(0.0005)
+
+    client = threading.Thread(target=drive)
+    with src:
+        client.start()
+        res = run_realtime(model, src, duration=1.0)
+        client.join()
+    applied = res.recording.inputs.tolist()
+    assert forged not in applied
+    good = {tuple(v) for v in sent} | {tuple(res.recording.initial_inputs)}
+    assert all(tuple(u) in good for u in applied)
+    assert applied[-1] == sent[-1]  # the packets after the forged one kept reaching the model
+    c = res.report.input_packets
+    assert (c["accepted"], c["too_far_ahead"], c["stale"], c["dropped"]) == (300, 1, 0, 1)
+    assert res.report.input_peer == f"127.0.0.1:{sender[0][1]}"
+    assert res.report.to_dict()["input_peer"] == res.report.input_peer

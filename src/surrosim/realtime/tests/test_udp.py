@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hmac
 import math
+import socket
 import struct
 import time
 
@@ -11,12 +13,15 @@ import pytest
 
 from surrosim.errors import ValidationError
 from surrosim.realtime import (
+    KEY_ENV,
     InputCodec,
     InputSender,
+    PacketMac,
     StateReceiver,
     UdpInputSource,
     UdpStatePublisher,
     input_ranges,
+    load_key,
     parse_address,
     state_names,
 )
@@ -154,3 +159,212 @@ def test_publisher_sends_description_then_decimated_states():
     s = got[3]
     assert s.sim_time == pytest.approx(0.012)
     assert s.values["x"] == 12.0 and s.values["yaw_rate"] == 4.0 + 12.0
+
+
+# --- who may drive: peer lock, sequence window and resync, shared-key signatures -------------
+
+FORGED = [100.0, 0.0, 1.5]  # full throttle, steering 1.5 rad: what a forger would send
+KEY = b"0123456789abcdef-test-key"
+
+
+def feed(src: UdpInputSource, send, packets) -> list[list[float]]:
+    """Send each packet with ``send`` and return the inputs held after each one arrived."""
+    held = []
+    for p in packets:
+        send(p)
+        held.append(drain(src, src.counts.received + 1).tolist())
+    return held
+
+
+def test_a_forged_far_ahead_packet_from_the_peer_does_not_capture_the_stream(link):
+    src, snd = link
+    for i in range(5):
+        snd.send([10.0 + i, 0.0, 0.0])
+    drain(src, 5)
+    snd.send(FORGED, seq=snd.seq + 2**31 - 1)  # the issue's packet, from the driver's own port
+    legit = [[20.0 + i, 0.0, 0.1] for i in range(50)]
+    held = feed(src, snd.send, legit)
+    assert FORGED not in held
+    assert held == legit  # every legitimate packet after it still reaches the model
+    c = src.counts
+    assert (c.accepted, c.too_far_ahead, c.stale, c.resyncs) == (55, 1, 0, 0)
+
+
+def test_a_forged_packet_inside_the_window_holds_for_at_most_resync_after_packets(link):
+    src, snd = link
+    snd.send([10.0, 0.0, 0.0])
+    drain(src, 1)
+    snd.send(FORGED, seq=snd.seq + src.window)  # as far ahead as the window allows: taken
+    assert drain(src, 2).tolist() == FORGED
+    legit = [[20.0 + i, 0.0, 0.0] for i in range(25)]
+    held = feed(src, snd.send, legit)
+    n = src.resync_after
+    assert held[:n - 1] == [FORGED] * (n - 1)  # refused as stale ...
+    assert held[n - 1:] == legit[n - 1:]       # ... until the sender's run resynchronises
+    assert (src.counts.stale, src.counts.resyncs) == (n - 1, 1)
+
+
+@pytest.mark.parametrize("first", [100, 0xFFFFFFFB])  # the second wraps: 0xFFFFFFFB + 10 is 5
+def test_window_boundaries_and_wrap_around(first):
+    with UdpInputSource("127.0.0.1:0", NAMES, window=10) as src, InputSender(src.address, NAMES) as snd:
+        def at(ahead: int, v: float) -> bytes:
+            return snd.packet([v, 0.0, 0.0], seq=first + ahead)
+        held = feed(src, snd.send_raw, [at(0, 1.0), at(11, 2.0), at(10, 3.0), at(10, 4.0), at(9, 5.0),
+                                        at(9 + 2**31, 6.0), at(10 + 2**31, 7.0), at(20, 8.0)])
+        assert [u[0] for u in held] == [1.0, 1.0, 3.0, 3.0, 3.0, 3.0, 3.0, 8.0]
+        c = src.counts
+        assert (c.accepted, c.too_far_ahead, c.stale) == (3, 2, 3)
+
+
+def test_window_and_resync_settings_are_checked():
+    for bad in (0, 2**31, True, 1.5):
+        with pytest.raises(ValidationError, match="window"):
+            UdpInputSource("127.0.0.1:0", NAMES, window=bad)
+    with pytest.raises(ValidationError, match="resync_after"):
+        UdpInputSource("127.0.0.1:0", NAMES, resync_after=1)
+
+
+def test_a_sender_that_restarts_its_count_is_followed_after_resync_after_packets():
+    with UdpInputSource("127.0.0.1:0", NAMES, resync_after=5) as src, InputSender(src.address, NAMES) as snd:
+        feed(src, snd.send, [[1.0 + i, 0.0, 0.0] for i in range(10)])
+        restarted = [snd.packet([50.0 + i, 0.0, 0.0], seq=1 + i) for i in range(7)]
+        held = feed(src, snd.send_raw, restarted)
+        assert [u[0] for u in held] == [10.0] * 4 + [54.0, 55.0, 56.0]
+        assert (src.counts.stale, src.counts.resyncs, src.counts.accepted) == (4, 1, 13)
+        # replays of one old packet are not a run: never a resync
+        feed(src, snd.send_raw, [snd.packet([3.0, 0.0, 0.0], seq=3)] * 8)
+        assert src.value.tolist() == [56.0, 0.0, 0.0] and src.counts.resyncs == 1
+
+
+def test_nobody_but_the_peer_and_no_bad_signature_can_trigger_a_resync():
+    with UdpInputSource("127.0.0.1:0", NAMES, resync_after=3, key=KEY) as src, \
+            InputSender(src.address, NAMES, key=KEY) as snd, InputSender(src.address, NAMES, key=KEY) as stranger, \
+            InputSender(src.address, NAMES, key=b"another-key-of-16+bytes") as wrong_key:
+        feed(src, snd.send, [[1.0 + i, 0.0, 0.0] for i in range(10)])
+        assert src.peer == ("127.0.0.1", snd.address[1])
+        # a correctly signed run from another port, and a run signed with another key from the
+        # peer's own port: both refused before the sequence check, so no resync
+        feed(src, stranger.send_raw, [stranger.packet(FORGED, seq=1 + i) for i in range(6)])
+        feed(src, snd.send_raw, [wrong_key.packet(FORGED, seq=1 + i) for i in range(6)])
+        assert src.value.tolist() == [10.0, 0.0, 0.0]
+        c = src.counts
+        assert (c.wrong_peer, c.bad_mac, c.resyncs, c.accepted) == (6, 6, 0, 10)
+
+
+def test_the_first_valid_sender_is_locked_and_others_are_refused(link):
+    src, snd = link
+    assert src.peer is None and not src.peer_fixed
+    with InputSender(src.address, NAMES) as early:
+        early.send_raw(b"garbage from an early stranger")  # an invalid packet does not take the lock
+        drain(src, 1)
+        assert src.peer is None
+        snd.send([10.0, 0.0, 0.0])
+        assert drain(src, 2).tolist() == [10.0, 0.0, 0.0]
+        assert src.peer == ("127.0.0.1", snd.address[1])
+        early.send(FORGED, seq=snd.seq + 1)  # another port of the same host
+        with InputSender(src.address, NAMES, source="127.0.0.2:0") as far:  # another address
+            far.send(FORGED, seq=snd.seq + 2)
+            assert drain(src, 4).tolist() == [10.0, 0.0, 0.0]
+        snd.send([11.0, 0.0, 0.0])
+        assert drain(src, 5).tolist() == [11.0, 0.0, 0.0]
+    assert (src.counts.wrong_peer, src.counts.accepted) == (2, 2)
+
+
+def test_a_configured_peer_is_the_only_sender_accepted():
+    codec = InputCodec(NAMES, RANGES)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as me:
+        me.bind(("127.0.0.1", 0))
+        port = me.getsockname()[1]
+        with UdpInputSource("127.0.0.1:0", NAMES, peer=f"localhost:{port}") as src, \
+                InputSender(src.address, NAMES) as stranger:
+            assert src.peer == ("127.0.0.1", port) and src.peer_fixed  # the name is resolved once
+            stranger.send(FORGED)  # first, valid, but not the peer
+            me.sendto(codec.encode([10.0, 0.0, 0.0], 1, time.time_ns()), src.address)
+            assert drain(src, 2).tolist() == [10.0, 0.0, 0.0]
+            assert (src.counts.wrong_peer, src.counts.accepted) == (1, 1)
+    # port 0: any port of that host (a sender that restarts on a new port); other hosts refused
+    with UdpInputSource("127.0.0.1:0", NAMES, peer="127.0.0.1:0") as src, \
+            InputSender(src.address, NAMES) as a, InputSender(src.address, NAMES) as b, \
+            InputSender(src.address, NAMES, source="127.0.0.2:0") as c:
+        a.send([1.0, 0.0, 0.0])
+        b.send([2.0, 0.0, 0.0], seq=2)
+        c.send(FORGED, seq=3)
+        assert drain(src, 3).tolist() == [2.0, 0.0, 0.0] and src.counts.wrong_peer == 1
+        assert src.peer == ("127.0.0.1", 0)
+
+
+def test_bad_peers_are_refused_with_the_expected_form():
+    with pytest.raises(ValidationError, match="HOST:PORT"):
+        UdpInputSource("127.0.0.1:0", NAMES, peer="localhost")
+    with pytest.raises(ValidationError, match=r"peer '\[::1\]:5600' is not an IPv4 address"):
+        UdpInputSource("127.0.0.1:0", NAMES, peer="[::1]:5600")
+
+
+def test_with_a_key_only_correctly_signed_packets_are_accepted():
+    plain = InputCodec(NAMES, RANGES)
+    with UdpInputSource("127.0.0.1:0", NAMES, ranges=RANGES, key=KEY) as src, \
+            InputSender(src.address, NAMES, key=KEY) as snd, \
+            InputSender(src.address, NAMES, key=b"another-key-of-16+bytes") as forger:
+        assert src.signed and snd.codec.size == 24 + 3 * 8 + 32
+        forger.send(FORGED)  # signed with another key, first: does not take the lock
+        good = snd.packet(FORGED, seq=50)
+        flipped = bytearray(good)
+        flipped[30] ^= 0x01  # a value's bit
+        bad = [plain.encode(FORGED, 51, time.time_ns()),  # unsigned
+               forger.packet(FORGED, seq=52), bytes(flipped),
+               good[:-32] + bytes(32),  # zeroed tag
+               good[:-32] + good[-32:][::-1]]
+        feed(src, snd.send_raw, bad)
+        assert src.value.tolist() == [0.0, 0.0, 0.0] and src.peer is None
+        snd.send([30.0, 5.0, 0.2])
+        assert drain(src, 1 + len(bad) + 1).tolist() == [30.0, 5.0, 0.2]
+        assert src.peer == ("127.0.0.1", snd.address[1])
+        assert (src.counts.bad_mac, src.counts.accepted) == (1 + len(bad), 1)
+    with UdpInputSource("127.0.0.1:0", NAMES) as src, InputSender(src.address, NAMES, key=KEY) as snd:
+        snd.send([30.0, 5.0, 0.2])  # signed, but the runner has no key to check it
+        assert drain(src, 1).tolist() == [0.0, 0.0, 0.0] and src.counts.bad_mac == 1
+
+
+def test_malformed_and_tampered_datagrams_never_reach_the_model():
+    rng = np.random.default_rng(16)
+    with UdpInputSource("127.0.0.1:0", NAMES, ranges=RANGES, key=KEY) as src, \
+            InputSender(src.address, NAMES, key=KEY) as snd:
+        snd.send([10.0, 0.0, 0.0])
+        drain(src, 1)
+        good = snd.packet(FORGED)
+        cases = [good[:n] for n in range(len(good))] + [good + b"\0"]
+        for i in range(len(good)):  # every single-byte change
+            b = bytearray(good)
+            b[i] ^= 1 << int(rng.integers(8))
+            cases.append(bytes(b))
+        cases += [rng.bytes(int(n)) for n in rng.integers(0, 120, 50)]
+        cases += [good[:4] + rng.bytes(len(good) - 4) for _ in range(20)]
+        for p in cases:
+            snd.send_raw(p)
+        u = drain(src, 1 + len(cases))
+        assert u.tolist() == [10.0, 0.0, 0.0]
+        c = src.counts
+        assert c.received == 1 + len(cases) and c.accepted == 1
+        assert c.short + c.malformed + c.bad_mac == len(cases)
+        snd.send_raw(good)  # the untouched packet still goes through
+        assert drain(src, 2 + len(cases)).tolist() == FORGED
+
+
+def test_packet_mac_is_hmac_sha256_and_keys_are_loaded_from_a_file_or_the_environment(tmp_path):
+    data = bytes(range(48))
+    for key in (KEY, b"k" * 64, b"long" * 40):
+        assert PacketMac(key).sign(data) == hmac.digest(key, data, "sha256")
+    assert PacketMac(KEY).verify(memoryview(data), hmac.digest(KEY, data, "sha256"))
+    assert "test-key" not in repr(PacketMac(KEY))
+    f = tmp_path / "udp.key"
+    f.write_text("00112233445566778899aabbccddeeff\n")
+    assert load_key(f) == b"00112233445566778899aabbccddeeff"
+    assert load_key(None, env={KEY_ENV: "from-the-environment"}) == b"from-the-environment"
+    assert load_key(None, env={}) is None
+    with pytest.raises(ValidationError, match=r"key file '.*missing\.key': cannot be read"):
+        load_key(tmp_path / "missing.key")
+    f.write_text("short\n")
+    with pytest.raises(ValidationError, match=r"udp\.key' has 5 bytes; expected at least 16"):
+        load_key(f)
+    with pytest.raises(ValidationError, match=r"SURROSIM_UDP_KEY has 3 bytes"):
+        load_key(None, env={KEY_ENV: "abc"})

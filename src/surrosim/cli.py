@@ -272,6 +272,10 @@ def realtime(
     hold_steps: Annotated[int, typer.Option("--hold-steps", help="Steps back inside the envelope before the GSBM takes over again (with --fallback).")] = 100,
     duration: Annotated[float | None, typer.Option(help="Seconds to run (default: the scenario's duration).")] = None,
     udp_in: Annotated[str | None, typer.Option("--udp-in", help="HOST:PORT to receive live driver inputs on.")] = None,
+    udp_peer: Annotated[str | None, typer.Option("--udp-peer", help="HOST:PORT of the only sender accepted on --udp-in (port 0: any port of HOST); default: the first valid sender, locked.")] = None,
+    udp_key_file: Annotated[Path | None, typer.Option("--udp-key-file", help="File holding the shared key: accept only HMAC-SHA256-signed input packets (default: $SURROSIM_UDP_KEY if set, else unsigned).")] = None,
+    udp_window: Annotated[int, typer.Option("--udp-window", help="Sequence numbers ahead of the last accepted input packet that are accepted.")] = 1000,
+    udp_resync_after: Annotated[int, typer.Option("--udp-resync-after", help="Consecutive in-order packets from the peer outside the window that resynchronise (a restarted sender).")] = 20,
     udp_out: Annotated[str | None, typer.Option("--udp-out", help="HOST:PORT to publish the state to.")] = None,
     decimation: Annotated[int, typer.Option(help="Publish every N-th step.")] = 1,
     late: Annotated[str, typer.Option(help="Late-step policy: catch_up or skip.")] = "catch_up",
@@ -279,13 +283,26 @@ def realtime(
 ) -> None:
     """Pace a model to wall-clock at its step (1 kHz), driven by a scenario or live over UDP."""
     from rich.live import Live
+    from rich.markup import escape
 
-    from .realtime import ArrayInput, UdpInputSource, UdpStatePublisher, input_ranges, run_realtime
+    from .realtime import (
+        ArrayInput,
+        UdpInputSource,
+        UdpStatePublisher,
+        input_ranges,
+        load_key,
+        parse_address,
+        run_realtime,
+    )
     from .vehicle import VehicleModel, get_scenario
 
     try:
         if late not in ("catch_up", "skip"):
             raise SurrosimError(f"--late {late!r}: expected 'catch_up' or 'skip'.")
+        if not udp_in and (udp_peer is not None or udp_key_file is not None):
+            raise SurrosimError(f"{'--udp-peer' if udp_peer is not None else '--udp-key-file'} needs --udp-in (the address live inputs arrive on).")
+        peer = parse_address(udp_peer, who="--udp-peer") if udp_peer is not None else None
+        key = load_key(udp_key_file) if udp_in else None
         sc = get_scenario(scenario)
         if model == "reference":
             if fallback:
@@ -299,7 +316,8 @@ def realtime(
             m = guarded_vehicle(model, sc.road, fallback=fallback, hold_steps=hold_steps, initial_speed=sc.initial_speed)
         if udp_in:
             # physical limits from the reference's ports; leaving the GSBM's envelope is the guard's business
-            source = UdpInputSource(udp_in, m.input_names, ranges=input_ranges(VehicleModel(sc.road)))
+            source = UdpInputSource(udp_in, m.input_names, ranges=input_ranges(VehicleModel(sc.road)), peer=peer,
+                                    key=key, window=udp_window, resync_after=udp_resync_after)
         else:
             source = ArrayInput(sc.driver_inputs(m.dt))
         pub = UdpStatePublisher(udp_out, m.output_names, dt=m.dt, decimation=decimation) if udp_out else None
@@ -307,7 +325,9 @@ def realtime(
             def show(s) -> None:
                 live.update(f"t = {s.sim_s:7.2f} s  steps {s.steps}  misses {s.misses}  "
                             f"lateness p99 {s.lateness_us['p99']:.0f} µs  compute p99 {s.compute_us['p99']:.0f} µs  "
-                            f"RTF {s.real_time_factor:.3f}" + ("  FALLBACK" if getattr(m, "in_fallback", False) else ""))
+                            f"RTF {s.real_time_factor:.3f}" + ("  FALLBACK" if getattr(m, "in_fallback", False) else "")
+                            + (f"  peer {escape(s.input_peer or 'none yet')}  dropped {s.input_packets['dropped']}"
+                               if s.input_packets is not None else ""))
 
             result = run_realtime(m, source, publisher=pub, duration=duration or sc.duration, late=late, on_status=show)
         if out is not None:

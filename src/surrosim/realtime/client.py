@@ -58,7 +58,7 @@ class InputSender:
 
     @property
     def address(self) -> tuple[str, int]:
-        """The ``(host, port)`` packets are sent from (the runner's peer); port 0 before the first send."""
+        """The ``(host, port)`` packets are sent from (the runner's peer): ``("0.0.0.0", 0)`` before the first send unless ``source`` was given."""
         a = self.sock.getsockname()
         return a[0], a[1]
 

@@ -251,7 +251,18 @@ def test_nobody_but_the_peer_and_no_bad_signature_can_trigger_a_resync():
         assert (c.wrong_peer, c.bad_mac, c.resyncs, c.accepted) == (6, 6, 0, 10)
 
 
-def test_the_first_valid_sender_is_locked_and_others_are_refused(link):
+@pytest.fixture
+def other_host() -> str:
+    """A second loopback address (Linux routes all of 127/8 to lo)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.2", 0))
+        except OSError:
+            pytest.skip("127.0.0.2 is not a loopback address here (only Linux routes all of 127/8)")
+    return "127.0.0.2:0"
+
+
+def test_the_first_valid_sender_is_locked_and_others_are_refused(link, other_host):
     src, snd = link
     assert src.peer is None and not src.peer_fixed
     with InputSender(src.address, NAMES) as early:
@@ -262,7 +273,7 @@ def test_the_first_valid_sender_is_locked_and_others_are_refused(link):
         assert drain(src, 2).tolist() == [10.0, 0.0, 0.0]
         assert src.peer == ("127.0.0.1", snd.address[1])
         early.send(FORGED, seq=snd.seq + 1)  # another port of the same host
-        with InputSender(src.address, NAMES, source="127.0.0.2:0") as far:  # another address
+        with InputSender(src.address, NAMES, source=other_host) as far:  # another address
             far.send(FORGED, seq=snd.seq + 2)
             assert drain(src, 4).tolist() == [10.0, 0.0, 0.0]
         snd.send([11.0, 0.0, 0.0])
@@ -270,7 +281,7 @@ def test_the_first_valid_sender_is_locked_and_others_are_refused(link):
     assert (src.counts.wrong_peer, src.counts.accepted) == (2, 2)
 
 
-def test_a_configured_peer_is_the_only_sender_accepted():
+def test_a_configured_peer_is_the_only_sender_accepted(other_host):
     codec = InputCodec(NAMES, RANGES)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as me:
         me.bind(("127.0.0.1", 0))
@@ -285,7 +296,7 @@ def test_a_configured_peer_is_the_only_sender_accepted():
     # port 0: any port of that host (a sender that restarts on a new port); other hosts refused
     with UdpInputSource("127.0.0.1:0", NAMES, peer="127.0.0.1:0") as src, \
             InputSender(src.address, NAMES) as a, InputSender(src.address, NAMES) as b, \
-            InputSender(src.address, NAMES, source="127.0.0.2:0") as c:
+            InputSender(src.address, NAMES, source=other_host) as c:
         a.send([1.0, 0.0, 0.0])
         b.send([2.0, 0.0, 0.0], seq=2)
         c.send(FORGED, seq=3)

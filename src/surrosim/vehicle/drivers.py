@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ScenarioError
-from .road import ROAD_COLUMNS, RoadEnvironment, _road_kernel, default_wheelbase
-from .scenario import DRIVER_COLUMNS, Scenario
+from .road import ROAD_COLUMNS, RoadEnvironment, RoadProfile, _road_kernel, default_wheelbase
+from .scenario import DRIVER_COLUMNS, DRIVER_LIMITS, Scenario
 
 __all__ = ["SpeedDriver", "PathDriver", "DriveResult", "drive", "run_scenario", "start_model"]
 
@@ -289,6 +289,52 @@ def start_model(model: Any, scenario: Scenario) -> None:
                             f"takes no 'initial_speed' keyword; give drive(..., start=callable) to set it up.")
 
 
+#: Per driver column: its scenario-file column, whether the file holds it in degrees, its limits (low, high, unit).
+_FILE_LIMITS = tuple((f, f != c, *DRIVER_LIMITS[f])
+                     for c, f in ((c, c if c in DRIVER_LIMITS else f"{c}_deg") for c in DRIVER_COLUMNS))
+
+
+def _check_road(model: Any, scenario: Scenario, has_road_inputs: bool) -> None:
+    """Refuse a run on which the scenario's road would not reach the model."""
+    if has_road_inputs:
+        return
+    who = type(model).__name__
+    own = getattr(model, "road", None)
+    if own is None:
+        if not scenario.road.is_flat:
+            raise ScenarioError(f"run_scenario: scenario {scenario.name!r} has a road, but {who} takes no road input "
+                                f"{ROAD_COLUMNS} and has no road of its own (a 'road' attribute). The run would "
+                                f"ignore the scenario's road. Run it on a model that takes the road inputs, e.g. "
+                                f"VehicleModel(False).")
+        return
+    if not isinstance(own, RoadProfile):
+        raise ScenarioError(f"run_scenario: {who}.road is a {type(own).__name__}, expected a RoadProfile (the road "
+                            f"the model drives on) or None.")
+    if own != scenario.road:
+        mine = "a flat, dry road" if own.is_flat else "a road of its own"
+        theirs = "is flat and dry" if scenario.road.is_flat else "has another road"
+        raise ScenarioError(f"run_scenario: {who} drives on {mine}, but scenario {scenario.name!r} {theirs}. "
+                            f"The run would ignore the scenario's road. Build the model on it, e.g. "
+                            f"VehicleModel(scenario.road), or take the road as inputs with VehicleModel(False).")
+
+
+def _check_limits(driver: Any, slot: np.ndarray, v: np.ndarray, t: float, scenario: Scenario) -> None:
+    """Refuse a driver value the scenario file cannot hold: the recorded run could not be replayed."""
+    if v.size != slot.size:
+        raise ScenarioError(f"run_scenario: {type(driver).__name__} returned {v.size} values at t = {t:g} s, "
+                            f"expected {slot.size} (one per column of {tuple(driver.columns)}).")
+    for c, x in zip(slot.tolist(), v.tolist(), strict=True):
+        f, deg, lo, hi, unit = _FILE_LIMITS[c]
+        x = float(np.degrees(x)) if deg else x  # as the file column is computed
+        if not lo <= x <= hi:  # NaN fails too
+            where = "not finite, expected a value in" if math.isnan(x) else "outside"
+            raise ScenarioError(f"run_scenario: {type(driver).__name__} set {f} = {x:g} {unit} at t = {t:g} s of "
+                                f"scenario {scenario.name!r}, {where} the scenario file's [{lo:g}, {hi:g}] {unit}. "
+                                f"The recorded scenario could not reproduce the run, and nothing is clipped. Keep "
+                                f"the driver within the limits (e.g. SpeedDriver(max_brake=...), "
+                                f"PathDriver(max_angle=...)).")
+
+
 def _simplify(t: np.ndarray, V: np.ndarray, tol: np.ndarray) -> np.ndarray:
     # indices of a subset whose linear interpolation reproduces every row within tol
     n = t.size
@@ -327,6 +373,9 @@ def run_scenario(model: Any, scenario: Scenario, drivers: Sequence[Any] = (), *,
         come from the drivers or the scenario; inputs among the road columns
         (``road_grade``, ``road_height_*``, ``road_friction``) come from the scenario's road
         at the previous step's ``travelled_distance`` output. Any other input is an error.
+        A model that takes no road input drives on its own ``road`` attribute (a
+        RoadProfile, as :class:`~surrosim.vehicle.model.VehicleModel` has), which must equal
+        the scenario's; without one the scenario's road must be flat.
     scenario : Scenario
         Duration, start speed, road and the open-loop driver inputs for every column (or
         time window) no driver sets.
@@ -343,6 +392,15 @@ def run_scenario(model: Any, scenario: Scenario, drivers: Sequence[Any] = (), *,
         interpolation reproduces, to keep files small.
     name, description : str or None
         Of the returned scenario (default: the input scenario's).
+
+    Raises
+    ------
+    ScenarioError
+        If the model takes inputs other than the driver and road columns, lacks an output
+        the drivers or the road need, cannot start at the scenario's speed, or would not
+        receive the scenario's road (see ``model``); or if a driver sets a value outside
+        the scenario file's limits (:data:`~surrosim.vehicle.scenario.DRIVER_LIMITS`): the
+        returned scenario must replay the run, so nothing is clipped.
     """
     names_in, names_out = tuple(model.input_names), tuple(model.output_names)
     where: list[tuple[str, int]] = []
@@ -354,8 +412,10 @@ def run_scenario(model: Any, scenario: Scenario, drivers: Sequence[Any] = (), *,
         else:
             raise ScenarioError(f"run_scenario: input {c!r} of {type(model).__name__} is neither a driver input "
                                 f"{DRIVER_COLUMNS} nor a road input {ROAD_COLUMNS}.")
+    has_road = any(w == "road" for w, _ in where)
+    _check_road(model, scenario, has_road)
     needs = {r for d in drivers for r in getattr(d, "requires", ())}
-    if any(w == "road" for w, _ in where):
+    if has_road:
         needs.add("travelled_distance")
     missing = sorted(needs - set(names_out))
     if missing:
@@ -377,7 +437,6 @@ def run_scenario(model: Any, scenario: Scenario, drivers: Sequence[Any] = (), *,
     Y = np.empty((T, len(names_out)))
     u = np.empty(len(names_in))
     road = scenario.road
-    has_road = any(w == "road" for w, _ in where)
     tables = RoadEnvironment(road, wheelbase=L).params  # the same lookup the road Environment does
     ue, r = np.zeros(1), np.zeros(len(ROAD_COLUMNS))
     for k in range(T):
@@ -385,6 +444,7 @@ def run_scenario(model: Any, scenario: Scenario, drivers: Sequence[Any] = (), *,
         for d, sl in zip(drivers, slots, strict=True):
             v = d(t, last)
             if v is not None:
+                _check_limits(d, sl, np.asarray(v, dtype=np.float64).reshape(-1), t, scenario)
                 U[k, sl] = v
         if has_road:
             ue[0] = last["travelled_distance"]
@@ -401,8 +461,8 @@ def run_scenario(model: Any, scenario: Scenario, drivers: Sequence[Any] = (), *,
     file_cols = np.column_stack([U[:, 0], U[:, 1], np.degrees(U[:, 2])])
     keep = _simplify(time, file_cols, np.asarray(tolerance, dtype=np.float64))
     sc = Scenario(name=name or scenario.name, duration=scenario.duration, time=time[keep],
-                  throttle=np.clip(file_cols[keep, 0], 0.0, 100.0), brake_torque=np.clip(file_cols[keep, 1], 0.0, 300.0),
-                  steering_wheel_angle_deg=np.clip(file_cols[keep, 2], -90.0, 90.0), road=road,
+                  throttle=file_cols[keep, 0], brake_torque=file_cols[keep, 1],
+                  steering_wheel_angle_deg=file_cols[keep, 2], road=road,
                   initial_speed=scenario.initial_speed,
                   description=scenario.description if description is None else description)
     return DriveResult(sc, time, U, names_out, Y)
@@ -411,7 +471,9 @@ def run_scenario(model: Any, scenario: Scenario, drivers: Sequence[Any] = (), *,
 def drive(model: Any, scenario: Scenario, drivers: Sequence[Any] = (), **kwargs: Any) -> Scenario:
     """Run ``model`` closed loop and return the driver inputs it applied as an open-loop Scenario.
 
-    Replaying the result open loop (no drivers) on the same model reproduces the run. Keywords
-    as for :func:`run_scenario`.
+    Replaying the result open loop (no drivers) on the same model reproduces the run, also
+    after :func:`~surrosim.vehicle.scenario.save_scenario` and ``load_scenario``: a driver
+    value beyond the file's limits raises instead of being clipped. Keywords and errors as
+    for :func:`run_scenario`.
     """
     return run_scenario(model, scenario, drivers, **kwargs).scenario

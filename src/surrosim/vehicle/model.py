@@ -20,7 +20,7 @@ from ._params import load_param_file
 from .engine import Engine
 from .handling import build_handling
 from .powertrain import Powertrain
-from .road import ROAD_COLUMNS, RoadEnvironment
+from .road import ROAD_COLUMNS, RoadEnvironment, RoadProfile
 from .scenario import DRIVER_COLUMNS, Scenario
 from .suspension import build_suspension
 from .tire import Tire
@@ -97,6 +97,13 @@ class VehicleModel:
         Columns ``step`` returns (default OUTPUT_COLUMNS + EXTRA_COLUMNS).
     initial_speed : float or array of shape (n,), default=0.0
         Speed (m/s) ``reset`` starts from unless told otherwise.
+
+    Attributes
+    ----------
+    road : RoadProfile or None
+        The road every instance drives on (flat and dry for ``roads=None``); None when the
+        road columns are inputs (``roads=False``) or each instance has its own road.
+        :func:`~surrosim.vehicle.drivers.run_scenario` checks it against the scenario's.
     """
 
     def __init__(self, roads: Any = None, *, n: int = 1, system: System | None = None,
@@ -107,6 +114,11 @@ class VehicleModel:
         self.wheelbase = float(self.system.subsystem("handling").params.wheelbase)
         self.wheel_radius = float(self.system.subsystem("tire").params.wheel_radius)
         env = None if roads is False else RoadEnvironment(roads, wheelbase=self.wheelbase)
+        if roads is None or isinstance(roads, RoadProfile):
+            own: list[RoadProfile] = [roads if roads is not None else RoadProfile.flat()]
+        else:
+            own = [] if roads is False else list(roads)
+        self.road: RoadProfile | None = own[0] if len(own) == 1 else None
         expected = DRIVER_COLUMNS + (ROAD_COLUMNS if roads is False else ())
         self.model = SystemModel(self.system, n=n, environment=env, inputs=expected,
                                  outputs=tuple(outputs) if outputs is not None else OUTPUT_COLUMNS + EXTRA_COLUMNS)

@@ -10,8 +10,9 @@ import pytest
 from surrosim.errors import ScenarioError
 from surrosim.system import Model
 from surrosim.vehicle.drivers import PathDriver, SpeedDriver, drive, run_scenario
+from surrosim.vehicle.model import VehicleModel, build_reference
 from surrosim.vehicle.road import RoadProfile
-from surrosim.vehicle.scenario import Scenario
+from surrosim.vehicle.scenario import Scenario, load_scenario, save_scenario
 
 
 class PointMassCar:
@@ -139,3 +140,76 @@ def test_drive_refuses_unknown_inputs_missing_outputs_and_start_speed():
     car.output_names = ("x",) + car.output_names[1:]
     with pytest.raises(ScenarioError, match="longitudinal_velocity"):
         drive(car, _coast(1.0), [SpeedDriver(3.0)])
+
+
+class Const:
+    """A driver that sets one column to a constant (SI units)."""
+
+    requires = ()
+
+    def __init__(self, column: str, value: float):
+        self.columns, self.value = (column,), value
+
+    def reset(self) -> None:
+        """Nothing to forget."""
+
+    def __call__(self, t, outputs):
+        return np.array([self.value])
+
+
+@pytest.mark.parametrize(("driver", "shown"), [
+    (SpeedDriver(5.0, brake_gain=50.0, max_brake=438.0), r"brake_torque = 438 N\*m at t = 0 s"),
+    (PathDriver([0.0, 1.0, 1.0], [0.0, 0.0, 1.0], max_angle=2.0), r"steering_wheel_angle_deg = 114.592 deg at t = 0 s"),
+    (Const("throttle", 120.0), r"throttle = 120 % at t = 0 s"),
+    (Const("brake_torque", float("nan")), r"brake_torque = nan N\*m at t = 0 s"),
+])
+def test_drive_refuses_driver_values_the_scenario_file_cannot_hold(driver, shown):
+    # a run braked at 438 N*m used to be saved as 300 N*m, so its replay did not reproduce it
+    with pytest.raises(ScenarioError, match=shown + r" of scenario 't', (outside|not finite, .*) the scenario file's \[") as info:
+        drive(PointMassCar(), _coast(2.0, 20.0), [driver])
+    assert "nothing is clipped" in str(info.value)
+
+
+def test_drive_saved_and_loaded_replays_the_closed_loop_run(tmp_path):
+    # at the file's limits: full throttle up to 25 m/s, then 300 N*m braking down to 5 m/s
+    target = lambda t: 25.0 if t < 8.0 else 5.0  # noqa: E731
+    sc = _coast(14.0, 0.0, RoadProfile([0.0, 50.0], grade=np.radians([0.0, 3.0])))
+    closed = run_scenario(PointMassCar(with_road=True), sc, [SpeedDriver(target, brake_gain=50.0)])
+    assert closed.inputs[:, 0].max() == 100.0 and closed.inputs[:, 1].max() == 300.0
+    rec = load_scenario(save_scenario(closed.scenario, tmp_path / "run.json"))
+    replay = run_scenario(PointMassCar(with_road=True), rec)
+    np.testing.assert_allclose(replay.inputs, closed.inputs, atol=1e-6)
+    np.testing.assert_allclose(replay.outputs, closed.outputs, rtol=1e-9, atol=1e-6)
+
+
+class OwnRoadCar(PointMassCar):
+    """A stand-in that drives on a road of its own, as VehicleModel does."""
+
+    def __init__(self, road: RoadProfile):
+        super().__init__()
+        self.road = road
+
+
+def test_drive_refuses_a_model_whose_own_road_is_not_the_scenarios():
+    hill = RoadProfile([0.0], grade=[np.radians(5.0)])
+    with pytest.raises(ScenarioError, match=r"OwnRoadCar drives on a flat, dry road, but scenario 't' has another "
+                                            r"road\. .*VehicleModel\(scenario\.road\)"):
+        drive(OwnRoadCar(RoadProfile.flat()), _coast(1.0, road=hill))
+    with pytest.raises(ScenarioError, match="drives on a road of its own, but scenario 't' is flat and dry"):
+        drive(OwnRoadCar(hill), _coast(1.0))
+    with pytest.raises(ScenarioError, match=r"PointMassCar takes no road input .* VehicleModel\(False\)"):
+        drive(PointMassCar(), _coast(1.0, road=hill))
+    # the same road, or a flat one without any road, runs
+    assert drive(OwnRoadCar(hill), _coast(1.0, road=hill)).road == hill
+    assert drive(PointMassCar(), _coast(1.0)).road.is_flat
+
+
+def test_vehicle_model_carries_its_road_and_drive_checks_it():
+    system = build_reference()
+    hill = RoadProfile([0.0], grade=[np.radians(5.0)])
+    assert VehicleModel(system=system).road == RoadProfile.flat()
+    assert VehicleModel(hill, system=system).road == hill and VehicleModel(False, system=system).road is None
+    with pytest.raises(ScenarioError, match=r"VehicleModel drives on a flat, dry road, but scenario 't'"):
+        drive(VehicleModel(system=system), _coast(0.02, road=hill))
+    res = run_scenario(VehicleModel(hill, system=system), _coast(0.02, road=hill))
+    assert res.scenario.road == hill and np.all(np.isfinite(res.outputs))

@@ -135,7 +135,16 @@ class Envelope:
         return cls(names, lo, hi, mean=mean, scale=scale, precision=prec, radius=max(radius, 1e-12))
 
     def check(self, u: np.ndarray) -> bool:
-        """True if ``u`` (n,) float64 lies inside; updates ``flags`` and the counters."""
+        """True if ``u`` (n,) float64 lies inside; updates ``flags`` and the counters.
+
+        Raises
+        ------
+        ValidationError
+            If ``u`` does not hold one value per input (no input goes unchecked).
+        """
+        if u.ndim != 1 or len(u) != len(self.names):   # the compiled check reads lo/hi by u's length
+            raise ValidationError(f"Envelope.check: u has shape {u.shape}, expected {self.lo.shape} "
+                                  f"(one value per input {list(self.names)}).")
         return bool(_check(u, self.lo, self.hi, self.flags, self.counts, self.mean, self.scale,
                            self.precision, self.radius, self._z, self._tally))
 

@@ -68,13 +68,20 @@ class GuardedState:
 
 
 def _envelope_map(envelope: Envelope, input_names: tuple[str, ...]) -> np.ndarray | None:
+    """Columns of the step's inputs in the envelope's order; every input must have a training range."""
     if tuple(envelope.names) == input_names:
         return None
     missing = [c for c in envelope.names if c not in input_names]
+    unguarded = [c for c in input_names if c not in envelope.names]
     if missing:
         raise ValidationError(f"GuardedModel: the envelope covers {list(envelope.names)}, the model takes "
                               f"{list(input_names)} (no {missing}); give envelope_inputs=, a function of the "
                               f"step's inputs (and the active model) returning the envelope's {len(envelope.names)} values.")
+    if unguarded:
+        raise ValidationError(f"GuardedModel: the model's inputs {unguarded} have no training range in the envelope "
+                              f"(it covers {list(envelope.names)}), so the guard would never flag them. Build the "
+                              f"envelope over every input (Envelope.from_data(model.input_names, training_inputs)), "
+                              f"or give envelope_inputs= to choose the checked vector explicitly.")
     return np.array([input_names.index(c) for c in envelope.names], dtype=np.int64)
 
 
@@ -104,7 +111,8 @@ class GuardedModel:
         ``envelope_inputs(u, active) -> ndarray (n_env,)``: the envelope vector of the step
         with inputs ``u``, ``active`` being the model about to step (primary or fallback),
         e.g. driver inputs plus the road under the active model.  None: ``u`` itself, or its
-        columns named by the envelope.
+        columns reordered by name; the envelope must then cover every input (a read by no
+        map included, say a road friction the training never varied), else the guard refuses.
 
     Attributes
     ----------

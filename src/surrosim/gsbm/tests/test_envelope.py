@@ -26,6 +26,15 @@ def test_counts_out_of_range_steps_per_input():
     assert env.n_checked == 0 and env.counts.sum() == 0
 
 
+def test_a_vector_that_leaves_out_an_input_is_refused():
+    env = Envelope(("a", "b", "mu"), [0.0, 0.0, 1.0], [1.0, 1.0, 1.0])
+    for u in (np.array([0.5, 0.5]), np.array([[0.5, 0.5, 1.0]]), np.array([0.5, 0.5, 1.0, 2.0])):
+        with pytest.raises(ValidationError, match=r"Envelope.check: u has shape .* expected \(3,\)"):
+            env.check(u)
+    assert env.n_checked == 0
+    assert env.check(np.array([0.5, 0.5, 1.0])) and not env.check(np.array([0.5, 0.5, 0.5]))
+
+
 def test_percentiles_tighten_the_box():
     X = np.random.default_rng(1).normal(size=(2000, 2))
     full = Envelope.from_data(("a", "b"), X)

@@ -10,6 +10,7 @@ from surrosim.pipeline.handover import SIGNAL_STATES, VehicleHandover, guarded_v
 from surrosim.realtime.guard import GuardedModel
 from surrosim.system import Model
 from surrosim.vehicle import VehicleModel
+from surrosim.vehicle.road import RoadProfile
 
 pytestmark = pytest.mark.slow
 
@@ -124,3 +125,16 @@ def test_a_handover_to_the_gsbm_gives_the_reference_outputs_and_back_its_state(s
     for c in ("handling.vx", "handling.r"):
         j = col(c)
         assert abs(x[j] - x_own[j]) < 0.5 * abs(x_own[j] - state.x[0, j]), c
+
+
+def test_a_friction_outside_every_training_run_is_flagged(study):
+    # no map reads the friction (1 in every training run), yet the guard flags a run on another
+    for mu, flagged in ((0.5, True), (1.0, False)):
+        gm = guarded_vehicle(study, RoadProfile([0.0], friction=[mu]), fallback=False, initial_speed=10.0)
+        env = gm.envelope
+        assert env.names == gm.primary.gsbm.input_names   # every external input has a training range
+        j = env.names.index("road_friction")
+        assert env.lo[j] <= 1.0 <= env.hi[j] and env.lo[j] > 0.5
+        _run(gm, np.tile([10.0, 0.0, 0.0], (100, 1)))
+        r = gm.guard_report()
+        assert r["per_input"]["road_friction"] == r["outside"] == (100 if flagged else 0)

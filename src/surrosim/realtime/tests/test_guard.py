@@ -199,9 +199,37 @@ def test_mismatched_models_and_settings_are_refused():
         GuardedModel(Lag(0.01), box, fallback=fewer)
     with pytest.raises(ValidationError, match="envelope_inputs"):
         GuardedModel(Lag(0.01), Envelope(("a", "speed"), [0, 0], [1, 1]))
-    g = GuardedModel(Lag(0.01), Envelope(("b",), [-1], [1]))   # a subset of the inputs, picked by name
+    with pytest.raises(ValidationError, match=r"inputs \['a'\] have no training range .* never flag them"):
+        GuardedModel(Lag(0.01), Envelope(("b",), [-1], [1]))   # a subset of the inputs: 'a' would go unchecked
+    g = GuardedModel(Lag(0.01), Envelope(("b", "a"), [-1, 0], [1, 1]))   # every input, picked by name
     g.reset()
     g.step([5.0, 3.0])
-    assert g.guard_report()["per_input"] == {"b": 1}
+    assert g.guard_report()["per_input"] == {"b": 1, "a": 1}
     with pytest.raises(ValidationError, match="1 values, expected 2"):
         g.step([1.0])
+    short = GuardedModel(Lag(0.01), _box(), envelope_inputs=lambda u, active: u[:1])
+    short.reset()
+    with pytest.raises(ValidationError, match=r"shape \(1,\), expected \(2,\)"):
+        short.step([0.5, 0.0])
+
+
+class Grip(Lag):
+    """Throttle ``a`` and a road friction ``mu`` the trained map never reads (it was 1 in every run)."""
+
+    input_names = ("a", "mu")
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        return super().step([np.asarray(u, dtype=float).reshape(-1)[0], 0.0])
+
+
+def test_an_input_no_map_reads_is_flagged_outside_its_training_range():
+    t = np.linspace(0.0, 1.0, 200)
+    runs = [np.column_stack([0.5 + 0.4 * np.sin(t * k), np.ones_like(t)]) for k in (1.0, 3.0)]  # friction 1 throughout
+    env = Envelope.from_data(Grip.input_names, runs)
+    assert (env.lo[1], env.hi[1]) == (1.0, 1.0)
+    for mu, outside in ((1.0, 0), (0.5, 50), (1.2, 50)):
+        g = GuardedModel(Grip(0.01), env)
+        _run(g, np.column_stack([np.full(50, 0.5), np.full(50, mu)]))
+        assert g.guard_report()["per_input"] == {"a": 0, "mu": outside}
+    with pytest.raises(ValidationError, match=r"\['mu'\] have no training range"):
+        GuardedModel(Grip(0.01), Envelope.from_data(("a",), [r[:, :1] for r in runs]))   # the map-read inputs only

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ._jsonio import parse_json
 from .errors import ModelFileError
 
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "save_arrays", "load_arrays",
@@ -145,12 +146,13 @@ def load_arrays(path: str | os.PathLike, kind: str | None = None) -> tuple[dict[
         if "__header__.json" not in names:
             raise ModelFileError(f"{who}: not a surrosim model file (no __header__.json).")
         try:
-            header = json.loads(zf.read("__header__.json").decode("utf-8"))
+            head_text = zf.read("__header__.json").decode("utf-8")
         except (ValueError, zipfile.BadZipFile, OSError) as exc:
             raise ModelFileError(f"{who}: header is unreadable ({exc}).") from exc
+        header = parse_json(head_text, f"{who}: header", error=ModelFileError)
         if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
             raise ModelFileError(f"{who}: foreign file (format {header.get('format') if isinstance(header, dict) else None!r}, expected {FORMAT_NAME!r}).")
-        if header.get("version") != FORMAT_VERSION:
+        if type(header.get("version")) is not int or header.get("version") != FORMAT_VERSION:
             raise ModelFileError(f"{who}: format version {header.get('version')!r} is not supported (expected {FORMAT_VERSION}).")
         if kind is not None and header.get("kind") != kind:
             raise ModelFileError(f"{who}: holds {header.get('kind')!r}, expected {kind!r}.")

@@ -7,23 +7,30 @@ above the diagonal (provider after receiver) is *feedback*.
 
 from __future__ import annotations
 
-import json
+import math
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import networkx as nx
 import numpy as np
 
 from .._checks import did_you_mean
+from .._jsonio import read_json
 from ..errors import ValidationError
 
 __all__ = ["Link", "Mark", "DSM", "feedback_marks", "CONVENTION"]
 
 CONVENTION = ("rows are receivers, columns are providers; a mark (i, j) means an output of j "
               "is an input of i; marks above the diagonal are feedback")
+
+
+def _finite(x: float) -> bool:
+    try:
+        return math.isfinite(x)
+    except OverflowError:  # an int beyond the float range
+        return False
 
 
 @dataclass(frozen=True)
@@ -144,14 +151,8 @@ class DSM:
         if not isinstance(source, str | os.PathLike):
             data = source
         else:
-            path = Path(source)
-            where = f"DSM file {str(path)!r}"
-            try:
-                data = json.loads(path.read_text(encoding="utf-8"))
-            except FileNotFoundError:
-                raise ValidationError(f"{where}: no such file.") from None
-            except json.JSONDecodeError as e:
-                raise ValidationError(f"{where}: not valid JSON ({e}).") from None
+            where = f"DSM file {os.fspath(source)!r}"
+            data = read_json(source, "DSM file")
         if not isinstance(data, Mapping):
             raise ValidationError(f"{where}: top level is {type(data).__name__}, expected an object "
                                   '{"elements": [...], "edges": [...]}.')
@@ -179,7 +180,7 @@ class DSM:
                 continue
             s = None
             if len(e) == 3:
-                if isinstance(e[2], bool) or not isinstance(e[2], int | float) or not np.isfinite(e[2]):
+                if isinstance(e[2], bool) or not isinstance(e[2], int | float) or not _finite(e[2]):
                     problems.append(f"edge {k} = {e!r}: strength {e[2]!r} must be a finite number")
                     continue
                 s = float(e[2])

@@ -8,7 +8,6 @@ refuses missing, unknown or non-finite fields with the section and field named.
 
 from __future__ import annotations
 
-import json
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -16,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from .._checks import did_you_mean
+from .._jsonio import parse_json, read_text
 from ..errors import ValidationError
 
 __all__ = ["load_param_file", "section", "check_signs", "DEFAULT_PARAMS"]
@@ -36,13 +36,12 @@ def load_param_file(path: str | Path | None = None) -> dict[str, dict[str, Any]]
         text = resources.files(__package__).joinpath(DEFAULT_PARAMS).read_text("utf-8")
         where = "bundled params.json"
     else:
-        text = Path(path).read_text("utf-8")
+        text = read_text(path, "vehicle parameter file")
         where = str(path)
-    try:
-        doc = json.loads(text)
-    except ValueError as exc:
-        raise ValidationError(f"vehicle parameters ({where}): not valid JSON: {exc}") from exc
-    if doc.get("format") != FORMAT or doc.get("version") != 1:
+    doc = parse_json(text, f"vehicle parameters ({where})")
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT or type(doc.get("version")) is not int \
+            or doc.get("version") != 1:
+        doc = doc if isinstance(doc, dict) else {}
         raise ValidationError(f"vehicle parameters ({where}): expected format {FORMAT!r} version 1, got {doc.get('format')!r} {doc.get('version')!r}.")
     out: dict[str, dict[str, Any]] = {}
     problems = []

@@ -8,6 +8,7 @@ duration and an initial speed. The format is documented in ``docs/scenario-forma
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from dataclasses import dataclass, field
@@ -17,13 +18,14 @@ from typing import Any
 import numpy as np
 
 from .._checks import did_you_mean
+from .._jsonio import read_json, read_text
 from .._safeio import atomic_write_text
 from ..errors import ScenarioError
 from .road import RoadProfile
 
 __all__ = ["Scenario", "load_scenario", "save_scenario", "check_scenario", "scenario_from_dict",
            "scenario_to_dict", "load_driver_csv", "FORMAT", "VERSION", "DRIVER_COLUMNS",
-           "DRIVER_LIMITS", "ROAD_LIMITS"]
+           "DRIVER_LIMITS", "ROAD_LIMITS", "MAX_DURATION"]
 
 FORMAT = "surrosim-scenario"
 VERSION = 1
@@ -36,7 +38,10 @@ DRIVER_LIMITS = {"throttle": (0.0, 100.0, "%"), "brake_torque": (0.0, 300.0, "N*
 ROAD_LIMITS = {"grade_deg": (-20.0, 20.0, "deg"), "height_left": (-0.2, 0.2, "m"),
                "height_right": (-0.2, 0.2, "m"), "friction": (0.1, 1.2, "")}
 _TOP = ("format", "version", "name", "description", "duration", "initial", "driver", "road")
-_MAX_DURATION = 86400.0
+#: Longest scenario (s). A run of the reference records every port at every 1 ms step, about
+#: 1.1 MiB per simulated second, so an hour takes about 4 GiB (plus the output table); see
+#: docs/scenario-format.md. Split longer drives into several scenarios.
+MAX_DURATION = 3600.0
 _MAX_SPEED = 100.0
 
 
@@ -189,7 +194,7 @@ def _table_problems(table: str, cols: dict[str, np.ndarray], key: str, limits: d
 def check_scenario(scenario: Scenario, source: str | None = None) -> Scenario:
     """Validate a Scenario; raise one ScenarioError listing every problem, else return it.
 
-    Checks: name is a non-empty string; duration in (0, 86400] s; initial speed in [0, 100]
+    Checks: name is a non-empty string; duration in (0, MAX_DURATION] s; initial speed in [0, 100]
     m/s; driver columns of equal length, finite, within :data:`DRIVER_LIMITS`; time
     non-decreasing from >= 0 with at most two equal stamps in a row.
     """
@@ -198,11 +203,9 @@ def check_scenario(scenario: Scenario, source: str | None = None) -> Scenario:
         p.append(f"name = {scenario.name!r} must be a non-empty string")
     if not isinstance(scenario.description, str):
         p.append(f"description = {scenario.description!r} must be a string")
-    if not (isinstance(scenario.duration, int | float) and math.isfinite(scenario.duration)
-            and 0 < scenario.duration <= _MAX_DURATION):
-        p.append(f"duration = {scenario.duration!r} s is outside (0, {_MAX_DURATION:g}] s")
+    _duration_problem(scenario.duration, p)
     v0 = scenario.initial_speed
-    if not (isinstance(v0, int | float) and math.isfinite(v0) and 0 <= v0 <= _MAX_SPEED):
+    if not (_finite(v0) and 0 <= v0 <= _MAX_SPEED):
         p.append(f"initial.speed = {v0!r} m/s is outside [0, {_MAX_SPEED:g}] m/s")
     if not isinstance(scenario.road, RoadProfile):
         p.append(f"road must be a RoadProfile, got {type(scenario.road).__name__}")
@@ -216,6 +219,21 @@ def check_scenario(scenario: Scenario, source: str | None = None) -> Scenario:
 
 def _num(x: Any) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def _finite(x: Any) -> bool:
+    try:
+        return _num(x) and math.isfinite(x)
+    except OverflowError:  # an int beyond the float range
+        return False
+
+
+def _duration_problem(d: Any, p: list[str]) -> None:
+    if not (_finite(d) and d > 0):
+        p.append(f"duration = {d!r} s must be a finite number > 0")
+    elif d > MAX_DURATION:
+        p.append(f"duration = {d:g} s is above the limit of {MAX_DURATION:g} s (a run records every step, "
+                 f"about 1.1 MiB per simulated second; split it into shorter scenarios)")
 
 
 def _columns(doc: Any, table: str, required: str, allowed: tuple[str, ...], p: list[str]) -> dict[str, np.ndarray] | None:
@@ -236,6 +254,9 @@ def _columns(doc: Any, table: str, required: str, allowed: tuple[str, ...], p: l
         if not isinstance(v, list) or not all(_num(x) for x in v):
             p.append(f"{table}.{k} must be a list of numbers")
             continue
+        if not all(_finite(x) for x in v if isinstance(x, int)):
+            p.append(f"{table}.{k} holds an integer beyond the float range")
+            continue
         out[k] = np.array(v, dtype=np.float64)
     return out if required in out else None
 
@@ -255,7 +276,8 @@ def scenario_from_dict(doc: Any, source: str | None = None) -> Scenario:
         raise ScenarioError(f"{who}: expected a JSON object, got {type(doc).__name__}.")
     if doc.get("format") != FORMAT:
         raise ScenarioError(f"{who}: format = {doc.get('format')!r}, expected {FORMAT!r}.")
-    if doc.get("version") != VERSION:
+    v = doc.get("version")
+    if type(v) is not int or v != VERSION:
         raise ScenarioError(f"{who}: version = {doc.get('version')!r} is not supported (expected {VERSION}).")
     p: list[str] = []
     for k in doc:
@@ -264,8 +286,8 @@ def scenario_from_dict(doc: Any, source: str | None = None) -> Scenario:
     name = doc.get("name", Path(source).stem if source else None)
     if "duration" not in doc:
         p.append("duration is missing (s)")
-    elif not (_num(doc["duration"]) and math.isfinite(doc["duration"]) and 0 < doc["duration"] <= _MAX_DURATION):
-        p.append(f"duration = {doc['duration']!r} s is outside (0, {_MAX_DURATION:g}] s")
+    else:
+        _duration_problem(doc["duration"], p)
     init = doc.get("initial", {})
     speed = 0.0
     if not isinstance(init, dict):
@@ -275,7 +297,7 @@ def scenario_from_dict(doc: Any, source: str | None = None) -> Scenario:
             if k != "speed":
                 p.append(f"unknown key initial.{k!r} (allowed: speed){did_you_mean(k, ('speed',))}")
         speed = init.get("speed", 0.0)
-        if not (_num(speed) and math.isfinite(speed) and 0 <= speed <= _MAX_SPEED):
+        if not (_finite(speed) and 0 <= speed <= _MAX_SPEED):
             p.append(f"initial.speed = {speed!r} m/s is outside [0, {_MAX_SPEED:g}] m/s")
     if "driver" not in doc:
         p.append("driver is missing (an object with at least a 'time' column)")
@@ -325,17 +347,11 @@ def load_scenario(path: str | Path) -> Scenario:
     Raises
     ------
     ScenarioError
-        If the file is missing, not JSON, or invalid (see :func:`scenario_from_dict`).
+        If the file is missing, not a regular file, too large, not UTF-8, not strict JSON
+        (duplicate keys, huge integers, deep nesting; see :mod:`surrosim._jsonio`), or
+        invalid (see :func:`scenario_from_dict`).
     """
-    path = Path(path)
-    try:
-        text = path.read_text("utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"scenario file {str(path)!r}: cannot be read ({exc}).") from exc
-    try:
-        doc = json.loads(text)
-    except ValueError as exc:
-        raise ScenarioError(f"scenario file {str(path)!r}: not valid JSON ({exc}).") from exc
+    doc = read_json(path, "scenario file", error=ScenarioError)
     return scenario_from_dict(doc, str(path))
 
 
@@ -356,11 +372,11 @@ def load_driver_csv(path: str | Path, *, name: str | None = None, duration: floa
     ``duration`` defaults to the last time stamp; ``road`` to flat and dry.
     """
     path = Path(path)
+    text = read_text(path, "driver CSV", error=ScenarioError)
     try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except OSError as exc:
-        raise ScenarioError(f"driver CSV {str(path)!r}: cannot be read ({exc}).") from exc
+        rows = list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as exc:
+        raise ScenarioError(f"driver CSV {str(path)!r}: not valid CSV ({exc}).") from None
     if not rows:
         raise ScenarioError(f"driver CSV {str(path)!r}: empty file (expected a header row with 'time').")
     head = [h.strip() for h in rows[0]]

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -27,8 +29,34 @@ err = Console(stderr=True)
 
 
 def _fail(exc: Exception) -> None:
-    err.print(f"[bold red]error:[/] {exc}")
+    # user text (file names, keys, scenario names) is escaped: Rich must not read it as markup
+    err.print(f"[bold red]error:[/] {escape(str(exc))}", soft_wrap=True)
     raise typer.Exit(2)
+
+
+def _say(text: str) -> None:
+    """Print plain text (no markup) on stdout."""
+    console.print(text, markup=False, highlight=False, soft_wrap=True)
+
+
+def _check_count(flag: str, value: int | None, low: int) -> None:
+    if value is not None and value < low:
+        raise SurrosimError(f"{flag} {value}: expected a whole number >= {low}.")
+
+
+def _check_out(flag: str, path: Path | None) -> None:
+    """Refuse an output path that cannot be written, before any long work."""
+    if path is None:
+        return
+    if path.exists() and not path.is_file():
+        raise SurrosimError(f"{flag} {str(path)!r}: is a directory or another non-file, expected a file name.")
+    try:  # the folder is made now, as the write would make it; a probe file proves it writable
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path.parent):
+            pass
+    except OSError as exc:
+        raise SurrosimError(f"{flag} {str(path)!r}: cannot write into {str(path.parent)!r} "
+                            f"({exc.strerror or exc}).") from None
 
 
 @contextmanager
@@ -39,7 +67,8 @@ def _progress(label: str):
         task = bar.add_task(label, total=None)
 
         def update(done: int, total: int, what: str = "") -> None:
-            bar.update(task, completed=done, total=total, description=f"{label}: {what}" if what else label)
+            text = f"{label}: {what}" if what else label
+            bar.update(task, completed=done, total=total, description=escape(text))
 
         yield update
 
@@ -52,7 +81,7 @@ def _main() -> None:
 @app.command()
 def version() -> None:
     """Print the surrosim version."""
-    console.print(f"surrosim {__version__}")
+    _say(f"surrosim {__version__}")
 
 
 @app.command()
@@ -67,14 +96,16 @@ def scenarios(
     try:
         if check is not None:
             sc = load_scenario(check)
-            console.print(f"[green]ok[/] {check}: scenario {sc.name!r}, {sc.duration:g} s, "
-                          f"{len(sc.time)} driver points, road {'flat' if sc.road.is_flat() else 'profiled'}")
+            console.print(f"[green]ok[/] {escape(str(check))}: scenario {escape(repr(sc.name))}, {sc.duration:g} s, "
+                          f"{len(sc.time)} driver points, road {'flat' if sc.road.is_flat else 'profiled'}",
+                          highlight=False)
             return
         if export is not None:
             if out is None:
                 raise typer.BadParameter("--export needs --out FILE.json")
+            _check_out("--out", out)
             save_scenario(get_scenario(export), out)
-            console.print(f"wrote {out}")
+            _say(f"wrote {out}")
             return
     except SurrosimError as exc:
         _fail(exc)
@@ -82,13 +113,13 @@ def scenarios(
     table.add_column("name")
     table.add_column("description")
     for name, desc in list_scenarios().items():
-        table.add_row(name, desc)
+        table.add_row(escape(name), escape(desc))
     console.print(table)
 
 
 @app.command()
 def simulate(
-    scenario: Annotated[str, typer.Argument(help="Bundled scenario name or scenario file (.json).")],
+    scenario: Annotated[str, typer.Argument(help="Bundled scenario name, or a scenario file (.json); a file named like a bundled scenario needs a path, e.g. ./bump.")],
     out: Annotated[Path, typer.Option("--out", help="Time series to write: .csv or .parquet.")],
     model: Annotated[str, typer.Option("--model", help="'reference' or a study directory holding a GSBM.")] = "reference",
     plot: Annotated[Path | None, typer.Option("--plot", help="Also draw the main outputs to this PNG.")] = None,
@@ -102,6 +133,8 @@ def simulate(
             raise SurrosimError(f"--out {str(out)!r}: expected a .csv or .parquet file name.")
         if model != "reference" and not Path(model).is_dir():
             raise SurrosimError(f"--model {model!r}: expected 'reference' or a study directory (from surrosim fit).")
+        _check_out("--out", out)
+        _check_out("--plot", plot)
         with _progress("simulate") as progress:
             progress(0, 2, f"building {scenario}")
             sc = get_scenario(scenario)
@@ -121,7 +154,7 @@ def simulate(
             from .vehicle.plot import plot_outputs
 
             plot_outputs(df, plot, title=f"{sc.name}: {model}", label="reference" if model == "reference" else "GSBM")
-        console.print(f"wrote {out} ({len(df)} rows, {len(df.columns)} columns)")
+        _say(f"wrote {out} ({len(df)} rows, {len(df.columns)} columns)")
     except SurrosimError as exc:
         _fail(exc)
 
@@ -130,7 +163,7 @@ def simulate(
 def bench(
     study: Annotated[Path | None, typer.Argument(help="Study directory: time its GSBM against the reference (paper 5.7).")] = None,
     model: Annotated[str, typer.Option("--model", help="'reference' alone, or a study directory (same as STUDY).")] = "reference",
-    scenario: Annotated[list[str] | None, typer.Option("--scenario", help="Bundled name or file; repeatable.")] = None,
+    scenario: Annotated[list[str] | None, typer.Option("--scenario", help="Bundled name or file (./NAME for a file named like a bundled one); repeatable.")] = None,
     runs: Annotated[int, typer.Option(help="Runs per scenario.")] = 4,
     samples: Annotated[int, typer.Option(help="Steps timed per run (0: all).")] = 1000,
     batch: Annotated[int, typer.Option(help="Vehicles in the batch-throughput run (0: skip).")] = 64,
@@ -139,6 +172,9 @@ def bench(
     """Per-step compute time (median, p99) per scenario; with a study, the GSBM against the reference and a coarsened reference."""
     target = study if study is not None else (None if model == "reference" else Path(model))
     try:
+        _check_count("--runs", runs, 1)
+        _check_count("--samples", samples, 0)
+        _check_count("--batch", batch, 0)
         if target is not None:
             from .pipeline.bench_study import bench_study, format_bench
 
@@ -167,12 +203,12 @@ def bench(
     for c in ("scenario", "median", "p99", "max", "iterations/step", "< 1 ms p99"):
         t.add_column(c, justify="right" if c != "scenario" else "left")
     for r in res["scenarios"]:
-        t.add_row(r["scenario"], f"{r['median_us']:.1f}", f"{r['p99_us']:.1f}", f"{r['max_us']:.0f}",
+        t.add_row(escape(str(r["scenario"])), f"{r['median_us']:.1f}", f"{r['p99_us']:.1f}", f"{r['max_us']:.0f}",
                   f"{r['mean_iterations']:.2f}", "yes" if r["real_time"] else "no")
     console.print(t)
     if "batch" in res:
         b = res["batch"]
-        console.print(f"batch: {b['instances']} vehicles x {b['steps_per_instance']} steps in {b['seconds']:.2f} s = "
+        _say(f"batch: {b['instances']} vehicles x {b['steps_per_instance']} steps in {b['seconds']:.2f} s = "
                       f"{b['instance_steps_per_second']:.3g} vehicle-steps/s")
 
 
@@ -231,20 +267,20 @@ def build(
             def update(name: str, done: int, total: int, what: str = "") -> None:
                 t = tasks[name]
                 bar.start_task(t)
-                bar.update(t, completed=done, total=total, description=f"{name}: {what}" if what else name)
+                bar.update(t, completed=done, total=total, description=escape(f"{name}: {what}" if what else name))
 
             res = build_vehicle(out, quick=quick, seed=seed, workers=workers,
                                 stages=tuple(stage) if stage else None, progress=update)
     except SurrosimError as exc:
         _fail(exc)
-    t = Table(title=f"built {res.root}")
+    t = Table(title=escape(f"built {res.root}"))
     for c in ("stage", "seconds", "budget s", "result"):
         t.add_column(c)
     for name, info in res.stages.items():
         extra = {k: v for k, v in info.items() if k not in ("wall_s", "budget_s", "over_budget", "figures", "rows")}
-        t.add_row(name, f"{info['wall_s']:.0f}", str(info["budget_s"]), json.dumps(extra, default=str)[:80])
+        t.add_row(name, f"{info['wall_s']:.0f}", str(info["budget_s"]), escape(json.dumps(extra, default=str)[:80]))
     console.print(t)
-    console.print(f"report: {res.report}\nmetrics: {res.metrics}")
+    _say(f"report: {res.report}\nmetrics: {res.metrics}")
 
 
 @app.command("export-fmu")
@@ -261,12 +297,12 @@ def export_fmu(
         path = export_vehicle_fmu(study, out, initial_speed=initial_speed, initial_speeds=tuple(also_speed or ()))
     except SurrosimError as exc:
         _fail(exc)
-    console.print(f"wrote {path}")
+    _say(f"wrote {path}")
 
 
 @app.command()
 def realtime(
-    scenario: Annotated[str, typer.Option("--scenario", help="Bundled name or scenario file: driver inputs and road.")],
+    scenario: Annotated[str, typer.Option("--scenario", help="Bundled name or scenario file (./NAME for a file named like a bundled one): driver inputs and road.")],
     model: Annotated[str, typer.Option("--model", help="'reference' or a study directory holding a GSBM.")] = "reference",
     fallback: Annotated[bool, typer.Option("--fallback", help="With --model STUDY: run the reference while the inputs are outside the GSBM's training envelope.")] = False,
     hold_steps: Annotated[int, typer.Option("--hold-steps", help="Steps back inside the envelope before the GSBM takes over again (with --fallback).")] = 100,
@@ -343,7 +379,7 @@ def analyze(
             if as_json:
                 console.print_json(json.dumps(res))
             else:
-                console.print(f"order: {res['order']}\nblocks: {res['blocks']}\nfeedback marks: {res['feedback_marks']}")
+                _say(f"order: {res['order']}\nblocks: {res['blocks']}\nfeedback marks: {res['feedback_marks']}")
             return
         from .pipeline.analyze import analyze_vehicle
 
@@ -387,13 +423,13 @@ def sample(
         fig = res.write_summary_figure(res.root / "coverage.png")
     except SurrosimError as exc:
         _fail(exc)
-    t = Table(title=f"sampled into {res.root}")
+    t = Table(title=escape(f"sampled into {res.root}"))
     t.add_column("submodel")
     t.add_column("rows", justify="right")
     for name, rows in res.summary.get("rows_per_submodel", {}).items():
-        t.add_row(name, str(rows))
+        t.add_row(escape(name), str(rows))
     console.print(t)
-    console.print(f"{len(res.scenario_files)} scenarios; coverage of the Table 2 ranges in {fig}")
+    _say(f"{len(res.scenario_files)} scenarios; coverage of the Table 2 ranges in {fig}")
 
 
 @app.command()
@@ -415,15 +451,15 @@ def fit(
                               latency_budget_us=latency_budget, seed=seed, quick=quick, progress=progress)
     except SurrosimError as exc:
         _fail(exc)
-    t = Table(title=f"fitted into {res.root / 'models'}")
+    t = Table(title=escape(f"fitted into {res.root / 'models'}"))
     for c in ("submodel", "family", "free-run score", "latency µs (median)", "status"):
         t.add_column(c)
     for name, entry in res.report.get("submodels", {}).items():
         ch = entry.get("chosen", {}) if isinstance(entry, dict) else {}
-        t.add_row(name, str(ch.get("family", "?")), f"{ch.get('score', float('nan')):.4g}",
+        t.add_row(escape(name), escape(str(ch.get("family", "?"))), f"{ch.get('score', float('nan')):.4g}",
                   f"{ch.get('latency_median_us', float('nan')):.1f}", "reused" if name in res.skipped else "fitted")
     console.print(t)
-    console.print(f"report: {res.root / 'fit.json'}")
+    _say(f"report: {res.root / 'fit.json'}")
 
 
 if __name__ == "__main__":

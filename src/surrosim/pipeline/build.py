@@ -14,14 +14,16 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .._jsonio import read_json
 from .._safeio import atomic_write_text
-from ..errors import ValidationError
+from ..errors import ModelFileError, ValidationError
 from .report import write_metrics_section, write_report
 
 __all__ = ["build_vehicle", "BuildResult", "STAGES", "BUDGETS", "QUICK_BUDGETS", "BUILD_FILE"]
@@ -127,6 +129,30 @@ def _quick_refinement():
     return refinement_scenarios(n=1, duration=3.0, launch=False)
 
 
+def _read_state(path: Path) -> dict[str, Any]:
+    """The build state file's document ({} when there is none); a corrupt one is refused by name."""
+    if not os.path.lexists(path):
+        return {}
+    hint = " Delete it to run every stage again."
+    try:
+        state = read_json(path, "build state file", error=ModelFileError)
+    except ModelFileError as exc:
+        raise ModelFileError(f"{exc}{hint}") from None
+    if isinstance(state, dict) and not (type(state.get("format")) is int and state["format"] == _FORMAT):
+        log.info("build: %s is of another format; running every stage again.", path)
+        return {}
+    stages = state.get("stages") if isinstance(state, dict) else None
+    if not isinstance(stages, dict) or not all(isinstance(v, dict) and _num(v.get("wall_s"))
+                                               for v in stages.values()):
+        raise ModelFileError(f"build state file {str(path)!r}: expected an object with 'stages' holding "
+                             f"one object with 'wall_s' per finished stage.{hint}")
+    return state
+
+
+def _num(x: object) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
 def build_vehicle(out: str | Path = "runs/vehicle", *, quick: bool = False, seed: int = 0, workers: int | None = None,
                   stages: tuple[str, ...] | None = None, progress: Progress | None = None) -> BuildResult:
     """Run the pipeline on the bundled vehicle into ``out``; resume a build interrupted there.
@@ -155,7 +181,7 @@ def build_vehicle(out: str | Path = "runs/vehicle", *, quick: bool = False, seed
     opts = {"quick": bool(quick), "seed": int(seed)}
     sha = _options_sha(opts)
     state_path = root / BUILD_FILE
-    state = json.loads(state_path.read_text("utf-8")) if state_path.is_file() else {}
+    state = _read_state(state_path)
     if state.get("format") != _FORMAT or state.get("options_sha256") != sha:
         if state:
             log.info("build: options changed since the last build in %s; running every stage again.", root)

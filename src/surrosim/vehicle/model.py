@@ -7,6 +7,8 @@ Environment, implementing the step protocol every surrosim model shares.
 
 from __future__ import annotations
 
+import logging
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -28,6 +30,8 @@ from .vertical_load import VerticalLoad
 
 __all__ = ["build_reference", "VehicleModel", "OUTPUT_COLUMNS", "EXTRA_COLUMNS", "PAPER_OUTPUTS",
            "REFERENCE_ORDER", "simulate_scenario", "DEFAULT_SOLVER", "get_scenario"]
+
+log = logging.getLogger(__name__)
 
 #: Main output columns, SI, radians (``time`` is added by the runners).
 OUTPUT_COLUMNS = ("longitudinal_velocity", "lateral_velocity", "longitudinal_acceleration",
@@ -179,19 +183,29 @@ class VehicleModel:
 
 
 def get_scenario(name_or_path: str | Path, *, system: System | None = None) -> Scenario:
-    """A bundled scenario by name (built on the reference, closed loop where needed) or a file."""
+    """A bundled scenario by name (built on the reference, closed loop where needed) or a file.
+
+    The rule: a string without a path separator that is a bundled name (``"bump"``) means the
+    bundled scenario, even when a file of that name is in the working directory (a warning is
+    logged; write ``./bump`` for the file). Anything else, and every ``Path`` object, is a
+    scenario file.
+    """
     from .scenario import load_scenario
     from .scenarios import build_scenario, list_scenarios
 
-    p = Path(name_or_path)
-    if p.suffix == ".json" or p.exists():
-        return load_scenario(p)
+    s = os.fspath(name_or_path)
     names = list(list_scenarios())
-    if str(name_or_path) not in names:
-        raise ValidationError(f"scenario {str(name_or_path)!r} is neither a file nor a bundled scenario "
-                              f"{names}{did_you_mean(str(name_or_path), names)}.")
-    ref = system if system is not None else build_reference()
-    return build_scenario(str(name_or_path), lambda: VehicleModel(False, system=ref))
+    bare = isinstance(name_or_path, str) and "/" not in s and os.sep not in s
+    if bare and s in names:
+        if os.path.lexists(s):
+            log.warning("scenario %r: using the bundled scenario, not the file of that name in the working "
+                        "directory; write ./%s for the file.", s, s)
+        ref = system if system is not None else build_reference()
+        return build_scenario(s, lambda: VehicleModel(False, system=ref))
+    if bare and Path(s).suffix != ".json" and not os.path.lexists(s):
+        raise ValidationError(f"scenario {s!r} is neither a file nor a bundled scenario "
+                              f"{names}{did_you_mean(s, names)}.")
+    return load_scenario(s)
 
 
 def simulate_scenario(scenario: Scenario, *, system: System | None = None, columns: Sequence[str] | None = None,

@@ -1,6 +1,7 @@
 """DSM: derived from a System's wiring, read from JSON, bad files refused, matrix convention."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -71,3 +72,32 @@ def test_not_json_is_refused(tmp_path):
     p.write_text("{not json")
     with pytest.raises(ValidationError, match="not valid JSON"):
         DSM.from_json(p)
+
+
+@pytest.mark.parametrize("content, needle", [
+    ('{"elements": ["A", "B"], "elements": ["C"], "edges": []}', "duplicate key 'elements'"),
+    (json.dumps({"elements": ["A", "B"], "edges": []}).encode("utf-16"), "UTF-16"),
+    (b'{"elements": ["A", "\xff"], "edges": []}', "not UTF-8 text"),
+    ('{"elements": ["A", "B"], "edges": [["A", "B", ' + "7" * 400 + "]]}", "integer with 400 digits"),
+    ('{"elements": ' + "[" * 50_000 + "]" * 50_000 + "}", "nested deeper than"),
+])
+def test_hostile_files_are_refused_naming_the_file(tmp_path, content, needle):
+    p = tmp_path / "d.json"
+    p.write_bytes(content if isinstance(content, bytes) else content.encode())
+    with pytest.raises(ValidationError, match=r"DSM file '.*d\.json'") as e:
+        DSM.from_json(p)
+    assert needle in str(e.value)
+
+
+def test_a_directory_or_fifo_as_the_dsm_file_is_refused(tmp_path):
+    with pytest.raises(ValidationError, match="is a directory, expected a regular file"):
+        DSM.from_json(tmp_path)
+    fifo = tmp_path / "d.json"
+    os.mkfifo(fifo)
+    with pytest.raises(ValidationError, match="is a FIFO"):
+        DSM.from_json(fifo)
+
+
+def test_a_huge_integer_strength_given_in_code_is_a_clear_problem():
+    with pytest.raises(ValidationError, match="must be a finite number"):
+        DSM.from_json({"elements": ["A", "B"], "edges": [["A", "B", 10**400]]})

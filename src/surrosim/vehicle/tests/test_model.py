@@ -163,3 +163,45 @@ def test_loops_converge_on_every_bundled_scenario_and_batch_equals_single(system
     for i in (0, len(scens) - 1):
         ri = _run(system, U[:, i], roads=scens[i].road, v0=v0[i])
         np.testing.assert_array_equal(ri.signals[:, 0], rb.signals[:, i])
+
+
+# ------------------------------------------------- bundled names against files (issue 16)
+_MINE = {"format": "surrosim-scenario", "version": 1, "name": "mine", "duration": 1.0,
+         "driver": {"time": [0.0], "throttle": [5.0]}}
+
+
+@pytest.fixture()
+def bundled_stub(monkeypatch, tmp_path):
+    """Working directory tmp_path; bundled recipes replaced by a cheap stand-in named like them."""
+    import surrosim.vehicle.scenarios as recipes
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(recipes, "build_scenario", lambda name, factory: Scenario(
+        name=f"bundled {name}", duration=1.0, time=[0.0], throttle=[0.0], brake_torque=[0.0],
+        steering_wheel_angle_deg=[0.0]))
+    (tmp_path / "bump").write_text(__import__("json").dumps(_MINE))
+
+
+def test_a_bare_bundled_name_means_the_bundled_scenario_even_beside_a_file_of_that_name(bundled_stub, caplog, system):
+    from surrosim.vehicle.model import get_scenario
+
+    with caplog.at_level("WARNING", logger="surrosim.vehicle.model"):
+        assert get_scenario("bump", system=system).name == "bundled bump"
+    assert "write ./bump for the file" in caplog.text
+
+
+def test_a_path_to_a_file_named_like_a_bundled_scenario_reads_the_file(bundled_stub, system):
+    from pathlib import Path
+
+    from surrosim.vehicle.model import get_scenario
+
+    assert get_scenario("./bump", system=system).name == "mine"
+    assert get_scenario(Path("bump"), system=system).name == "mine"   # a Path is always a file
+
+
+def test_an_unknown_bare_name_suggests_the_bundled_one(bundled_stub, system):
+    from surrosim.errors import ValidationError
+    from surrosim.vehicle.model import get_scenario
+
+    with pytest.raises(ValidationError, match="neither a file nor a bundled scenario.*did you mean 'bump'"):
+        get_scenario("bumpp", system=system)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ import pytest
 from surrosim.errors import ScenarioError
 from surrosim.vehicle.road import RoadProfile, bump
 from surrosim.vehicle.scenario import (
+    MAX_DURATION,
     Scenario,
     load_driver_csv,
     load_scenario,
@@ -146,3 +148,77 @@ def test_csv_driver_table_imports(tmp_path):
     p.write_text("time,throttle\n0,x\n")
     with pytest.raises(ScenarioError, match="line 2, column 'throttle'"):
         load_driver_csv(p)
+
+
+# ---------------------------------------------------------------- hostile files (issue 16)
+def _file(tmp_path, text: str | bytes, name: str = "s.json"):
+    p = tmp_path / name
+    p.write_bytes(text if isinstance(text, bytes) else text.encode("utf-8"))
+    return p
+
+
+def test_a_version_that_is_a_boolean_is_refused():
+    with pytest.raises(ScenarioError, match=r"version = True is not supported \(expected 1\)"):
+        scenario_from_dict({**DOC, "version": True}, "v.json")
+
+
+def test_duplicate_keys_are_refused_with_the_key_named(tmp_path):
+    text = json.dumps(DOC)[:-1] + ', "duration": 5.0}'
+    with pytest.raises(ScenarioError, match=r"s\.json.*duplicate key 'duration'"):
+        load_scenario(_file(tmp_path, text))
+
+
+def test_an_integer_of_400_digits_is_refused_not_overflowed(tmp_path):
+    text = json.dumps({**DOC, "duration": 0}).replace('"duration": 0', '"duration": ' + "9" * 400)
+    with pytest.raises(ScenarioError, match=r"s\.json.*integer with 400 digits"):
+        load_scenario(_file(tmp_path, text))
+    # the same number built in code (no file) is a range problem, not an OverflowError
+    with pytest.raises(ScenarioError, match="duration"):
+        scenario_from_dict({**DOC, "duration": 10**400})
+    with pytest.raises(ScenarioError, match="initial.speed"):
+        scenario_from_dict({**DOC, "initial": {"speed": 10**400}})
+    with pytest.raises(ScenarioError, match="driver.throttle holds an integer beyond the float range"):
+        scenario_from_dict({**DOC, "driver": {**DOC["driver"], "throttle": [10**400] * 6}})
+
+
+def test_deep_nesting_is_refused_without_recursion_error(tmp_path):
+    text = '{"format": "surrosim-scenario", "version": 1, "driver": ' + "[" * 100_000 + "]" * 100_000 + "}"
+    with pytest.raises(ScenarioError, match=r"s\.json.*nested deeper than 64 levels"):
+        load_scenario(_file(tmp_path, text))
+
+
+@pytest.mark.parametrize("encoding, expected", [("utf-16", "UTF-16"), ("utf-16-be", "NUL byte"),
+                                                ("utf-32", "UTF-32"), ("latin-1", "not UTF-8 text")])
+def test_files_not_in_utf8_are_refused_by_name(tmp_path, encoding, expected):
+    text = json.dumps({**DOC, "description": "Straße, 30 °C"}, ensure_ascii=False)
+    with pytest.raises(ScenarioError, match=rf"scenario file '.*s\.json'.*{expected}"):
+        load_scenario(_file(tmp_path, text.encode(encoding)))
+
+
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
+    sc = load_scenario(_file(tmp_path, json.dumps(DOC).encode("utf-8-sig")))
+    assert sc.name == "brake"
+
+
+def test_a_fifo_or_a_directory_is_refused_without_hanging(tmp_path):
+    fifo = tmp_path / "pipe.json"
+    os.mkfifo(fifo)  # opening it for reading would block until a writer came
+    with pytest.raises(ScenarioError, match=r"pipe\.json': is a FIFO"):
+        load_scenario(fifo)
+    with pytest.raises(ScenarioError, match="is a directory"):
+        load_scenario(tmp_path)
+    with pytest.raises(ScenarioError, match=r"driver CSV .*is a FIFO"):
+        load_driver_csv(fifo)
+
+
+def test_a_binary_driver_csv_is_refused(tmp_path):
+    with pytest.raises(ScenarioError, match=r"driver CSV '.*d\.csv'.*NUL byte"):
+        load_driver_csv(_file(tmp_path, b"time,throttle\n0,\x00\x01\n", "d.csv"))
+
+
+def test_duration_is_limited_to_what_the_recording_fits(tmp_path):
+    # 86400 s at 1 ms records ~96 GB; the limit is checked when the file loads, naming it
+    doc = {**DOC, "duration": 86400.0}
+    with pytest.raises(ScenarioError, match=r"long\.json.*duration = 86400 s is above the limit of 3600 s"):
+        load_scenario(_file(tmp_path, json.dumps(doc), "long.json"))
+    assert scenario_from_dict({**DOC, "duration": MAX_DURATION}).duration == MAX_DURATION

@@ -9,6 +9,10 @@ system, and the exact solution is a matrix exponential.
 
 from __future__ import annotations
 
+import os
+import threading
+import time
+from pathlib import Path
 from typing import NamedTuple
 
 import numba
@@ -19,7 +23,7 @@ from .errors import SurrosimError
 from .system import Port, State, Subsystem, System, layout
 
 __all__ = ["TwoMassParams", "MassOne", "MassTwo", "two_mass_system", "two_mass_exact",
-           "two_mass_implicit_euler", "check_subsystem"]
+           "two_mass_implicit_euler", "check_subsystem", "make_fifo"]
 
 
 class TwoMassParams(NamedTuple):
@@ -191,3 +195,24 @@ def check_subsystem(sub: Subsystem, u: dict, x: np.ndarray, *, t: float = 0.0, d
                 raise SurrosimError(
                     f"check_subsystem({sub.name}): output {o!r} changed when input {p.name!r} was perturbed, "
                     f"but its feedthrough declares no direct dependence; add {p.name!r} to feedthrough[{o!r}].")
+
+
+def make_fifo(path: str | os.PathLike, *, release_after: float = 10.0) -> Path:
+    """Create a FIFO for tests of loaders that must refuse it without opening it.
+
+    A loader that wrongly opens it would block until a writer comes; a daemon thread opens
+    it for writing after ``release_after`` seconds, so such a loader reads an empty file and
+    its test fails instead of hanging.
+    """
+    path = Path(path)
+    os.mkfifo(path)
+
+    def release() -> None:
+        time.sleep(release_after)
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
+        except OSError:  # no reader any more (the loader refused it) or the file is gone
+            return
+
+    threading.Thread(target=release, daemon=True).start()
+    return path

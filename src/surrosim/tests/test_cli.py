@@ -7,6 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from surrosim.cli import app
+from surrosim.testing import make_fifo
 
 runner = CliRunner()
 
@@ -74,3 +75,131 @@ def test_analyze_refuses_a_bad_dsm_file(tmp_path):
 def test_simulate_refuses_a_model_that_is_neither_reference_nor_a_study(tmp_path):
     r = runner.invoke(app, ["simulate", "bump", "--out", str(tmp_path / "x.csv"), "--model", str(tmp_path / "none")])
     assert r.exit_code == 2 and "expected 'reference' or a study directory" in " ".join(r.output.split())
+
+
+# ------------------------------------------------------------ hostile input (issue 16)
+SCEN = {"format": "surrosim-scenario", "version": 1, "name": "ramp", "duration": 0.05,
+        "driver": {"time": [0.0, 0.05], "throttle": [10.0, 10.0]}}
+
+
+def _one_error(r, *needles: str) -> str:
+    """The single `error:` line of a run that failed with exit status 2 and no traceback."""
+    assert r.exit_code == 2, r.output
+    assert "Traceback" not in r.output and r.exception is None or isinstance(r.exception, SystemExit)
+    lines = [ln for ln in r.output.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1, r.output
+    for n in needles:
+        assert n in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize("doc, road", [
+    (SCEN, "flat"),
+    ({**SCEN, "road": {"distance": [0.0, 10.0], "grade_deg": [0.0, 5.0]}}, "profiled"),
+])
+def test_scenarios_check_accepts_a_valid_file(tmp_path, doc, road):
+    f = tmp_path / "ok.json"
+    f.write_text(json.dumps(doc))
+    r = runner.invoke(app, ["scenarios", "--check", str(f)])
+    assert r.exit_code == 0, r.output
+    assert f"ok {f}: scenario 'ramp', 0.05 s, 2 driver points, road {road}" in " ".join(r.output.split())
+
+
+def test_scenarios_check_accepts_a_file_written_by_export(tmp_path):
+    from surrosim.vehicle.road import bump
+    from surrosim.vehicle.scenario import Scenario, save_scenario
+
+    f = save_scenario(Scenario("b", 1.0, [0.0, 1.0], [5.0, 5.0], [0.0, 0.0], [0.0, 3.0], road=bump(2.0, 0.5, 0.05)),
+                      tmp_path / "b.json")
+    r = runner.invoke(app, ["scenarios", "--check", str(f)])
+    assert r.exit_code == 0 and "road profiled" in r.output, r.output
+
+
+def test_markup_in_an_unknown_key_is_printed_as_written(tmp_path):
+    f = tmp_path / "k.json"
+    f.write_text(json.dumps({**SCEN, "[/x]": 1, "[bold]b": 2}))
+    _one_error(runner.invoke(app, ["scenarios", "--check", str(f)]), "unknown key '[/x]'", "'[bold]b'", "k.json")
+
+
+def test_a_scenario_named_like_markup_runs_and_reports_its_name(tmp_path):
+    f = tmp_path / "m.json"
+    f.write_text(json.dumps({**SCEN, "name": "[/x]"}))
+    r = runner.invoke(app, ["scenarios", "--check", str(f)])
+    assert r.exit_code == 0 and "scenario '[/x]'" in r.output, r.output
+    out = tmp_path / "o.csv"
+    r = runner.invoke(app, ["simulate", str(f), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "MarkupError" not in r.output and out.is_file()
+
+
+def test_progress_shows_markup_like_names_as_written(capsys):
+    from surrosim.cli import _progress
+
+    with _progress("simulate") as progress:
+        progress(1, 2, "running [/x]")            # the bar's last render shows this description
+    assert "simulate: running [/x]" in capsys.readouterr().err
+
+
+def test_bracketed_text_of_messages_is_kept(tmp_path, capsys):
+    f = tmp_path / "dsm.json"
+    f.write_text(json.dumps({"elements": ["A", "B"], "edges": [["A", 3]]}))
+    _one_error(runner.invoke(app, ["analyze", "--dsm", str(f)]),
+               "must be [provider, receiver] or [provider, receiver, strength] with names as strings")
+    from surrosim.cli import _fail
+    from surrosim.errors import SurrosimError
+
+    with pytest.raises(Exception, match="2"):
+        _fail(SurrosimError("install it with `pip install 'surrosim[fmu]'`."))
+    assert "pip install 'surrosim[fmu]'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--runs", "0"], "--runs 0: expected a whole number >= 1"),
+    (["--samples", "-5"], "--samples -5: expected a whole number >= 0"),
+    (["--batch", "-1"], "--batch -1: expected a whole number >= 0"),
+])
+def test_bench_refuses_counts_out_of_range(args, needle):
+    _one_error(runner.invoke(app, ["bench", *args]), needle)
+
+
+def test_simulate_checks_out_before_running(tmp_path):
+    scen = tmp_path / "s.json"
+    scen.write_text(json.dumps(SCEN))
+    (tmp_path / "dir.csv").mkdir()
+    r = runner.invoke(app, ["simulate", str(scen), "--out", str(tmp_path / "dir.csv")])
+    _one_error(r, "--out", "dir.csv", "is a directory")
+    assert "running" not in r.output                       # refused before the simulation
+    (tmp_path / "file").write_text("")
+    _one_error(runner.invoke(app, ["simulate", str(scen), "--out", str(tmp_path / "file" / "o.csv")]),
+               "--out", "cannot write into")
+    _one_error(runner.invoke(app, ["scenarios", "--export", "bump", "--out", str(tmp_path / "dir.csv")]),
+               "is a directory")
+
+
+def test_build_refuses_a_corrupt_build_json_by_name(tmp_path):
+    (tmp_path / "build.json").write_text('{"format": 1, "stages": {')
+    _one_error(runner.invoke(app, ["build", "--quick", "--out", str(tmp_path)]),
+               "build state file", "build.json", "not valid JSON", "Delete it")
+    (tmp_path / "build.json").write_text('{"format": 1, "stages": {"analyze": 3}}')
+    _one_error(runner.invoke(app, ["build", "--quick", "--out", str(tmp_path)]), "'wall_s'")
+
+
+@pytest.mark.parametrize("content, needle", [
+    (b"\xff\xfe{\x00}\x00", "UTF-16"),
+    (b"\x00\x01\x02binary", "NUL byte"),
+    (b'{"a": 1, "a": 2}', "duplicate key 'a'"),
+    (b'{"version": ' + b"1" * 400 + b"}", "400 digits"),
+    (b"[" * 100_000, "nested deeper"),
+], ids=["utf16", "binary", "duplicate-key", "big-int", "deep"])
+def test_hostile_scenario_files_end_in_one_error_line(tmp_path, content, needle):
+    f = tmp_path / "h.json"
+    f.write_bytes(content)
+    _one_error(runner.invoke(app, ["scenarios", "--check", str(f)]), needle, "h.json")
+    _one_error(runner.invoke(app, ["simulate", str(f), "--out", str(tmp_path / "o.csv")]), needle, "h.json")
+
+
+def test_a_fifo_as_the_scenario_file_is_refused_at_once(tmp_path):
+    f = tmp_path / "pipe.json"
+    make_fifo(f)
+    _one_error(runner.invoke(app, ["scenarios", "--check", str(f)]), "pipe.json", "is a FIFO")
+    _one_error(runner.invoke(app, ["analyze", "--dsm", str(tmp_path)]), "is a directory")

@@ -1,13 +1,13 @@
 """DSM: derived from a System's wiring, read from JSON, bad files refused, matrix convention."""
 
 import json
-import os
 
 import numpy as np
 import pytest
 
 from surrosim.decompose import DSM, feedback_marks
 from surrosim.errors import ValidationError
+from surrosim.testing import make_fifo
 
 from .synthetic import synthetic_system
 
@@ -80,7 +80,7 @@ def test_not_json_is_refused(tmp_path):
     (b'{"elements": ["A", "\xff"], "edges": []}', "not UTF-8 text"),
     ('{"elements": ["A", "B"], "edges": [["A", "B", ' + "7" * 400 + "]]}", "integer with 400 digits"),
     ('{"elements": ' + "[" * 50_000 + "]" * 50_000 + "}", "nested deeper than"),
-])
+], ids=["duplicate-key", "utf16", "latin1", "big-int", "deep"])
 def test_hostile_files_are_refused_naming_the_file(tmp_path, content, needle):
     p = tmp_path / "d.json"
     p.write_bytes(content if isinstance(content, bytes) else content.encode())
@@ -93,7 +93,7 @@ def test_a_directory_or_fifo_as_the_dsm_file_is_refused(tmp_path):
     with pytest.raises(ValidationError, match="is a directory, expected a regular file"):
         DSM.from_json(tmp_path)
     fifo = tmp_path / "d.json"
-    os.mkfifo(fifo)
+    make_fifo(fifo)
     with pytest.raises(ValidationError, match="is a FIFO"):
         DSM.from_json(fifo)
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import copy
 import json
-import os
 
 import numpy as np
 import pytest
 
 from surrosim.errors import ScenarioError
+from surrosim.testing import make_fifo
 from surrosim.vehicle.road import RoadProfile, bump
 from surrosim.vehicle.scenario import (
     MAX_DURATION,
@@ -202,7 +202,7 @@ def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
 
 def test_a_fifo_or_a_directory_is_refused_without_hanging(tmp_path):
     fifo = tmp_path / "pipe.json"
-    os.mkfifo(fifo)  # opening it for reading would block until a writer came
+    make_fifo(fifo)  # opening it for reading would block until a writer came
     with pytest.raises(ScenarioError, match=r"pipe\.json': is a FIFO"):
         load_scenario(fifo)
     with pytest.raises(ScenarioError, match="is a directory"):

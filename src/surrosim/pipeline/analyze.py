@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from .._jsonio import read_json
 from .._safeio import atomic_write_json
 from ..decompose import (
     CONVENTION,
@@ -150,11 +151,11 @@ def _jsonable(x: Any) -> Any:
 
 
 def _load_cache(path: Path, key: str) -> dict[str, Any] | None:
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
+    if not os.path.lexists(path):
         return None
-    except (OSError, json.JSONDecodeError) as e:
+    try:
+        doc = read_json(path, "strength cache")
+    except ValidationError as e:
         log.warning("analyze_vehicle: ignoring unreadable strength cache %s (%s)", path, e)
         return None
     if not (isinstance(doc, dict) and doc.get("format") == _CACHE_FORMAT and doc.get("version") == _CACHE_VERSION

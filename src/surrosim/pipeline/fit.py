@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from .._jsonio import read_json
 from .._safeio import atomic_write_text, load_arrays, save_arrays
 from ..errors import ModelFileError, ValidationError
 from ..surrogates.ann import ANN
@@ -364,7 +365,8 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
     fams, trials, folds = _budget(quick, families, n_trials, cv)
     configs = STEP_CONFIGS if configs is None else configs
     old_path = root / "fit.json"
-    old = json.loads(old_path.read_text("utf-8")) if old_path.is_file() else {}
+    old = read_json(old_path, "fit report", error=ModelFileError) if old_path.is_file() else {}
+    old = old if isinstance(old, dict) else {}
     datas = [load_training(f) for f in files]
     excluded = spin_outs(datas)
     report: dict[str, Any] = {"format": _FORMAT, "excluded_scenarios": excluded, "max_body_slip": MAX_BODY_SLIP,

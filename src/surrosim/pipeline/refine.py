@@ -31,8 +31,9 @@ from typing import Any
 
 import numpy as np
 
+from .._jsonio import read_json
 from .._safeio import atomic_write_text
-from ..errors import ValidationError
+from ..errors import ModelFileError, ValidationError
 from ..evaluate import pre_summary
 from ..gsbm import load_gsbm
 from ..surrogates.selection import measure_latency
@@ -107,7 +108,10 @@ def gsbm_step_us(study_dir: str | Path, repeats: int = 2000) -> tuple[float, flo
 
 
 def _fit_doc(root: Path) -> dict[str, Any]:
-    return json.loads((root / "fit.json").read_text("utf-8"))
+    doc = read_json(root / "fit.json", "fit report", error=ModelFileError)
+    if not isinstance(doc, dict):
+        raise ModelFileError(f"fit report {str(root / 'fit.json')!r}: holds a {type(doc).__name__}, expected an object.")
+    return doc
 
 
 def _producer(fit_doc: dict[str, Any], output: str) -> tuple[str, int] | None:
@@ -206,7 +210,8 @@ def refine_vehicle(study_dir: str | Path, *, acceptance: Sequence[float] = (20.0
     t_start = time.perf_counter()
     opts = dict(fit_options or {})
     state_path = root / REFINE_FILE
-    state = json.loads(state_path.read_text("utf-8")) if state_path.is_file() else {}
+    state = read_json(state_path, "refinement state", error=ModelFileError) if state_path.is_file() else {}
+    state = state if isinstance(state, dict) else {}
     if state.get("format") != _FORMAT or state.get("acceptance") != [amax, amean] or state.get("fit_options") != opts:
         state = {"format": _FORMAT, "acceptance": [amax, amean], "fit_options": opts, "rows": [], "exhausted": [],
                  "configs": {"|".join(k): copy.deepcopy(v) for k, v in STEP_CONFIGS.items()}, "stopped": None}

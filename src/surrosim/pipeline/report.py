@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from .._jsonio import read_json
 from .._safeio import atomic_write_json, atomic_write_text
 from ..errors import ValidationError
 from ..vehicle.model import PAPER_OUTPUTS
@@ -60,10 +60,7 @@ def read_metrics(study_dir: str | Path) -> dict[str, Any]:
     path = Path(study_dir) / METRICS_FILE
     if not path.is_file():
         return {}
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValidationError(f"read_metrics: {str(path)!r} is not readable JSON ({exc}); remove or repair it.") from exc
+    doc = read_json(path, "read_metrics: metrics file")
     if not isinstance(doc, dict):
         raise ValidationError(f"read_metrics: {str(path)!r} holds a {type(doc).__name__}, expected a JSON object.")
     return doc

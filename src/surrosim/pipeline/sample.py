@@ -19,9 +19,10 @@ from typing import Any
 
 import numpy as np
 
+from .._jsonio import read_json
 from .._safeio import atomic_write_text
 from ..decompose import Decomposition, decompose
-from ..errors import ValidationError
+from ..errors import ModelFileError, ValidationError
 from ..sampling import SampleRun, config_hash, read_dataset, sample_runs, training_set, write_part
 from ..sampling import Scenario as RunScenario
 from ..system import System
@@ -219,8 +220,9 @@ def _campaign(root: Path, seed: int, quick: bool, campaign: Sequence[Scenario] |
     index = folder / "campaign.json"
     key = {"seed": seed, "quick": quick, "params_sha256": params_sha}
     if campaign is None and index.is_file():
-        doc = json.loads(index.read_text("utf-8"))
-        if doc.get("key") == key:
+        doc = read_json(index, "campaign index", error=ModelFileError)
+        if isinstance(doc, dict) and doc.get("key") == key and isinstance(doc.get("files"), list) \
+                and all(isinstance(f, str) for f in doc["files"]):
             files = [folder / f for f in doc["files"]]
             if all(f.is_file() for f in files):
                 log.info("sample_vehicle: reusing the saved campaign (%d scenario files).", len(files))

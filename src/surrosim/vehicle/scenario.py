@@ -39,7 +39,7 @@ ROAD_LIMITS = {"grade_deg": (-20.0, 20.0, "deg"), "height_left": (-0.2, 0.2, "m"
                "height_right": (-0.2, 0.2, "m"), "friction": (0.1, 1.2, "")}
 _TOP = ("format", "version", "name", "description", "duration", "initial", "driver", "road")
 #: Longest scenario (s). A run of the reference records every port at every 1 ms step, about
-#: 1.1 MiB per simulated second, so an hour takes about 4 GiB (plus the output table); see
+#: 1.2 MiB per simulated second at peak, so an hour takes about 4.5 GiB; see
 #: docs/scenario-format.md. Split longer drives into several scenarios.
 MAX_DURATION = 3600.0
 _MAX_SPEED = 100.0
@@ -233,7 +233,7 @@ def _duration_problem(d: Any, p: list[str]) -> None:
         p.append(f"duration = {d!r} s must be a finite number > 0")
     elif d > MAX_DURATION:
         p.append(f"duration = {d:g} s is above the limit of {MAX_DURATION:g} s (a run records every step, "
-                 f"about 1.1 MiB per simulated second; split it into shorter scenarios)")
+                 f"about 1.2 MiB per simulated second; split it into shorter scenarios)")
 
 
 def _columns(doc: Any, table: str, required: str, allowed: tuple[str, ...], p: list[str]) -> dict[str, np.ndarray] | None:

@@ -53,3 +53,24 @@ def test_metrics_sections_are_merged_and_stored_as_strict_json(tmp_path):
     (tmp_path / "metrics.json").write_text("[1, 2]")
     with pytest.raises(ValidationError, match="JSON object"):
         write_report(tmp_path)
+
+
+def test_read_metrics_refuses_a_corrupt_file_by_name(tmp_path):
+    (tmp_path / "metrics.json").write_text('{"bench": 1, "bench": 2}')
+    with pytest.raises(ValidationError, match=r"metrics file '.*metrics\.json': duplicate key 'bench'"):
+        read_metrics(tmp_path)
+    (tmp_path / "metrics.json").write_bytes(b"\xff\xfe{\x00}\x00")
+    with pytest.raises(ValidationError, match="UTF-16"):
+        read_metrics(tmp_path)
+
+
+def test_refinement_refuses_a_corrupt_fit_report_by_name(tmp_path):
+    from surrosim.errors import ModelFileError
+    from surrosim.pipeline.refine import _fit_doc
+
+    (tmp_path / "fit.json").write_text('{"format": 1,')
+    with pytest.raises(ModelFileError, match=r"fit report '.*fit\.json': not valid JSON"):
+        _fit_doc(tmp_path)
+    (tmp_path / "fit.json").write_text("[]")
+    with pytest.raises(ModelFileError, match="expected an object"):
+        _fit_doc(tmp_path)

@@ -109,3 +109,16 @@ def test_remove_stale(tmp_path):
     (tmp_path / ".s2.parquet.zz.part").write_bytes(b"half")
     assert ds.remove_stale() == 1
     assert sorted(os.listdir(tmp_path)) == ["manifest.json", "s1.parquet"]
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('{"format": "surrosim-dataset", "version": true}', "version True is not supported"),
+    ('{"format": "a", "format": "b"}', "duplicate key 'format'"),
+    ("[" * 100_000, "nested deeper"),
+], ids=["version-true", "duplicate-key", "deep"])
+def test_study_dataset_refuses_a_hostile_manifest(tmp_path, text, needle):
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "manifest.json").write_text(text)
+    with pytest.raises(DatasetError, match="StudyDataset") as e:
+        StudyDataset(tmp_path / "d", {"a": 1})
+    assert needle in str(e.value)

@@ -85,7 +85,7 @@ SCEN = {"format": "surrosim-scenario", "version": 1, "name": "ramp", "duration":
 def _one_error(r, *needles: str) -> str:
     """The single `error:` line of a run that failed with exit status 2 and no traceback."""
     assert r.exit_code == 2, r.output
-    assert "Traceback" not in r.output and r.exception is None or isinstance(r.exception, SystemExit)
+    assert "Traceback" not in r.output and (r.exception is None or isinstance(r.exception, SystemExit)), r.output
     lines = [ln for ln in r.output.splitlines() if ln.startswith("error:")]
     assert len(lines) == 1, r.output
     for n in needles:

@@ -9,6 +9,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -121,6 +122,10 @@ def simulate(
             from .vehicle.plot import plot_outputs
 
             plot_outputs(df, plot, title=f"{sc.name}: {model}", label="reference" if model == "reference" else "GSBM")
+        for e in df.attrs.get("outside_envelope", []):
+            err.print(f"[yellow]warning:[/] input {escape(repr(e['name']))} ran over [{e['low']:.6g}, {e['high']:.6g}], outside "
+                      f"its training range [{e['lo']:.6g}, {e['hi']:.6g}], on {e['steps']} of {len(df)} steps: the "
+                      "GSBM extrapolates there and its outputs are not validated.", markup=True, highlight=False)
         console.print(f"wrote {out} ({len(df)} rows, {len(df.columns)} columns)")
     except SurrosimError as exc:
         _fail(exc)

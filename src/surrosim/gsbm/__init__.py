@@ -6,8 +6,8 @@ its training :class:`Envelope` and saves to one safe, hashed file.
 """
 
 from .cascade import GSBM, GSBMState, Stage
-from .envelope import Envelope
+from .envelope import Envelope, Excursion
 from .files import FILE_KIND, FORMAT_VERSION, load_gsbm, model_hash, save_gsbm
 
-__all__ = ["GSBM", "GSBMState", "Stage", "Envelope", "save_gsbm", "load_gsbm", "model_hash",
+__all__ = ["GSBM", "GSBMState", "Stage", "Envelope", "Excursion", "save_gsbm", "load_gsbm", "model_hash",
            "FILE_KIND", "FORMAT_VERSION"]

@@ -7,7 +7,9 @@ the steps that left the domain: a surrogate outside its sampled domain extrapola
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -16,7 +18,7 @@ from numba import njit
 from .._checks import as_2d, check_finite
 from ..errors import ValidationError
 
-__all__ = ["Envelope"]
+__all__ = ["Envelope", "Excursion"]
 
 
 @njit(cache=True, nogil=True)
@@ -44,6 +46,44 @@ def _check(u, lo, hi, flags, counts, mean, scale, prec, radius, z, tally):
     if not inside:
         tally[1] += 1
     return inside
+
+
+@dataclass(frozen=True)
+class Excursion:
+    """One input of a whole run outside its training box (:meth:`Envelope.excursions`).
+
+    Attributes
+    ----------
+    name : str
+        The input column.
+    steps : int
+        Rows of the run with this input outside ``[lo, hi]`` (NaN counts as outside).
+    first : int
+        Index of the first such row.
+    low, high : float
+        Smallest and largest value of the input over the run (NaN if it was never finite).
+    lo, hi : float
+        The training box of the input.
+    """
+
+    name: str
+    steps: int
+    first: int
+    low: float
+    high: float
+    lo: float
+    hi: float
+
+    def describe(self, dt: float | None = None, rows: int | None = None) -> str:
+        """One sentence: which input left its training range, how far and for how long."""
+        when = f"from t = {self.first * dt:g} s" if dt is not None else f"from row {self.first}"
+        share = f" ({100.0 * self.steps / rows:.3g} % of the run)" if rows else ""
+        return (f"input {self.name!r} ran over [{self.low:.6g}, {self.high:.6g}], outside its training range "
+                f"[{self.lo:.6g}, {self.hi:.6g}], on {self.steps} steps{share} {when}: the GSBM extrapolates there.")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able (NaN as None)."""
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
 
 
 class Envelope:
@@ -175,3 +215,34 @@ class Envelope:
         """Rebuild from :meth:`to_arrays` output."""
         return cls(meta["names"], arrays["lo"], arrays["hi"], mean=arrays["mean"], scale=arrays["scale"],
                    precision=arrays["precision"], radius=meta["radius"])
+
+    def excursions(self, inputs: Any) -> list[Excursion]:
+        """The inputs of a whole run that leave their training box, in column order.
+
+        Vectorised over the run and pure: the counters of :meth:`check` are not touched.
+
+        Parameters
+        ----------
+        inputs : ndarray of shape (T, n)
+            Every step's input vector, columns :attr:`names`.
+
+        Returns
+        -------
+        list of Excursion
+            One per input outside its box on at least one row; empty if the run stayed inside.
+        """
+        X = np.asarray(inputs, dtype=np.float64)
+        n = len(self.names)
+        if X.ndim != 2 or X.shape[1] != n:
+            raise ValidationError(f"Envelope.excursions: inputs of shape {X.shape}, expected (T, {n}) with columns "
+                                  f"{list(self.names)}.")
+        with np.errstate(invalid="ignore"):
+            outside = ~((X >= self.lo) & (X <= self.hi))
+        found = []
+        for j in np.flatnonzero(outside.any(axis=0)):
+            col = X[:, j]
+            fin = col[np.isfinite(col)]
+            low, high = (float(fin.min()), float(fin.max())) if fin.size else (math.nan, math.nan)
+            found.append(Excursion(self.names[j], int(outside[:, j].sum()), int(np.argmax(outside[:, j])),
+                                   low, high, float(self.lo[j]), float(self.hi[j])))
+        return found

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import ModelFileError, ValidationError
 from ..evaluate import pre_summary
-from ..gsbm import GSBM, Envelope, GSBMState, Stage, load_gsbm, save_gsbm
+from ..gsbm import GSBM, Envelope, Excursion, GSBMState, Stage, load_gsbm, save_gsbm
 from ..system import System
 from ..vehicle import VehicleModel, build_reference, get_scenario
 from ..vehicle.model import EXTRA_COLUMNS, OUTPUT_COLUMNS, PAPER_OUTPUTS, simulate_scenario
@@ -36,7 +36,7 @@ from ..vehicle.scenario import DRIVER_COLUMNS, Scenario
 from ._vehicle_step import VehicleStep
 from .fit import load_fitted, load_training, map_file, submodel_maps
 
-__all__ = ["assemble_vehicle", "VehicleGSBM", "VehicleGSBMState", "simulate_gsbm", "compare_to_reference",
+__all__ = ["assemble_vehicle", "VehicleGSBM", "VehicleGSBMState", "simulate_gsbm", "run_excursions", "compare_to_reference",
            "format_comparison", "GSBM_FILE", "ROAD_MODES"]
 
 log = logging.getLogger(__name__)
@@ -383,7 +383,31 @@ def simulate_gsbm(source: Any, scenario: Scenario | str, *, road_mode: str = "co
                                   f"{None if R is None else R.shape}.")
         U = np.hstack([U, R])
     Y = m.simulate(U)
-    return pd.DataFrame({"time": np.arange(U.shape[0]) * m.dt, **{c: Y[:, j] for j, c in enumerate(m.output_names)}})
+    df = pd.DataFrame({"time": np.arange(U.shape[0]) * m.dt, **{c: Y[:, j] for j, c in enumerate(m.output_names)}})
+    df.attrs["outside_envelope"] = [e.to_dict() for e in run_excursions(m, U, Y)]
+    return df
+
+
+def run_excursions(model: VehicleGSBM, inputs: np.ndarray, outputs: np.ndarray) -> list[Excursion]:
+    """Every external input of a finished run outside its training range (:meth:`Envelope.excursions`).
+
+    The envelope boxes all of the GSBM's external inputs, the road's too (friction among them,
+    which no map reads): coupled, the road each step met is looked up at the GSBM's own
+    ``travelled_distance`` as the step did; fed, it is the fed columns.  A GSBM without an
+    envelope reports nothing.
+    """
+    env = model.gsbm.envelope
+    if env is None:
+        return []
+    driver = inputs[:, :len(DRIVER_COLUMNS)]
+    if model.road_mode == "fed":
+        road = inputs[:, len(DRIVER_COLUMNS):]
+    else:
+        road = model.road.lookup(outputs[:, model.output_names.index("travelled_distance")], model.wheelbase)
+    found = env.excursions(np.hstack([driver, road]))
+    for e in found:
+        log.warning("GSBM run: %s", e.describe(model.dt, inputs.shape[0]))
+    return found
 
 
 def _hold_last(y: np.ndarray) -> np.ndarray:

@@ -401,7 +401,8 @@ def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] =
         ref, coarse, runs = _run_pair(study, sc, ref_sys, outputs)
         cmp = {mode: compare_frames(coarse, df, outputs, acceptance=acc, floors=floors) for mode, df in runs.items()}
         entry = {"description": sc.description, "duration": float(sc.duration),
-                 "modes": {mode: _public(c) for mode, c in cmp.items()}, "figure": None}
+                 "modes": {mode: {**_public(c), "outside_envelope": runs[mode].attrs.get("outside_envelope", [])}
+                           for mode, c in cmp.items()}, "figure": None}
         if figures:
             entry["figure"] = str(_plot(out / "validation" / f"{_file_name(key)}.png",
                                         f"{key}: GSBM (dt = {g.dt * 1e3:g} ms) against the reference", ref, runs, cmp,
@@ -441,6 +442,12 @@ def format_validation(result: Mapping[str, Any]) -> str:
             for p in m["outputs"]:
                 lines.append(f"{name:<18} {mode:<8} {p['output']:<22} {p['mean_abs_pre']:>11.3g} "
                              f"{p['max_abs_pre']:>10.3g}  {'yes' if p['accepted'] else 'no'}")
+    for name, e in result["scenarios"].items():
+        for mode, m in e["modes"].items():
+            for x in m.get("outside_envelope", []):
+                lines.append(f"warning: {name} {mode}: input {x['name']!r} outside its training range "
+                             f"[{x['lo']:.6g}, {x['hi']:.6g}] on {x['steps']} steps (ran over "
+                             f"[{x['low']:.6g}, {x['high']:.6g}]): the GSBM extrapolates there")
     lines.append(f"all accepted: {'yes' if result['accepted'] else 'no'}")
     lc = result.get("lane_change")
     if lc:

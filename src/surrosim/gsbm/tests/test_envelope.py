@@ -56,3 +56,18 @@ def test_round_trip_and_bad_arguments():
         Envelope.from_data(("a",), np.arange(10.0)[:, None], percentiles=(50, 10))
     with pytest.raises(ValidationError, match="lo <= hi"):
         Envelope(("a",), [1.0], [0.0])
+
+
+def test_excursions_of_a_whole_run_name_each_input_that_left_its_box():
+    env = Envelope.from_data(("a", "b", "c"), np.array([[0.0, 1.0, 5.0], [1.0, 1.0, 6.0]]))
+    run = np.array([[0.5, 1.0, 5.5], [0.5, 0.5, 5.5], [1.5, 0.4, 5.5], [np.nan, 1.0, 5.5]])
+    found = env.excursions(run)
+    assert [e.name for e in found] == ["a", "b"]            # c stayed inside: not reported
+    a, b = found
+    assert (a.steps, a.first, a.low, a.high, a.lo, a.hi) == (2, 2, 0.5, 1.5, 0.0, 1.0)   # NaN counts as outside
+    assert (b.steps, b.first, b.low, b.hi) == (2, 1, 0.4, 1.0)          # a constant training input: its box is one value
+    assert "'b'" in b.describe(dt=0.01, rows=4) and "t = 0.01 s" in b.describe(dt=0.01, rows=4)
+    assert env.n_checked == 0                                            # pure: the loop's counters untouched
+    assert env.excursions(run[:2, :][[0]]) == []
+    with pytest.raises(ValidationError, match=r"\(T, 3\)"):
+        env.excursions(run[:, :2])

@@ -11,6 +11,7 @@ from surrosim.errors import ModelFileError, ValidationError
 from surrosim.gsbm import GSBM, load_gsbm
 from surrosim.pipeline.assemble import (
     GSBM_FILE,
+    ROAD_MODES,
     VehicleGSBM,
     assemble_vehicle,
     compare_to_reference,
@@ -159,3 +160,23 @@ def test_a_straight_run_stays_exactly_straight(study):
     for c in ("yaw_rate", "lateral_acceleration", "roll"):
         assert np.all(df[c].to_numpy() == 0.0), c
     assert df["longitudinal_velocity"].max() > 5.0
+
+
+def test_a_run_outside_the_training_friction_is_reported_not_passed_off(study, accel_brake):
+    """No map reads the road friction, so the GSBM's outputs cannot show it: the run must say so."""
+    import dataclasses
+
+    root, _ = study
+    base = get_scenario("sine-steer")
+    assert simulate_gsbm(root, base).attrs["outside_envelope"] == []   # the quick campaign covers it
+    # the quick campaign brakes at most 200 N*m: accel-brake's 300 N*m stop is reported, from 14 s
+    (brake,) = simulate_gsbm(root, accel_brake).attrs["outside_envelope"]
+    assert brake["name"] == "brake_torque" and brake["high"] == 300.0 and brake["first"] == 14_000
+    icy = RoadProfile(np.array([0.0, 1e4]), friction=np.array([0.5, 0.5]))
+    sc = dataclasses.replace(base, road=icy)
+    for mode in ROAD_MODES:
+        m = VehicleGSBM(root, road_mode=mode)
+        road = np.tile(icy.lookup(0.0), (sc.driver_inputs(m.dt).shape[0], 1)) if mode == "fed" else None
+        found = simulate_gsbm(m, sc, road_mode=mode, road_inputs=road).attrs["outside_envelope"]
+        assert [e["name"] for e in found] == ["road_friction"], (mode, found)
+        assert found[0]["low"] == found[0]["high"] == 0.5 and found[0]["first"] == 0

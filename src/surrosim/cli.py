@@ -154,6 +154,11 @@ def simulate(
             from .vehicle.plot import plot_outputs
 
             plot_outputs(df, plot, title=f"{sc.name}: {model}", label="reference" if model == "reference" else "GSBM")
+        for e in df.attrs.get("outside_envelope", []):
+            msg = (f"input {e['name']!r} ran over [{e['low']:.6g}, {e['high']:.6g}], outside its training range "
+                   f"[{e['lo']:.6g}, {e['hi']:.6g}], on {e['steps']} of {len(df)} steps: the GSBM extrapolates "
+                   "there and its outputs are not validated.")
+            err.print(f"[yellow]warning:[/] {escape(msg)}", soft_wrap=True, highlight=False)
         _say(f"wrote {out} ({len(df)} rows, {len(df.columns)} columns)")
     except SurrosimError as exc:
         _fail(exc)

@@ -131,14 +131,31 @@ def bench(
     study: Annotated[Path | None, typer.Argument(help="Study directory: time its GSBM against the reference (paper 5.7).")] = None,
     model: Annotated[str, typer.Option("--model", help="'reference' alone, or a study directory (same as STUDY).")] = "reference",
     scenario: Annotated[list[str] | None, typer.Option("--scenario", help="Bundled name or file; repeatable.")] = None,
-    runs: Annotated[int, typer.Option(help="Runs per scenario.")] = 4,
+    runs: Annotated[int, typer.Option(help="Runs per scenario (with --dsm: per size, median reported).")] = 4,
     samples: Annotated[int, typer.Option(help="Steps timed per run (0: all).")] = 1000,
     batch: Annotated[int, typer.Option(help="Vehicles in the batch-throughput run (0: skip).")] = 64,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+    dsm: Annotated[list[int] | None, typer.Option("--dsm", help="Instead: time `analyze --dsm` on a seeded random DSM of N elements (4 edges each); repeatable.")] = None,
 ) -> None:
     """Per-step compute time (median, p99) per scenario; with a study, the GSBM against the reference and a coarsened reference."""
     target = study if study is not None else (None if model == "reference" else Path(model))
     try:
+        if dsm:
+            from .decompose.bench import bench_decompose
+
+            rows = bench_decompose(dsm, repeats=runs)
+            if as_json:
+                console.print_json(json.dumps(rows))
+                return
+            t = Table(title="decomposition of random DSMs (s, median)")
+            for c in ("elements", "edges", "largest block", "sequence", "analyze (in process)", "command", "feedback marks"):
+                t.add_column(c, justify="right")
+            for r in rows:
+                t.add_row(str(r["elements"]), str(r["edges"]), str(r["largest_block"]), f"{r['sequence_s']:.2f}",
+                          f"{r['analyze_s']:.2f}", f"{r['command_s']:.2f}",
+                          f"{r['feedback_marks_original']} -> {r['feedback_marks']}")
+            console.print(t)
+            return
         if target is not None:
             from .pipeline.bench_study import bench_study, format_bench
 
@@ -340,8 +357,8 @@ def analyze(
             res = dec.to_dict()
             if figures is not None:
                 write_figures(dec, figures)
-            if as_json:
-                console.print_json(json.dumps(res))
+            if as_json:  # one key a line, values compact: Rich's print_json took 55 s on 1000 elements
+                typer.echo("{\n" + ",\n".join(f"  {json.dumps(k)}: {json.dumps(v)}" for k, v in res.items()) + "\n}")
             else:
                 console.print(f"order: {res['order']}\nblocks: {res['blocks']}\nfeedback marks: {res['feedback_marks']}")
             return

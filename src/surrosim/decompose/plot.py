@@ -8,11 +8,18 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from .dsm import CONVENTION, DSM
 from .result import Decomposition
 
 __all__ = ["plot_dsm", "write_figures"]
+
+LABEL_LIMIT = 60  # above: no element names, a fixed-size figure, marks as one scatter per kind
+LARGE_SIZE = 12.0  # in, the axes of a DSM with more than LABEL_LIMIT elements
+CASCADE_MEMBERS = 12  # members listed per submodel in the cascade figure
+CASCADE_LABELS = 16  # above: submodels drawn as their number and size
+CASCADE_WIDTH = 40.0  # in, widest cascade figure
 
 
 def plot_dsm(dsm: DSM, path: str | os.PathLike, *, order: Sequence[str] | None = None,
@@ -21,7 +28,9 @@ def plot_dsm(dsm: DSM, path: str | os.PathLike, *, order: Sequence[str] | None =
     """Draw ``dsm`` in ``order`` as a PNG: rows receivers, columns providers.
 
     Feedback marks (above the diagonal) are drawn in red, torn marks as hollow squares,
-    and each block of ``blocks`` (consecutive in ``order``) as a box on the diagonal.
+    and each block of ``blocks`` (consecutive in ``order``) as a box on the diagonal. Above
+    ``LABEL_LIMIT`` (60) elements the figure keeps a fixed size and shows positions instead
+    of names, so a DSM of 1,000 elements still draws in seconds.
     """
     import matplotlib
 
@@ -33,31 +42,36 @@ def plot_dsm(dsm: DSM, path: str | os.PathLike, *, order: Sequence[str] | None =
     pos = {e: k for k, e in enumerate(order)}
     n = len(order)
     torn_set = {tuple(t) for t in torn}
-    size = max(3.0, 0.45 * n + 1.5)
-    fig, ax = plt.subplots(figsize=(size + 1.0, size))
-    for k in range(n):
-        ax.add_patch(Rectangle((k - 0.5, k - 0.5), 1, 1, color="0.25"))
-    for m in dsm.marks:
-        i, j = pos[m.receiver], pos[m.provider]
-        feedback = j > i
-        colour = "tab:red" if feedback else "tab:blue"
-        if (m.receiver, m.provider) in torn_set:
-            ax.add_patch(Rectangle((j - 0.3, i - 0.3), 0.6, 0.6, fill=False, edgecolor=colour, linewidth=1.5))
-        else:
-            ax.add_patch(Rectangle((j - 0.3, i - 0.3), 0.6, 0.6, color=colour))
+    if n > LABEL_LIMIT:
+        fig, ax = plt.subplots(figsize=(LARGE_SIZE + 1.0, LARGE_SIZE))
+        _draw_large(dsm, ax, pos, torn_set)
+    else:
+        size = max(3.0, 0.45 * n + 1.5)
+        fig, ax = plt.subplots(figsize=(size + 1.0, size))
+        for k in range(n):
+            ax.add_patch(Rectangle((k - 0.5, k - 0.5), 1, 1, color="0.25"))
+        for m in dsm.marks:
+            i, j = pos[m.receiver], pos[m.provider]
+            feedback = j > i
+            colour = "tab:red" if feedback else "tab:blue"
+            if (m.receiver, m.provider) in torn_set:
+                ax.add_patch(Rectangle((j - 0.3, i - 0.3), 0.6, 0.6, fill=False, edgecolor=colour, linewidth=1.5))
+            else:
+                ax.add_patch(Rectangle((j - 0.3, i - 0.3), 0.6, 0.6, color=colour))
     for b in blocks:
         ks = [pos[e] for e in b]
         lo, hi = min(ks), max(ks)
         ax.add_patch(Rectangle((lo - 0.5, lo - 0.5), hi - lo + 1, hi - lo + 1, fill=False,
-                               edgecolor="black", linewidth=2.0))
+                               edgecolor="black", linewidth=2.0 if n <= LABEL_LIMIT else 0.8))
     ax.set_xlim(-0.5, n - 0.5)
     ax.set_ylim(n - 0.5, -0.5)
-    ax.set_xticks(range(n), order, rotation=60, ha="right")
-    ax.set_yticks(range(n), order)
-    ax.set_xticks([k + 0.5 for k in range(n - 1)], minor=True)
-    ax.set_yticks([k + 0.5 for k in range(n - 1)], minor=True)
-    ax.grid(which="minor", color="0.85")
-    ax.tick_params(which="minor", length=0)
+    if n <= LABEL_LIMIT:
+        ax.set_xticks(range(n), order, rotation=60, ha="right")
+        ax.set_yticks(range(n), order)
+        ax.set_xticks([k + 0.5 for k in range(n - 1)], minor=True)
+        ax.set_yticks([k + 0.5 for k in range(n - 1)], minor=True)
+        ax.grid(which="minor", color="0.85")
+        ax.tick_params(which="minor", length=0)
     ax.set_aspect("equal")
     ax.set_xlabel("provider (column)")
     ax.set_ylabel("receiver (row)")
@@ -71,6 +85,23 @@ def plot_dsm(dsm: DSM, path: str | os.PathLike, *, order: Sequence[str] | None =
     return path
 
 
+def _draw_large(dsm: DSM, ax: Any, pos: dict[str, int], torn_set: set[tuple[str, ...]]) -> None:
+    """Marks of a DSM too large for labels: one scatter per kind, positions only (ticks are positions)."""
+    n = len(pos)
+    cell = 0.8 * LARGE_SIZE * 72 / n  # points per row
+    ax.plot([0, n - 1], [0, n - 1], color="0.25", linewidth=max(0.3, 0.5 * cell))
+    kinds: dict[tuple[bool, bool], tuple[list[int], list[int]]] = {}
+    for m in dsm.marks:
+        i, j = pos[m.receiver], pos[m.provider]
+        js, is_ = kinds.setdefault((j > i, (m.receiver, m.provider) in torn_set), ([], []))
+        js.append(j)
+        is_.append(i)
+    for (feedback, is_torn), (js, is_) in sorted(kinds.items()):
+        colour = "tab:red" if feedback else "tab:blue"
+        ax.scatter(js, is_, s=max(0.5, (0.8 * cell) ** 2), marker="s", linewidths=0.5 if is_torn else 0,
+                   facecolors="none" if is_torn else colour, edgecolors=colour)
+
+
 def _plot_cascade(dec: Decomposition, path: Path) -> Path:
     import matplotlib
 
@@ -78,9 +109,12 @@ def _plot_cascade(dec: Decomposition, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     subs = dec.submodels
-    fig, ax = plt.subplots(figsize=(max(4.0, 2.6 * len(subs)), 2.4))
+    fig, ax = plt.subplots(figsize=(min(CASCADE_WIDTH, max(4.0, 2.6 * len(subs))), 2.4))
     for k, s in enumerate(subs):
-        ax.text(k * 3.0, 0, f"{s.name}\n" + "\n".join(s.members), ha="center", va="center", fontsize=8,
+        shown = s.members if len(s.members) <= CASCADE_MEMBERS else (
+            *s.members[:CASCADE_MEMBERS - 1], f"... {len(s.members) - CASCADE_MEMBERS + 1} more")
+        label = f"{s.name}\n" + "\n".join(shown) if len(subs) <= CASCADE_LABELS else f"{k + 1}\n({len(s.members)})"
+        ax.text(k * 3.0, 0, label, ha="center", va="center", fontsize=8 if len(subs) <= CASCADE_LABELS else 4,
                 bbox={"boxstyle": "round", "facecolor": "0.92" if not s.sink else "0.8"})
         if k:
             ax.annotate("", xy=(k * 3.0 - 1.1, 0), xytext=((k - 1) * 3.0 + 1.1, 0),

@@ -147,12 +147,12 @@ def bench(
             if as_json:
                 console.print_json(json.dumps(rows))
                 return
-            t = Table(title="decomposition of random DSMs (s, median)")
+            t = Table(title="decomposition of random DSMs (s, median: wall / CPU)")
             for c in ("elements", "edges", "largest block", "sequence", "analyze (in process)", "command", "feedback marks"):
                 t.add_column(c, justify="right")
             for r in rows:
-                t.add_row(str(r["elements"]), str(r["edges"]), str(r["largest_block"]), f"{r['sequence_s']:.2f}",
-                          f"{r['analyze_s']:.2f}", f"{r['command_s']:.2f}",
+                t.add_row(str(r["elements"]), str(r["edges"]), str(r["largest_block"]),
+                          *(f"{r[k + '_s']:.2f} / {r[k + '_cpu_s']:.2f}" for k in ("sequence", "analyze", "command")),
                           f"{r['feedback_marks_original']} -> {r['feedback_marks']}")
             console.print(t)
             return

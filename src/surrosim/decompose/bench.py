@@ -8,6 +8,7 @@ same file).
 from __future__ import annotations
 
 import json
+import resource
 import statistics
 import subprocess
 import sys
@@ -64,13 +65,21 @@ def random_dsm(n_elements: int, n_edges: int | None = None, *, seed: int = 0) ->
     return {"elements": names, "edges": [[names[a], names[b]] for a, b in zip(u.tolist(), v.tolist(), strict=True)]}
 
 
-def _median_time(f: Callable[[], Any], repeats: int) -> tuple[float, Any]:
-    times, out = [], None
+def _median_time(f: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
+    """Median wall time, median CPU time (this process and its children, user + system), last result."""
+    walls, cpus, out = [], [], None
     for _ in range(repeats):
+        c = _cpu()
         t = time.perf_counter()
         out = f()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), out
+        walls.append(time.perf_counter() - t)
+        cpus.append(_cpu() - c)
+    return statistics.median(walls), statistics.median(cpus), out
+
+
+def _cpu() -> float:
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def bench_decompose(sizes: Sequence[int] = (50, 200, 1000), *, repeats: int = 3, seed: int = 0,
@@ -94,8 +103,10 @@ def bench_decompose(sizes: Sequence[int] = (50, 200, 1000), *, repeats: int = 3,
         One per size: ``elements``, ``edges``, ``largest_block`` (elements in the largest
         circuit), ``sequence_s`` (``sequence`` of that block), ``analyze_s`` (read the file,
         :func:`decompose`, ``to_dict`` and JSON, in this process), ``command_s`` (the
-        command, or None), ``feedback_marks_original`` and ``feedback_marks`` (in the
-        sequenced order).
+        command, or None), each wall-clock with its CPU time beside it (``*_cpu_s``, user +
+        system, the command's child process included: on a loaded machine the wall time
+        includes waiting for a core), ``feedback_marks_original`` and ``feedback_marks`` (in
+        the sequenced order).
     """
     if not isinstance(repeats, int) or repeats < 1:
         raise ValidationError(f"bench_decompose: repeats = {repeats!r} must be an integer >= 1.")
@@ -106,15 +117,17 @@ def bench_decompose(sizes: Sequence[int] = (50, 200, 1000), *, repeats: int = 3,
             path.write_text(json.dumps(random_dsm(n, seed=seed)), encoding="utf-8")
             dsm = DSM.from_json(path)
             block = max(partition(dsm), key=len)
-            seq_s, _ = _median_time(lambda d=dsm, b=block: sequence(d, b), repeats)
-            an_s, res = _median_time(lambda p=path: json.dumps(decompose(DSM.from_json(p)).to_dict()), repeats)
+            seq_s, seq_cpu, _ = _median_time(lambda d=dsm, b=block: sequence(d, b), repeats)
+            an_s, an_cpu, res = _median_time(lambda p=path: json.dumps(decompose(DSM.from_json(p)).to_dict()), repeats)
             res = json.loads(res)
-            cmd_s = None
+            cmd_s = cmd_cpu = None
             if command:
                 argv = [sys.executable, "-c", "from surrosim.cli import app; app()", "analyze", "--dsm", str(path), "--json"]
-                cmd_s, _ = _median_time(lambda a=argv: subprocess.run(a, check=True, stdout=subprocess.DEVNULL), repeats)
+                cmd_s, cmd_cpu, _ = _median_time(lambda a=argv: subprocess.run(a, check=True, stdout=subprocess.DEVNULL),
+                                                 repeats)
             rows.append({"elements": n, "edges": len(dsm.marks), "largest_block": len(block), "sequence_s": seq_s,
-                         "analyze_s": an_s, "command_s": cmd_s,
+                         "sequence_cpu_s": seq_cpu, "analyze_s": an_s, "analyze_cpu_s": an_cpu, "command_s": cmd_s,
+                         "command_cpu_s": cmd_cpu,
                          "feedback_marks_original": res["feedback_marks_original"],
                          "feedback_marks": res["feedback_marks"]})
     return rows

@@ -143,8 +143,8 @@ def test_bench_decompose_reports_each_size():
     rows = bench_decompose((15, 30), repeats=1, command=False)
     assert [r["elements"] for r in rows] == [15, 30]
     for r in rows:
-        assert r["edges"] == 4 * r["elements"] and r["command_s"] is None
-        assert r["sequence_s"] > 0 and r["analyze_s"] > 0
+        assert r["edges"] == 4 * r["elements"] and r["command_s"] is None and r["command_cpu_s"] is None
+        assert r["sequence_s"] > 0 and r["analyze_s"] > 0 and r["sequence_cpu_s"] > 0
         assert 0 <= r["feedback_marks"] <= r["feedback_marks_original"]
     with pytest.raises(ValidationError, match="repeats = 0"):
         bench_decompose((15,), repeats=0)

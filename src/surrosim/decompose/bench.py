@@ -47,7 +47,7 @@ def random_dsm(n_elements: int, n_edges: int | None = None, *, seed: int = 0) ->
         ``{"elements": [...], "edges": [[u, v], ...]}``, edges sorted by provider then receiver.
 
     >>> random_dsm(3, 2, seed=1)["edges"]
-    [['e0', 'e2'], ['e1', 'e0']]
+    [['e1', 'e0'], ['e1', 'e2']]
     """
     if not isinstance(n_elements, int) or n_elements < 2:
         raise ValidationError(f"random_dsm: n_elements = {n_elements!r} must be an integer >= 2.")

@@ -12,7 +12,9 @@ import hashlib
 import io
 import json
 import os
+import stat
 import tempfile
+import threading
 import zipfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -22,23 +24,52 @@ import numpy as np
 
 from .errors import ModelFileError
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "save_arrays", "load_arrays",
+__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "remove_stale_parts", "current_umask", "save_arrays", "load_arrays",
            "FORMAT_NAME", "FORMAT_VERSION", "digest"]
 
 FORMAT_NAME = "surrosim-arrays"
 FORMAT_VERSION = 1
+_UMASK_GUARD = threading.Lock()
 _ALLOWED_DTYPES = {"float64", "float32", "int64", "int32", "int8", "uint8", "bool"}
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where the system allows.
+
+    Linux (4.7+) reports it in ``/proc/self/status``, which is thread-safe to read.  Elsewhere
+    it is read by setting and restoring it under a lock, with 0o077 in between, so a file
+    another thread creates in that instant is too private rather than too open.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_GUARD:
+        old = os.umask(0o077)
+        os.umask(old)
+    return old
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[io.BufferedWriter], None]) -> Path:
     """Write a file through ``write(fh)`` to a temporary name, fsync, then rename over ``path``.
 
-    A crash at any point leaves either the old file or the complete new one, never a half.
+    A crash at any point leaves either the old file or the complete new one, never a half
+    (the temporary ``.<name>.<random>.part`` may stay; :func:`remove_stale_parts` clears it).
+    A new file gets mode ``0o666 & ~umask``, as ``open()`` would give it; a replaced file keeps
+    its mode.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        mode = stat.S_IMODE(os.stat(path).st_mode)
+    except (FileNotFoundError, NotADirectoryError):
+        mode = 0o666 & ~current_umask()
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
     try:
+        os.fchmod(fd, mode)
         with os.fdopen(fd, "wb") as fh:
             write(fh)
             fh.flush()
@@ -51,6 +82,19 @@ def atomic_write(path: str | os.PathLike, write: Callable[[io.BufferedWriter], N
             pass
         raise
     return path
+
+
+def remove_stale_parts(root: str | os.PathLike) -> list[Path]:
+    """Delete the ``.*.part`` temporaries of :func:`atomic_write` under ``root`` (recursively); what went.
+
+    Only safe while no process writes there: call it under the study's lock (``surrosim._lock``).
+    """
+    gone = []
+    for p in sorted(Path(root).rglob(".*.part")):
+        if p.is_file() and not p.is_symlink():
+            p.unlink(missing_ok=True)
+            gone.append(p)
+    return gone
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

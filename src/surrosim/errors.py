@@ -10,6 +10,8 @@ __all__ = [
     "ScenarioError",
     "NotFittedError",
     "ValidationError",
+    "LockError",
+    "NotWritableError",
 ]
 
 
@@ -46,3 +48,11 @@ class ScenarioError(SurrosimError, ValueError):
 
 class NotFittedError(SurrosimError, ValueError, AttributeError):
     """An estimator or model was used before it was fitted (like scikit-learn's)."""
+
+
+class LockError(SurrosimError, RuntimeError):
+    """Another live process is writing the same study or file; names that process."""
+
+
+class NotWritableError(SurrosimError, PermissionError):
+    """A study or output location cannot be written (read-only, or not a directory)."""

@@ -12,6 +12,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import stat
 import tempfile
 import threading
@@ -24,12 +25,14 @@ import numpy as np
 
 from .errors import ModelFileError
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "remove_stale_parts", "current_umask", "save_arrays", "load_arrays",
+__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "remove_stale_parts", "current_umask", "PART_PATTERN", "save_arrays", "load_arrays",
            "FORMAT_NAME", "FORMAT_VERSION", "digest"]
 
 FORMAT_NAME = "surrosim-arrays"
 FORMAT_VERSION = 1
 _UMASK_GUARD = threading.Lock()
+#: Name of a temporary file of :func:`atomic_write`: ``.<target name>.<8 tempfile characters>.part``.
+PART_PATTERN = re.compile(r"^\..+\.[a-z0-9_]{8}\.part$")
 _ALLOWED_DTYPES = {"float64", "float32", "int64", "int32", "int8", "uint8", "bool"}
 
 
@@ -84,16 +87,30 @@ def atomic_write(path: str | os.PathLike, write: Callable[[io.BufferedWriter], N
     return path
 
 
-def remove_stale_parts(root: str | os.PathLike) -> list[Path]:
-    """Delete the ``.*.part`` temporaries of :func:`atomic_write` under ``root`` (recursively); what went.
+def remove_stale_parts(root: str | os.PathLike, *, depth: int = 2) -> list[Path]:
+    """Delete the temporaries of :func:`atomic_write` (:data:`PART_PATTERN`) in ``root`` and ``depth`` levels below.
 
     Only safe while no process writes there: call it under the study's lock (``surrosim._lock``).
+    Returns what was deleted.
     """
-    gone = []
-    for p in sorted(Path(root).rglob(".*.part")):
-        if p.is_file() and not p.is_symlink():
-            p.unlink(missing_ok=True)
-            gone.append(p)
+    gone: list[Path] = []
+    level = [Path(root)]
+    for _ in range(depth + 1):
+        below = []
+        for d in level:
+            try:
+                entries = sorted(d.iterdir())
+            except OSError:
+                continue
+            for p in entries:
+                if p.is_symlink():
+                    continue
+                if p.is_dir():
+                    below.append(p)
+                elif PART_PATTERN.match(p.name) and p.is_file():
+                    p.unlink(missing_ok=True)
+                    gone.append(p)
+        level = below
     return gone
 
 

@@ -46,12 +46,16 @@ def test_rewriting_keeps_the_mode_the_user_set(tmp_path, umask):
 
 def test_stale_parts_are_removed_and_finished_files_kept(tmp_path):
     (tmp_path / "training").mkdir()
-    stale = tmp_path / "training" / ".submodel_1.parquet.abc123.part"
+    stale = tmp_path / "training" / ".submodel_1.parquet.abc12_9z.part"
     stale.write_bytes(b"")
-    also = tmp_path / ".metrics.json.x.part"
+    also = tmp_path / ".metrics.json.k3j4h5g6.part"
     also.write_bytes(b"{")
-    keep = [tmp_path / "training" / "submodel_1.parquet", tmp_path / "notes.part", tmp_path / ".hidden"]
+    (tmp_path / "dataset" / "config-abc").mkdir(parents=True)
+    deep = tmp_path / "dataset" / "config-abc" / ".r0001.parquet.qwertyui.part"
+    deep.write_bytes(b"")
+    keep = [tmp_path / "training" / "submodel_1.parquet", tmp_path / "notes.part", tmp_path / ".draft.part",
+            tmp_path / ".hidden"]
     for k in keep:
         k.write_bytes(b"data")
-    assert sorted(remove_stale_parts(tmp_path)) == sorted([stale, also])
-    assert not stale.exists() and not also.exists() and all(k.read_bytes() == b"data" for k in keep)
+    assert sorted(remove_stale_parts(tmp_path)) == sorted([stale, also, deep])
+    assert not stale.exists() and not also.exists() and not deep.exists() and all(k.read_bytes() == b"data" for k in keep)

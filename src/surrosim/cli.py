@@ -62,6 +62,7 @@ def scenarios(
     out: Annotated[Path | None, typer.Option("--out", help="Scenario file written by --export.")] = None,
 ) -> None:
     """List the bundled scenarios, check a scenario file, or export a bundled one as a file."""
+    from ._lock import file_lock
     from .vehicle import get_scenario, list_scenarios, load_scenario, save_scenario
 
     try:
@@ -73,7 +74,8 @@ def scenarios(
         if export is not None:
             if out is None:
                 raise typer.BadParameter("--export needs --out FILE.json")
-            save_scenario(get_scenario(export), out)
+            with file_lock(out, "scenarios --export"):
+                save_scenario(get_scenario(export), out)
             console.print(f"wrote {out}")
             return
     except SurrosimError as exc:
@@ -94,6 +96,7 @@ def simulate(
     plot: Annotated[Path | None, typer.Option("--plot", help="Also draw the main outputs to this PNG.")] = None,
 ) -> None:
     """Run a model over a scenario and write its time series (SI units, radians)."""
+    from ._lock import file_lock
     from ._safeio import atomic_write
     from .vehicle import get_scenario, simulate_scenario
 
@@ -102,7 +105,7 @@ def simulate(
             raise SurrosimError(f"--out {str(out)!r}: expected a .csv or .parquet file name.")
         if model != "reference" and not Path(model).is_dir():
             raise SurrosimError(f"--model {model!r}: expected 'reference' or a study directory (from surrosim fit).")
-        with _progress("simulate") as progress:
+        with file_lock(out, "simulate"), _progress("simulate") as progress:
             progress(0, 2, f"building {scenario}")
             sc = get_scenario(scenario)
             progress(1, 2, f"running {sc.name} ({sc.duration:g} s)")
@@ -113,10 +116,10 @@ def simulate(
 
                 df = simulate_gsbm(Path(model), sc)  # free run, road located from the GSBM's own distance
             progress(2, 2, "done")
-        if out.suffix == ".csv":
-            atomic_write(out, lambda fh: fh.write(df.to_csv(index=False).encode()))
-        else:
-            atomic_write(out, lambda fh: df.to_parquet(fh, index=False))
+            if out.suffix == ".csv":
+                atomic_write(out, lambda fh: fh.write(df.to_csv(index=False).encode()))
+            else:
+                atomic_write(out, lambda fh: df.to_parquet(fh, index=False))
         if plot is not None:
             from .vehicle.plot import plot_outputs
 
@@ -255,10 +258,12 @@ def export_fmu(
     also_speed: Annotated[list[float] | None, typer.Option("--also-speed", help="Further start speeds (m/s) the FMU accepts; repeatable.")] = None,
 ) -> None:
     """Export the study's GSBM as an FMI 2.0 co-simulation FMU (driver and road inputs, 1 ms step)."""
+    from ._lock import file_lock
     from .pipeline.fmu import export_vehicle_fmu
 
     try:
-        path = export_vehicle_fmu(study, out, initial_speed=initial_speed, initial_speeds=tuple(also_speed or ()))
+        with file_lock(out, "export-fmu"):
+            path = export_vehicle_fmu(study, out, initial_speed=initial_speed, initial_speeds=tuple(also_speed or ()))
     except SurrosimError as exc:
         _fail(exc)
     console.print(f"wrote {path}")

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from .._lock import writes_study
 from .._safeio import atomic_write
 from ..errors import SurrosimError, ValidationError
 from ..evaluate import bench_batch, bench_steps
@@ -112,6 +113,7 @@ class _GSBMBatch:
         return self.gsbm.simulate(np.broadcast_to(U, (self.n, *U.shape)), initial=self.initial)
 
 
+@writes_study("bench", out="out_dir")
 def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_SCENARIOS, samples: int | None = 1000,
                 runs: int = 4, coarse_dts: Sequence[float] = (2e-3, 5e-3, 1e-2),
                 loose_tolerances: Sequence[tuple[float, float]] = LOOSE_TOLERANCES, batch: int = 32,

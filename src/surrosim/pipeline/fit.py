@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from .._lock import writes_study
 from .._safeio import atomic_write_text, load_arrays, save_arrays
 from ..errors import ModelFileError, ValidationError
 from ..surrogates.ann import ANN
@@ -311,6 +312,7 @@ def _budget(quick: bool, families: Sequence[Any] | None, n_trials: int | None, c
         (1 if n_trials is None else n_trials), (cv or 2)
 
 
+@writes_study("fit")
 def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None, n_trials: int | None = None,
                 timeout: float | None = None, latency_budget_us: float | None = None, cv: int | None = None,
                 seed: int = 0, quick: bool = False, configs: dict[tuple[str, ...], dict[str, Any]] | None = None,

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from .._lock import writes_study
 from .._safeio import atomic_write_text
 from ..errors import ValidationError
 from ..evaluate import pre_summary
@@ -153,6 +154,7 @@ def _configs_from(raw: dict[str, Any]) -> dict[tuple[str, ...], dict[str, Any]]:
     return {tuple(k.split("|")): v for k, v in raw.items()}
 
 
+@writes_study("refine")
 def refine_vehicle(study_dir: str | Path, *, acceptance: Sequence[float] = (20.0, 10.0), max_rounds: int = 3,
                    max_surrogates: int = 12, max_step_us: float = 50.0, time_budget_s: float | None = None,
                    scenarios: Sequence[Scenario] | None = None, fit_options: dict[str, Any] | None = None,

@@ -17,6 +17,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from .._lock import writes_study
 from .._safeio import atomic_write_json, atomic_write_text
 from ..errors import ValidationError
 from ..vehicle.model import PAPER_OUTPUTS
@@ -250,6 +251,7 @@ th{background:#eee}td:first-child{text-align:left}tr.bad td{background:#fde4e4}
 img{max-width:100%}figure{margin:1em 0}figcaption{font-size:12px;color:#666}.missing{color:#a33}"""
 
 
+@writes_study("report")
 def write_report(study_dir: str | Path) -> Path:
     """Write ``study_dir/report.html`` from what the study holds; return its path.
 

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from .._lock import writes_study
 from .._safeio import atomic_write_text
 from ..decompose import Decomposition, decompose
 from ..errors import ValidationError
@@ -238,6 +239,7 @@ def _campaign(root: Path, seed: int, quick: bool, campaign: Sequence[Scenario] |
     return scenarios, files
 
 
+@writes_study("sample")
 def sample_vehicle(out_dir: str | Path, *, decomposition: Decomposition | None = None,
                    campaign: Sequence[Scenario] | None = None, dt_list: Sequence[float] = (0.001,),
                    workers: int | None = None, scheduler: Any = None, seed: int = 1, quick: bool = False,

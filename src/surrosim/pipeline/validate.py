@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from .._lock import writes_study
 from .._safeio import atomic_write
 from ..errors import SurrosimError, ValidationError
 from ..evaluate import DEFAULT_FLOORS, pre_series, pre_summary
@@ -331,6 +332,7 @@ def _run_pair(study: Path, sc: Scenario, ref_sys: System, outputs: Sequence[str]
     return ref, coarse, runs
 
 
+@writes_study("validate", out="out_dir")
 def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] = (), *, out_dir: str | Path | None = None,
                    acceptance: Sequence[float] = (20.0, 10.0), figures: bool = True,
                    scenarios: Sequence[str] = VALIDATION_SCENARIOS, outputs: Sequence[str] = PAPER_OUTPUTS,

@@ -119,7 +119,8 @@ def _locked(lock_path: Path, who: str, what: str, hint: str) -> Iterator[bool]:
 
 
 @contextmanager
-def study_lock(study: str | os.PathLike, who: str, *, hint: str = "", clean: bool = False) -> Iterator[bool]:
+def study_lock(study: str | os.PathLike, who: str, *, hint: str = "", clean: bool = False,
+               label: str = "study") -> Iterator[bool]:
     """Hold the write lock of a study directory (created if missing) for the ``with`` block.
 
     Parameters
@@ -133,6 +134,8 @@ def study_lock(study: str | os.PathLike, who: str, *, hint: str = "", clean: boo
     clean : bool, default=False
         On taking the lock, delete the ``.*.part`` temporaries a killed writer left in the study
         (no live writer can hold one then: every writer of a study holds its lock).
+    label : str, default="study"
+        What the directory is, in messages ("study", "output folder").
 
     Yields
     ------
@@ -150,9 +153,9 @@ def study_lock(study: str | os.PathLike, who: str, *, hint: str = "", clean: boo
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise NotWritableError(f"{who}: cannot create the study directory {str(root)!r} ({exc.strerror})"
+        raise NotWritableError(f"{who}: cannot create {label} {str(root)!r} ({exc.strerror})"
                                f"{'; ' + hint if hint else '.'}") from exc
-    with _locked(root / STUDY_LOCK, who, f"study {str(root)!r}", hint) as first:
+    with _locked(root / STUDY_LOCK, who, f"{label} {str(root)!r}", hint) as first:
         if first and clean:
             for p in remove_stale_parts(root):
                 log.info("%s: removed %s, left by an interrupted writer.", who, p)
@@ -190,7 +193,7 @@ def writes_study(who: str, *, out: str | None = None) -> Callable[[F], F]:
             bound = sig.bind_partial(*args, **kwargs).arguments
             target = bound.get(out) if out is not None else None
             if target is not None:
-                lock = study_lock(target, who)
+                lock = study_lock(target, who, label="output folder")
             else:
                 hint = (f"give --out DIR ({out}= in Python) to write elsewhere" if out is not None
                         else "copy the study somewhere writable")

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ModelFileError, ValidationError
+from .._lock import writes_study
+from ..errors import ModelFileError, NotWritableError, ValidationError
 from ..evaluate import pre_summary
 from ..gsbm import GSBM, Envelope, GSBMState, Stage, load_gsbm, save_gsbm
 from ..system import System
@@ -69,6 +70,7 @@ def _phases(strides: list[int], stagger: bool) -> list[int]:
     return out
 
 
+@writes_study("assemble")
 def assemble_vehicle(study_dir: str | Path, *, stagger: bool = True) -> Path:
     """Chain the study's fitted submodels into a GSBM, save ``models/gsbm.npz``, return its path.
 
@@ -196,7 +198,15 @@ class VehicleGSBM:
             p = Path(source)
             if p.is_dir():
                 f = p / "models" / GSBM_FILE
-                p = f if f.is_file() else assemble_vehicle(p)
+                if not f.is_file():
+                    log.warning("VehicleGSBM: study %r has no models/%s; assembling it there from the fitted maps.",
+                                str(p), GSBM_FILE)
+                    try:
+                        f = assemble_vehicle(p)
+                    except NotWritableError as exc:
+                        raise NotWritableError(f"VehicleGSBM: study {str(p)!r} has no assembled GSBM (models/{GSBM_FILE}) "
+                                               f"and cannot get one there: {exc}") from exc
+                p = f
             self.gsbm = load_gsbm(p)
         g = self.gsbm
         if tuple(g.input_names) != _EXTERNAL or "longitudinal_velocity" not in g.output_names:

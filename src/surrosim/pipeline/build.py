@@ -20,7 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .._safeio import atomic_write_text
+from .._lock import STUDY_LOCK, study_lock
+from .._safeio import PART_PATTERN, atomic_write_text, remove_stale_parts
 from ..errors import ValidationError
 from .report import write_metrics_section, write_report
 
@@ -151,19 +152,51 @@ def build_vehicle(out: str | Path = "runs/vehicle", *, quick: bool = False, seed
     BuildResult
     """
     root = Path(out)
-    root.mkdir(parents=True, exist_ok=True)
     opts = {"quick": bool(quick), "seed": int(seed)}
-    sha = _options_sha(opts)
-    state_path = root / BUILD_FILE
-    state = json.loads(state_path.read_text("utf-8")) if state_path.is_file() else {}
-    if state.get("format") != _FORMAT or state.get("options_sha256") != sha:
-        if state:
-            log.info("build: options changed since the last build in %s; running every stage again.", root)
-        state = {"format": _FORMAT, "options": opts, "options_sha256": sha, "stages": {}}
     wanted = STAGES if stages is None else tuple(stages)
     bad = [s for s in wanted if s not in STAGES]
     if bad:
         raise ValidationError(f"build: stages {bad} unknown, expected some of {list(STAGES)}.")
+    if root.is_dir():
+        _check_study(root, opts, write=False)   # refuse before even the lock file touches the folder
+    with study_lock(root, "build", hint="give another --out"):
+        state = _check_study(root, opts)
+        for p in remove_stale_parts(root):
+            log.info("build: removed %s, left by an interrupted writer.", p)
+        return _build(root, state, wanted, stages is not None, bool(quick), int(seed), workers, progress)
+
+
+def _check_study(root: Path, opts: dict[str, Any], *, write: bool = True) -> dict[str, Any]:
+    """The build state to resume in ``root``; refuses, before anything is written, a study built otherwise.
+
+    A new study gets its ``build.json`` (no stage finished) here, unless ``write`` is False.
+    """
+    sha = _options_sha(opts)
+    state_path = root / BUILD_FILE
+    state = json.loads(state_path.read_text("utf-8")) if state_path.is_file() else {}
+    if state_path.is_file():
+        if state.get("format") != _FORMAT or state.get("options_sha256") != sha:
+            was = state.get("options") if isinstance(state, dict) else None
+            raise ValidationError(
+                f"build: study {str(root)!r} was built with options {json.dumps(was, sort_keys=True)}, not "
+                f"{json.dumps(opts, sort_keys=True)}; nothing was changed. Give another --out, or delete the study "
+                f"to rebuild it with these options.")
+        return state
+    others = sorted(p.name for p in root.iterdir() if p.name != STUDY_LOCK and not PART_PATTERN.match(p.name))
+    if others:
+        raise ValidationError(f"build: {str(root)!r} holds {others[:5]}{' ...' if len(others) > 5 else ''} but no "
+                              f"{BUILD_FILE}, so it is not a build study; nothing was changed. Give an empty or new "
+                              f"--out.")
+    state = {"format": _FORMAT, "options": opts, "options_sha256": sha, "stages": {}}
+    if write:
+        atomic_write_text(state_path, json.dumps(state, indent=1, default=str) + "\n")   # from now on: resumable
+    return state
+
+
+def _build(root: Path, state: dict[str, Any], wanted: tuple[str, ...], explicit: bool, quick: bool, seed: int,
+           workers: int | None, progress: Progress | None) -> BuildResult:
+    state_path = root / BUILD_FILE
+    stages = wanted if explicit else None
     budgets = QUICK_BUDGETS if quick else BUDGETS
     for name in STAGES:
         if name not in wanted:

@@ -64,6 +64,6 @@ def test_nested_locks_in_one_process_and_an_unwritable_place(tmp_path):
         assert outer and not inner
     assert not (tmp_path / STUDY_LOCK).exists()
     (tmp_path / "file").write_text("x")       # a folder that cannot exist: works as root too
-    with pytest.raises(NotWritableError, match="cannot create the study directory .*; give --out"):
+    with pytest.raises(NotWritableError, match="cannot create study .*; give --out"):
         with study_lock(tmp_path / "file" / "study", "validate", hint="give --out DIR"):
             pass

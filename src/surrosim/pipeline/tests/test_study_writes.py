@@ -186,6 +186,7 @@ def test_a_read_only_study_without_its_gsbm_is_a_clear_error(read_only_study, ca
     assert "has no assembled GSBM (models/gsbm.npz) and cannot get one there" in msg and "writable" in msg
 
 
+@pytest.mark.slow
 def test_a_missing_gsbm_is_assembled_and_said_so(quick_study, tmp_path, caplog):
     from surrosim.pipeline.assemble import GSBM_FILE, VehicleGSBM
 

@@ -24,7 +24,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -111,10 +111,8 @@ def _locked(lock_path: Path, who: str, what: str, hint: str) -> Iterator[bool]:
             _held[key] -= 1
             if fd is not None:
                 del _held[key]
-                try:
-                    os.unlink(lock_path)     # still locked: whoever opened it meanwhile sees another inode
-                except OSError:
-                    pass
+                with suppress(OSError):      # still locked: whoever opened it meanwhile sees another inode
+                    os.unlink(lock_path)
                 os.close(fd)
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from surrosim._lock import STUDY_LOCK, study_lock
+from surrosim._lock import STUDY_LOCK
 from surrosim.cli import app
 from surrosim.errors import LockError, NotWritableError, ValidationError
 from surrosim.pipeline.build import BUILD_FILE, STAGES, _options_sha, build_vehicle
@@ -200,12 +200,15 @@ def test_a_missing_gsbm_is_assembled_and_said_so(quick_study, tmp_path, caplog):
 
 
 def test_validate_refuses_a_study_another_process_writes(tmp_path):
+    from surrosim.pipeline.validate import validate_study
+
     study = _fake_study(tmp_path / "study", quick=True)
-    with study_lock(study, "build"):
-        code = "from surrosim.pipeline.validate import validate_study; import sys; validate_study(sys.argv[1])"
-        r = subprocess.run([sys.executable, "-c", code, str(study)], capture_output=True, text=True,
-                           env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}, timeout=120)
-    assert "LockError" in r.stderr and f"process {os.getpid()}" in r.stderr
+    p = _hold("study", study)
+    try:
+        with pytest.raises(LockError, match=f"validate: study .* is being written by process {p.pid}"):
+            validate_study(study)
+    finally:
+        p.communicate("")
 
 
 def test_an_unwritable_out_folder_is_refused_before_any_work(tmp_path):

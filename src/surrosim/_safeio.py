@@ -12,7 +12,10 @@ import hashlib
 import io
 import json
 import os
+import re
+import stat
 import tempfile
+import threading
 import zipfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -23,23 +26,54 @@ import numpy as np
 from ._jsonio import parse_json
 from .errors import ModelFileError
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "save_arrays", "load_arrays",
+__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "remove_stale_parts", "current_umask", "PART_PATTERN", "save_arrays", "load_arrays",
            "FORMAT_NAME", "FORMAT_VERSION", "digest"]
 
 FORMAT_NAME = "surrosim-arrays"
 FORMAT_VERSION = 1
+_UMASK_GUARD = threading.Lock()
+#: Name of a temporary file of :func:`atomic_write`: ``.<target name>.<8 tempfile characters>.part``.
+PART_PATTERN = re.compile(r"^\..+\.[a-z0-9_]{8}\.part$")
 _ALLOWED_DTYPES = {"float64", "float32", "int64", "int32", "int8", "uint8", "bool"}
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where the system allows.
+
+    Linux (4.7+) reports it in ``/proc/self/status``, which is thread-safe to read.  Elsewhere
+    it is read by setting and restoring it under a lock, with 0o077 in between, so a file
+    another thread creates in that instant is too private rather than too open.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_GUARD:
+        old = os.umask(0o077)
+        os.umask(old)
+    return old
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[io.BufferedWriter], None]) -> Path:
     """Write a file through ``write(fh)`` to a temporary name, fsync, then rename over ``path``.
 
-    A crash at any point leaves either the old file or the complete new one, never a half.
+    A crash at any point leaves either the old file or the complete new one, never a half
+    (the temporary ``.<name>.<random>.part`` may stay; :func:`remove_stale_parts` clears it).
+    A new file gets mode ``0o666 & ~umask``, as ``open()`` would give it; a replaced file keeps
+    its mode.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        mode = stat.S_IMODE(os.stat(path).st_mode)
+    except (FileNotFoundError, NotADirectoryError):
+        mode = 0o666 & ~current_umask()
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
     try:
+        os.fchmod(fd, mode)
         with os.fdopen(fd, "wb") as fh:
             write(fh)
             fh.flush()
@@ -52,6 +86,33 @@ def atomic_write(path: str | os.PathLike, write: Callable[[io.BufferedWriter], N
             pass
         raise
     return path
+
+
+def remove_stale_parts(root: str | os.PathLike, *, depth: int = 2) -> list[Path]:
+    """Delete the temporaries of :func:`atomic_write` (:data:`PART_PATTERN`) in ``root`` and ``depth`` levels below.
+
+    Only safe while no process writes there: call it under the study's lock (``surrosim._lock``).
+    Returns what was deleted.
+    """
+    gone: list[Path] = []
+    level = [Path(root)]
+    for _ in range(depth + 1):
+        below = []
+        for d in level:
+            try:
+                entries = sorted(d.iterdir())
+            except OSError:
+                continue
+            for p in entries:
+                if p.is_symlink():
+                    continue
+                if p.is_dir():
+                    below.append(p)
+                elif PART_PATTERN.match(p.name) and p.is_file():
+                    p.unlink(missing_ok=True)
+                    gone.append(p)
+        level = below
+    return gone
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

@@ -23,7 +23,7 @@ import numpy as np
 from .errors import ModelFileError
 
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "save_arrays", "load_arrays",
-           "FORMAT_NAME", "FORMAT_VERSION", "digest"]
+           "FORMAT_NAME", "FORMAT_VERSION", "digest", "MAX_ARRAY_BYTES"]
 
 FORMAT_NAME = "surrosim-arrays"
 FORMAT_VERSION = 1
@@ -118,8 +118,66 @@ def save_arrays(path: str | os.PathLike, kind: str, meta: Mapping[str, Any],
     return atomic_write(path, write)
 
 
-def load_arrays(path: str | os.PathLike, kind: str | None = None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Load a file written by :func:`save_arrays`, verifying format, version, kind and hashes.
+#: Largest header member (bytes) and, by default, the largest total of array bytes a file may declare.
+MAX_HEADER_BYTES = 16 * 2**20
+MAX_ARRAY_BYTES = 2**30
+
+
+def _array_nbytes(who: str, name: str, spec: Any) -> tuple[np.dtype, tuple[int, ...], int]:
+    """Dtype, shape and byte count an array's header entry declares, checked before any byte is read."""
+    if not isinstance(spec, dict) or spec.get("dtype") not in _ALLOWED_DTYPES:
+        got = spec.get("dtype") if isinstance(spec, dict) else spec
+        raise ModelFileError(f"{who}: array {name!r} declares dtype {got!r}, expected one of {sorted(_ALLOWED_DTYPES)}.")
+    shape = spec.get("shape")
+    if (not isinstance(shape, list) or len(shape) > 32
+            or not all(isinstance(n, int) and not isinstance(n, bool) and 0 <= n for n in shape)):
+        raise ModelFileError(f"{who}: array {name!r} declares shape {shape!r}, expected a list of sizes >= 0.")
+    dtype = np.dtype(spec["dtype"])
+    count = 1
+    for n in shape:
+        count *= n
+    return dtype, tuple(shape), count * dtype.itemsize
+
+
+def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, who: str, name: str,
+                 dtype: np.dtype, shape: tuple[int, ...], nbytes: int) -> np.ndarray:
+    """Read one ``.npy`` member whose size was checked, refusing a header that disagrees with the file's."""
+    with zf.open(info) as fh:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            npy_shape, fortran, npy_dtype = np.lib.format.read_array_header_1_0(fh)
+        elif version == (2, 0):
+            npy_shape, fortran, npy_dtype = np.lib.format.read_array_header_2_0(fh)
+        else:
+            raise ValueError(f".npy version {version}")
+        if npy_dtype != dtype or tuple(npy_shape) != shape or fortran:
+            raise ModelFileError(f"{who}: array {name!r} holds a {npy_dtype} array of shape {tuple(npy_shape)}, "
+                                 f"its header declares {dtype} of shape {shape}.")
+        if info.file_size != fh.tell() + nbytes:
+            raise ModelFileError(f"{who}: member {info.filename!r} is {info.file_size} bytes, expected "
+                                 f"{fh.tell() + nbytes} for {dtype} of shape {shape}.")
+        raw = fh.read(nbytes)
+    if len(raw) != nbytes:
+        raise ModelFileError(f"{who}: array {name!r} is truncated ({len(raw)} of {nbytes} bytes).")
+    return np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
+
+
+def load_arrays(path: str | os.PathLike, kind: str | None = None, *,
+                max_bytes: int = MAX_ARRAY_BYTES) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Load a file written by :func:`save_arrays`, verifying format, version, kind, sizes and hashes.
+
+    Every member's size is checked against what the header declares (dtype x shape, plus the
+    ``.npy`` header) before it is read, members are stored uncompressed within the file, the
+    declared arrays total at most ``max_bytes``, and no member is left unexplained, so a file
+    cannot make the loader allocate more than its own size.
+
+    Parameters
+    ----------
+    path : path-like
+    kind : str or None, default=None
+        If given, insist on this kind.
+    max_bytes : int, default=MAX_ARRAY_BYTES (1 GiB)
+        Largest total of array bytes the file may declare.
 
     Returns
     -------
@@ -130,7 +188,8 @@ def load_arrays(path: str | os.PathLike, kind: str | None = None) -> tuple[dict[
     ------
     ModelFileError
         If the file is missing, not a surrosim file, of another version or kind, truncated,
-        or if any array or the metadata does not match its recorded hash.
+        holds a member it does not declare, declares more than ``max_bytes``, or if any
+        member's size, any array or the metadata does not match its recorded header or hash.
     """
     path = Path(path)
     who = f"load_arrays({str(path)!r})"
@@ -138,15 +197,28 @@ def load_arrays(path: str | os.PathLike, kind: str | None = None) -> tuple[dict[
         raise ModelFileError(f"{who}: no such file.")
     try:
         zf = zipfile.ZipFile(path, "r")
-    except (zipfile.BadZipFile, OSError) as exc:
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
         raise ModelFileError(f"{who}: not a surrosim model file (not a zip archive: {exc}).") from exc
+    size = path.stat().st_size
     with zf:
-        names = set(zf.namelist())
-        if "__header__.json" not in names:
+        infos = zf.infolist()
+        members = {i.filename: i for i in infos}
+        if len(members) != len(infos):
+            raise ModelFileError(f"{who}: a member name appears twice (file edited or not written by surrosim).")
+        for info in infos:
+            if (info.compress_type != zipfile.ZIP_STORED or info.compress_size != info.file_size
+                    or info.header_offset + info.file_size > size):
+                raise ModelFileError(f"{who}: member {info.filename!r} declares {info.file_size} bytes, stored "
+                                     f"compressed or beyond the end of the {size}-byte file (expected plain "
+                                     "members inside the file).")
+        head = members.get("__header__.json")
+        if head is None:
             raise ModelFileError(f"{who}: not a surrosim model file (no __header__.json).")
+        if head.file_size > MAX_HEADER_BYTES:
+            raise ModelFileError(f"{who}: header is {head.file_size} bytes, expected at most {MAX_HEADER_BYTES}.")
         try:
-            header = json.loads(zf.read("__header__.json").decode("utf-8"))
-        except (ValueError, zipfile.BadZipFile, OSError) as exc:
+            header = json.loads(zf.read(head).decode("utf-8"))
+        except (ValueError, RecursionError, zipfile.BadZipFile, OSError, EOFError) as exc:
             raise ModelFileError(f"{who}: header is unreadable ({exc}).") from exc
         if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
             raise ModelFileError(f"{who}: foreign file (format {header.get('format') if isinstance(header, dict) else None!r}, expected {FORMAT_NAME!r}).")
@@ -156,16 +228,30 @@ def load_arrays(path: str | os.PathLike, kind: str | None = None) -> tuple[dict[
             raise ModelFileError(f"{who}: holds {header.get('kind')!r}, expected {kind!r}.")
         if _meta_digest(header.get("kind"), header.get("meta")) != header.get("meta_sha256"):
             raise ModelFileError(f"{who}: metadata does not match its hash (file corrupt or edited).")
+        specs = header.get("arrays", {})
+        if not isinstance(specs, dict):
+            raise ModelFileError(f"{who}: header field 'arrays' is a {type(specs).__name__}, expected a mapping.")
+        extra = sorted(set(members) - {"__header__.json"} - {f"{n}.npy" for n in specs})
+        if extra:
+            raise ModelFileError(f"{who}: members {extra} are not declared in the header (file edited or not "
+                                 "written by surrosim).")
+        declared = {name: _array_nbytes(who, name, spec) for name, spec in specs.items()}
+        total = sum(d[2] for d in declared.values())
+        if total > max_bytes:
+            raise ModelFileError(f"{who}: the header declares {total} bytes of arrays, more than the limit of "
+                                 f"{max_bytes} bytes.")
         arrays: dict[str, np.ndarray] = {}
-        for name, spec in header.get("arrays", {}).items():
+        for name, (dtype, shape, nbytes) in declared.items():
             member = f"{name}.npy"
-            if member not in names:
+            if member not in members:
                 raise ModelFileError(f"{who}: array {name!r} is missing (truncated file).")
             try:
-                a = np.load(io.BytesIO(zf.read(member)), allow_pickle=False)
-            except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
+                a = _read_member(zf, members[member], who, name, dtype, shape, nbytes)
+            except (ValueError, OSError, zipfile.BadZipFile, EOFError, SyntaxError) as exc:
+                if isinstance(exc, ModelFileError):
+                    raise
                 raise ModelFileError(f"{who}: array {name!r} is unreadable ({exc}).") from exc
-            if str(a.dtype) != spec.get("dtype") or list(a.shape) != spec.get("shape") or digest(a) != spec.get("sha256"):
+            if digest(a) != specs[name].get("sha256"):
                 raise ModelFileError(f"{who}: array {name!r} does not match its recorded dtype, shape or hash.")
             arrays[name] = a
     return header["meta"], arrays

@@ -10,6 +10,7 @@ __all__ = [
     "ScenarioError",
     "NotFittedError",
     "ValidationError",
+    "DivergenceError",
 ]
 
 
@@ -46,3 +47,7 @@ class ScenarioError(SurrosimError, ValueError):
 
 class NotFittedError(SurrosimError, ValueError, AttributeError):
     """An estimator or model was used before it was fitted (like scikit-learn's)."""
+
+
+class DivergenceError(SurrosimError, ArithmeticError):
+    """A finished run's outputs hold NaN or infinity; names the model, the column and the time."""

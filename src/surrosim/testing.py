@@ -9,17 +9,23 @@ system, and the exact solution is a matrix exponential.
 
 from __future__ import annotations
 
+import json
+import os
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
 from typing import NamedTuple
 
 import numba
 import numpy as np
 import scipy.linalg
 
+from ._safeio import load_arrays, save_arrays
 from .errors import SurrosimError
 from .system import Port, State, Subsystem, System, layout
 
 __all__ = ["TwoMassParams", "MassOne", "MassTwo", "two_mass_system", "two_mass_exact",
-           "two_mass_implicit_euler", "check_subsystem"]
+           "two_mass_implicit_euler", "check_subsystem", "rehash_model_file"]
 
 
 class TwoMassParams(NamedTuple):
@@ -191,3 +197,18 @@ def check_subsystem(sub: Subsystem, u: dict, x: np.ndarray, *, t: float = 0.0, d
                 raise SurrosimError(
                     f"check_subsystem({sub.name}): output {o!r} changed when input {p.name!r} was perturbed, "
                     f"but its feedthrough declares no direct dependence; add {p.name!r} to feedthrough[{o!r}].")
+
+
+def rehash_model_file(path: str | os.PathLike, edit: Callable[[dict, dict], None]) -> Path:
+    """Edit a safe model file in place and write it back with fresh hashes (the fuzz tests' editor).
+
+    ``edit(meta, arrays)`` changes the loaded metadata and arrays in place; the file is saved
+    again with its kind, so its integrity hashes pass and only the loader's content checks
+    stand between the edit and the compiled code.  (A GSBM file's own model hash is the
+    caller's to recompute, see ``surrosim.gsbm.files``.)
+    """
+    with zipfile.ZipFile(path) as zf:
+        kind = json.loads(zf.read("__header__.json"))["kind"]
+    meta, arrays = load_arrays(path)
+    edit(meta, arrays)
+    return save_arrays(path, kind, meta, arrays)

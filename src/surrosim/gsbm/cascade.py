@@ -29,6 +29,8 @@ from .envelope import Envelope
 __all__ = ["Stage", "GSBMState", "GSBM"]
 
 log = logging.getLogger(__name__)
+#: Range of a GSBM's step (s): its runs take ``duration / dt`` steps and its time axis ``k * dt``.
+MIN_DT, MAX_DT = 1e-6, 1.0
 
 
 @dataclass(frozen=True)
@@ -113,7 +115,7 @@ class GSBM:
     stages : sequence of Stage
         In cascade order.
     dt : float
-        Step (s); the StepMaps' data step.
+        Step (s); the StepMaps' data step, in ``[MIN_DT, MAX_DT]`` = [1e-6, 1] s.
     input_names : sequence of str
         External input columns, in the order ``step`` and ``simulate`` take them.
     output_names : sequence of str
@@ -142,6 +144,9 @@ class GSBM:
         who = "GSBM"
         self.stages = tuple(stages)
         self.dt = check_positive(who, "dt", dt)
+        if not MIN_DT <= self.dt <= MAX_DT:
+            raise ValidationError(f"{who}: dt = {dt!r} s is outside [{MIN_DT:g}, {MAX_DT:g}] s (the step of a "
+                                  f"real-time surrogate: 1 us to 1 s).")
         self.input_names = tuple(check_name(who, "input name", c) for c in input_names)
         self.output_names = tuple(output_names)
         self.envelope = envelope

@@ -78,7 +78,7 @@ class Envelope:
         n = len(self.names)
         self.lo = np.ascontiguousarray(lo, dtype=np.float64).reshape(-1)
         self.hi = np.ascontiguousarray(hi, dtype=np.float64).reshape(-1)
-        if self.lo.shape != (n,) or self.hi.shape != (n,) or np.any(self.lo > self.hi):
+        if self.lo.shape != (n,) or self.hi.shape != (n,) or not np.all(self.lo <= self.hi):
             raise ValidationError(f"Envelope: lo/hi of shapes {self.lo.shape}/{self.hi.shape} must be ({n},) with lo <= hi for {list(self.names)}.")
         self.radius = float(radius)
         if not np.isfinite(self.radius) or self.radius < 0:
@@ -87,8 +87,10 @@ class Envelope:
         self.scale = np.ones(n) if scale is None else np.ascontiguousarray(scale, dtype=np.float64).reshape(-1)
         self.precision = np.zeros((n, n)) if precision is None else np.ascontiguousarray(precision, dtype=np.float64)
         if self.radius > 0 and (self.mean.shape != (n,) or self.scale.shape != (n,) or self.precision.shape != (n, n)
-                                or np.any(self.scale <= 0)):
-            raise ValidationError(f"Envelope: the Mahalanobis test needs mean, scale > 0 of shape ({n},) and precision of shape ({n}, {n}).")
+                                or not np.all(self.scale > 0) or not np.all(np.isfinite(self.mean))
+                                or not np.all(np.isfinite(self.scale)) or not np.all(np.isfinite(self.precision))):
+            raise ValidationError(f"Envelope: the Mahalanobis test needs finite mean and scale > 0 of shape ({n},) and "
+                                  f"finite precision of shape ({n}, {n}).")
         self.flags = np.zeros(n, dtype=np.bool_)
         self.counts = np.zeros(n, dtype=np.int64)
         self._z = np.zeros(n)

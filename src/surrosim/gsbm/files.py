@@ -90,22 +90,24 @@ def load_gsbm(path: str | os.PathLike) -> GSBM:
     wiring = meta.get("wiring")
     if not isinstance(wiring, dict) or _hash(wiring, arrays) != meta.get("model_hash"):
         raise ModelFileError(f"{who}: wiring and arrays do not match the recorded model hash (file edited or mixed).")
+    where = "wiring"
     try:
         stages = []
         for k, s in enumerate(wiring["stages"]):
+            where = f"stage {k} {s.get('name')!r} (arrays 'stage{k}.*')"
             prefix = f"stage{k}."
             arr = {n[len(prefix):]: a for n, a in arrays.items() if n.startswith(prefix)}
             stages.append(Stage(s["name"], StepMap.from_arrays(s["step_map"], arr), tuple(s["inputs"]),
-                                tuple(s["outputs"]), tuple(s["torn"]), int(s.get("phase", 0))))
+                                tuple(s["outputs"]), tuple(s["torn"]), s.get("phase", 0)))
         env = None
         if wiring["envelope"] is not None:
+            where = "envelope (arrays 'envelope.*')"
             arr = {n[len("envelope."):]: a for n, a in arrays.items() if n.startswith("envelope.")}
             env = Envelope.from_arrays(wiring["envelope"], arr)
+        where = "wiring"
         return GSBM(stages, dt=wiring["dt"], input_names=wiring["input_names"],
                     output_names=wiring["output_names"], envelope=env)
-    except (KeyError, TypeError) as exc:
-        raise ModelFileError(f"{who}: wiring incomplete ({exc!r}); not a GSBM file.") from exc
     except SurrosimError as exc:
-        if isinstance(exc, ModelFileError):
-            raise
-        raise ModelFileError(f"{who}: the stored GSBM is invalid: {exc}") from exc
+        raise ModelFileError(f"{who}: {where}: the stored GSBM is invalid: {exc}") from exc
+    except (KeyError, TypeError, AttributeError, ValueError) as exc:
+        raise ModelFileError(f"{who}: {where} incomplete ({exc!r}); not a GSBM file.") from exc

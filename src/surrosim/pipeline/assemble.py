@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ModelFileError, ValidationError
+from ..errors import DivergenceError, ModelFileError, ValidationError
 from ..evaluate import pre_summary
 from ..gsbm import GSBM, Envelope, GSBMState, Stage, load_gsbm, save_gsbm
 from ..system import System
@@ -347,7 +347,7 @@ def _scenario(scenario: Scenario | str) -> Scenario:
 
 
 def simulate_gsbm(source: Any, scenario: Scenario | str, *, road_mode: str = "coupled",
-                  road_inputs: np.ndarray | None = None) -> Any:
+                  road_inputs: np.ndarray | None = None, check_finite: bool = True) -> Any:
     """Run the GSBM over a scenario; a DataFrame with ``time`` and the output columns.
 
     Parameters
@@ -360,6 +360,15 @@ def simulate_gsbm(source: Any, scenario: Scenario | str, *, road_mode: str = "co
         ``"fed"`` needs ``road_inputs``.
     road_inputs : ndarray of shape (T, 6) or None, default=None
         Road columns (:data:`ROAD_COLUMNS`) at the GSBM's steps, e.g. from the reference record.
+    check_finite : bool, default=True
+        Refuse a run whose outputs go non-finite (False: return them, e.g. to score a
+        diverging candidate).
+
+    Raises
+    ------
+    DivergenceError
+        If ``check_finite`` and an output is NaN or infinite: names the model, the scenario,
+        the first column and time.
     """
     import pandas as pd
 
@@ -383,6 +392,13 @@ def simulate_gsbm(source: Any, scenario: Scenario | str, *, road_mode: str = "co
                                   f"{None if R is None else R.shape}.")
         U = np.hstack([U, R])
     Y = m.simulate(U)
+    bad = np.argwhere(~np.isfinite(Y)) if check_finite else ()
+    if len(bad):
+        k, j = (int(i) for i in bad[0])
+        model = "the GSBM" if isinstance(source, GSBM | VehicleGSBM) else f"the GSBM of {str(source)!r}"
+        raise DivergenceError(f"simulate_gsbm: {model} went non-finite on scenario {sc.name!r}: "
+                              f"{m.output_names[j]!r} = {Y[k, j]!r} at t = {k * m.dt:g} s (step {k} of {len(Y)}); "
+                              "the model diverged or its file was edited.")
     return pd.DataFrame({"time": np.arange(U.shape[0]) * m.dt, **{c: Y[:, j] for j, c in enumerate(m.output_names)}})
 
 

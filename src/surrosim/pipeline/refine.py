@@ -86,7 +86,8 @@ def evaluate_free_run(study_dir: str | Path, scenarios: Sequence[Scenario], *,
     for sc in scenarios:
         ref = VehicleModel(sc.road, system=ref_sys, initial_speed=sc.initial_speed)
         frame = ref.simulate(sc.driver_inputs(ref.dt)).to_frame()
-        df = simulate_gsbm(model, sc, road_mode="fed", road_inputs=frame[list(ROAD_COLUMNS)].to_numpy())
+        df = simulate_gsbm(model, sc, road_mode="fed", road_inputs=frame[list(ROAD_COLUMNS)].to_numpy(),
+                           check_finite=False)   # a diverging candidate is scored, not refused
         n = min(len(df), len(frame))
         y = frame[list(outputs)].to_numpy()[:n]
         y_hat = np.nan_to_num(df[list(outputs)].to_numpy()[:n], nan=1e30)

@@ -22,6 +22,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from ..errors import ModelFileError, NotFittedError
 from ._fast import FastEvaluator
+from ._spec import LoadCheck
 
 __all__ = ["Surrogate", "standardise"]
 
@@ -167,31 +168,64 @@ class Surrogate(RegressorMixin, BaseEstimator, ABC):
         Raises
         ------
         ModelFileError
-            If ``meta`` names another family or an array or field is missing.
+            If ``meta`` names another family, an array or field is missing, or an array does
+            not have the dtype, shape, finiteness or index range the family's kernels assume
+            (every problem at once).
         """
         who = f"{cls.__name__}.from_arrays"
-        if meta.get("family") != cls.family:
-            raise ModelFileError(f"{who}: metadata is for family {meta.get('family')!r}, expected {cls.family!r}.")
+        if not isinstance(meta, dict) or meta.get("family") != cls.family:
+            fam = meta.get("family") if isinstance(meta, dict) else None
+            raise ModelFileError(f"{who}: metadata is for family {fam!r}, expected {cls.family!r}.")
+        learned = meta.get("learned", {})
         missing = [k for k in _SCALER_NAMES + cls._learned_arrays if k not in arrays]
-        missing += [f"learned.{k}" for k in cls._learned_meta if k not in meta.get("learned", {})]
+        missing += [f"learned.{k}" for k in cls._learned_meta if not isinstance(learned, dict) or k not in learned]
         missing += [k for k in ("params", "n_features_in", "n_outputs", "single_output") if k not in meta]
         if missing:
             raise ModelFileError(f"{who}: missing {missing}; the file is truncated or not a {cls.family} model.")
+        chk = LoadCheck(who)
+        ok = chk.integer("n_features_in", meta["n_features_in"], 1) & chk.integer("n_outputs", meta["n_outputs"], 1)
+        if not isinstance(meta["params"], dict) or not isinstance(meta["single_output"], bool):
+            chk.problem("fields 'params' and 'single_output' must be a mapping and a boolean")
+            ok = False
+        elif meta["single_output"] and meta["n_outputs"] != 1:
+            chk.problem(f"field 'single_output' is true with n_outputs = {meta['n_outputs']!r}, expected 1")
+        if not ok:
+            chk.done()
         params = {k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["params"].items()}
         try:
             est = cls(**params)
         except TypeError as exc:
             raise ModelFileError(f"{who}: parameters {sorted(params)} do not match {cls.__name__}: {exc}") from exc
         for k in _SCALER_NAMES + cls._learned_arrays:
-            setattr(est, k + "_", np.ascontiguousarray(arrays[k]))
+            a = arrays[k]
+            setattr(est, k + "_", np.ascontiguousarray(a) if isinstance(a, np.ndarray) else a)
         for k in cls._learned_meta:
-            setattr(est, k + "_", meta["learned"][k])
+            setattr(est, k + "_", learned[k])
         est.n_features_in_ = int(meta["n_features_in"])
         est.n_outputs_ = int(meta["n_outputs"])
         est.single_output_ = bool(meta["single_output"])
-        if meta.get("feature_names") is not None:
-            est.feature_names_in_ = np.asarray(meta["feature_names"], dtype=object)
+        names = meta.get("feature_names")
+        if names is not None:
+            if not isinstance(names, list) or len(names) != est.n_features_in_ or not all(isinstance(n, str) for n in names):
+                chk.problem(f"field 'feature_names' must be {est.n_features_in_} strings or null")
+            else:
+                est.feature_names_in_ = np.asarray(names, dtype=object)
+        est._check_loaded(chk)
+        chk.done()
         return est
+
+    def _check_loaded(self, chk: LoadCheck) -> None:
+        """Check the scalers, then the family's arrays (``_check_learned``), against the counts."""
+        nf, no = self.n_features_in_, self.n_outputs_
+        chk.array("x_mean", self.x_mean_, "f", (nf,))
+        chk.array("x_scale", self.x_scale_, "f", (nf,), positive=True)
+        chk.array("y_mean", self.y_mean_, "f", (no,))
+        chk.array("y_scale", self.y_scale_, "f", (no,), positive=True)
+        self._check_learned(chk, nf, no)
+
+    @abstractmethod
+    def _check_learned(self, chk: LoadCheck, nf: int, no: int) -> None:
+        """Check the family's learned arrays and scalars of a loaded model (``nf`` inputs, ``no`` outputs)."""
 
     def fast_spec(self) -> tuple[Callable[..., None], tuple[np.ndarray, ...]]:
         """The compiled kernel and the arrays it takes: ``fn(*arrays, x, out)``.

@@ -18,6 +18,7 @@ from sklearn.utils._param_validation import Interval, StrOptions
 
 from ._base import Surrogate
 from ._fast import eval_ann
+from ._spec import LoadCheck
 
 __all__ = ["ANN"]
 
@@ -133,6 +134,16 @@ class ANN(Surrogate):
         self.hidden_layer_sizes_, self.cv_mse_ = sizes, cv_mse
         self.n_iter_ = int(mlp.n_iter_)
         self.weights_, self.layout_ = pack_weights(mlp.coefs_, mlp.intercepts_)
+
+    def _check_learned(self, chk: LoadCheck, nf: int, no: int) -> None:
+        if not chk.array("layout", self.layout_, "i", (None,), lo=1):
+            return
+        sizes = [int(v) for v in self.layout_]
+        if len(sizes) < 2 or sizes[0] != nf or sizes[-1] != no:
+            chk.problem(f"array 'layout' = {sizes}, expected [{nf}, hidden sizes..., {no}]")
+            return
+        n_weights = sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+        chk.array("weights", self.weights_, "f", (n_weights,))
 
     def _predict(self, Xs: np.ndarray) -> np.ndarray:
         h = Xs

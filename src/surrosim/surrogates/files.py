@@ -72,4 +72,7 @@ def load_surrogate(path: str | os.PathLike, family: str | None = None) -> Surrog
     if fam not in FAMILIES:
         raise ModelFileError(f"load_surrogate({str(path)!r}): file holds {fam!r}, expected a "
                              f"surrogate of family {sorted(FAMILIES)}.")
-    return FAMILIES[fam].from_arrays(meta, arrays)
+    try:
+        return FAMILIES[fam].from_arrays(meta, arrays)
+    except ModelFileError as exc:
+        raise ModelFileError(f"load_surrogate({str(path)!r}): {exc}") from exc

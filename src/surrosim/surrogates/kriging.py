@@ -19,6 +19,7 @@ from sklearn.utils._param_validation import Interval, StrOptions
 
 from ._base import Surrogate
 from ._fast import eval_kriging
+from ._spec import LoadCheck
 from ._subset import select_subset
 
 __all__ = ["Kriging"]
@@ -161,6 +162,14 @@ class Kriging(Surrogate):
         alpha = np.asarray(gp.alpha_, dtype=float)
         self.alpha_ = np.ascontiguousarray(alpha.reshape(len(idx), -1))
         self.kernel_params_ = np.array([float(_CODES[name]), constant, noise])
+
+    def _check_learned(self, chk: LoadCheck, nf: int, no: int) -> None:
+        chk.array("inv_length", self.inv_length_, "f", (nf,), positive=True)
+        chk.array("length_scale", self.length_scale_, "f", (nf,), positive=True)
+        if chk.array("kernel_params", self.kernel_params_, "f", (3,)) and self.kernel_params_[0] not in (0.0, 1.0, 2.0):
+            chk.problem(f"array 'kernel_params' has kernel code {self.kernel_params_[0]!r}, expected 0, 1 or 2")
+        if chk.array("centers", self.centers_, "f", (None, nf)):
+            chk.array("alpha", self.alpha_, "f", (self.centers_.shape[0], no))
 
     def _predict(self, Xs: np.ndarray) -> np.ndarray:
         K = kernel_matrix(Xs * self.inv_length_, self.centers_, int(self.kernel_params_[0]),

@@ -16,6 +16,7 @@ from sklearn.utils._param_validation import Interval
 from ..errors import ValidationError
 from ._base import Surrogate
 from ._fast import eval_mars
+from ._spec import LoadCheck
 
 __all__ = ["MARS"]
 
@@ -132,6 +133,14 @@ class MARS(Surrogate):
             used = np.array(sorted(col), dtype=np.int64)
             sol, *_ = np.linalg.lstsq(B[:, used], Ys[:, k], rcond=1e-10)
             self.coef_[used, k] = sol
+
+    def _check_learned(self, chk: LoadCheck, nf: int, no: int) -> None:
+        if not chk.array("term_var", self.term_var_, "i", (None, None), lo=0, hi=nf - 1):
+            return
+        shape = self.term_var_.shape
+        chk.array("term_kind", self.term_kind_, "i", shape, lo=0, hi=3)
+        chk.array("term_knot", self.term_knot_, "f", shape)
+        chk.array("coef", self.coef_, "f", (shape[0], no))
 
     def _basis(self, Xs: np.ndarray) -> np.ndarray:
         B = np.ones((Xs.shape[0], self.term_var_.shape[0]))

@@ -14,6 +14,7 @@ from sklearn.utils._param_validation import Interval
 
 from ._base import Surrogate
 from ._fast import eval_polynomial
+from ._spec import LoadCheck
 
 __all__ = ["Polynomial", "monomial_exponents"]
 
@@ -156,6 +157,20 @@ class Polynomial(Surrogate):
         coef[1:] = w
         coef[0] = Ys.mean(axis=0) - mu @ w
         self.coef_ = np.ascontiguousarray(coef)
+
+    def _check_learned(self, chk: LoadCheck, nf: int, no: int) -> None:
+        chk.number("learned.alpha", self.alpha_, lo=0.0)
+        ok = chk.integer("learned.degree", self.degree_, 0)
+        if not chk.array("exponents", self.exponents_, "i", (None, nf), lo=0):
+            return
+        n_terms = self.exponents_.shape[0]
+        chk.array("coef", self.coef_, "f", (n_terms, no))
+        if ok and comb(nf + self.degree_, self.degree_) != n_terms:
+            chk.problem(f"array 'exponents' has {n_terms} rows, expected the {comb(nf + self.degree_, self.degree_)} "
+                        f"monomials of degree <= {self.degree_} in {nf} features")
+        elif ok and not np.array_equal(self.exponents_, monomial_exponents(nf, self.degree_)):
+            chk.problem(f"array 'exponents' is not the monomials of degree <= {self.degree_} in {nf} features "
+                        "in surrosim's order")
 
     def _predict(self, Xs: np.ndarray) -> np.ndarray:
         return _design(Xs, self.exponents_) @ self.coef_

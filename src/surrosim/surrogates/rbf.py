@@ -16,6 +16,7 @@ from sklearn.utils._param_validation import Interval, StrOptions
 from ..errors import ValidationError
 from ._base import Surrogate
 from ._fast import eval_rbf
+from ._spec import LoadCheck
 from ._subset import select_subset
 from .kriging import squared_distances
 
@@ -130,6 +131,14 @@ class RBF(Surrogate):
         self.coef_ = np.ascontiguousarray(sol[:n])
         self.tail_ = np.ascontiguousarray(sol[n:])
         self.kernel_params_ = np.array([float(_CODES[name]), s])
+
+    def _check_learned(self, chk: LoadCheck, nf: int, no: int) -> None:
+        if chk.array("kernel_params", self.kernel_params_, "f", (2,)) and self.kernel_params_[0] not in (0.0, 1.0):
+            chk.problem(f"array 'kernel_params' has kernel code {self.kernel_params_[0]!r}, expected 0 or 1")
+        if chk.array("centers", self.centers_, "f", (None, nf)):
+            chk.array("coef", self.coef_, "f", (self.centers_.shape[0], no))
+        if chk.array("tail", self.tail_, "f", (None, no)) and self.tail_.shape[0] not in (1, nf + 1):
+            chk.problem(f"array 'tail' has {self.tail_.shape[0]} rows, expected 1 or {nf + 1}")
 
     def _predict(self, Xs: np.ndarray) -> np.ndarray:
         out = _phi(squared_distances(Xs, self.centers_), int(self.kernel_params_[0])) @ self.coef_

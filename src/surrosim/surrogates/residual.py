@@ -143,8 +143,11 @@ class Residual(RegressorMixin, BaseEstimator):
                     raise ModelFileError(f"Residual.from_arrays: {field} family {sub.get('family')!r} is not one of "
                                          f"{sorted(members)}.")
                 p = field + "."
-                fitted[field] = members[sub["family"]].from_arrays(
-                    sub, {k[len(p):]: v for k, v in arrays.items() if k.startswith(p)})
+                try:
+                    fitted[field] = members[sub["family"]].from_arrays(
+                        sub, {k[len(p):]: v for k, v in arrays.items() if k.startswith(p)})
+                except ModelFileError as exc:
+                    raise ModelFileError(f"Residual.from_arrays: {field} (arrays '{p}*'): {exc}") from exc
             m = cls(clone(fitted["base"]), clone(fitted["correction"]), max_rows=meta["max_rows"],
                     random_state=meta.get("random_state"))
         except (KeyError, TypeError, AttributeError) as exc:

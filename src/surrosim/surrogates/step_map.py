@@ -25,6 +25,7 @@ from .._checks import as_2d, check_finite
 from .._safeio import load_arrays, save_arrays
 from ..errors import ModelFileError, ValidationError
 from ._base import Surrogate
+from ._spec import LoadCheck
 from .ann import ANN
 from .kriging import Kriging
 from .mars import MARS
@@ -46,6 +47,9 @@ _SAVEABLE: dict[str, Any] = {**_MEMBERS, "Residual": Residual}
 _KIND = "surrogate/StepMap"
 _DIVERGED = 100.0   # free run stops (NaN) beyond this many half-ranges of the training outputs
 _REFINE_CLIP = 3.0  # refinement keeps simulated rows until the error exceeds this many std
+#: Largest lag (steps) and stride a loaded StepMap may hold: they size its lag histories.
+MAX_LAG = 1000
+MAX_STRIDE = 100_000
 
 
 def _lags(who: str, field: str, lags: Any, minimum: int) -> tuple[int, ...]:
@@ -450,18 +454,65 @@ class StepMap(BaseEstimator):
 
     @classmethod
     def from_arrays(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> StepMap:
-        """Rebuild a fitted StepMap from :meth:`to_arrays` output (no refit)."""
+        """Rebuild a fitted StepMap from :meth:`to_arrays` output (no refit).
+
+        Raises
+        ------
+        ModelFileError
+            If a field or array is missing, or the inner model, the lags (at most
+            ``MAX_LAG`` steps), the stride (at most ``MAX_STRIDE``) and the stored ranges do
+            not fit together (the regressor length the inner model takes, the output count).
+        """
+        who = "StepMap.from_arrays"
         try:
             inner_cls = _SAVEABLE[meta["estimator"]["family"]]
             inner_arrays = {k[len("estimator."):]: v for k, v in arrays.items() if k.startswith("estimator.")}
-            inner = (inner_cls.from_arrays(meta["estimator"], inner_arrays, _MEMBERS) if inner_cls is Residual
-                     else inner_cls.from_arrays(meta["estimator"], inner_arrays))
-            sm = cls(clone(inner), **meta["params"])
-            learned = meta["learned"]
-            sm._setup(int(learned["n_inputs"]), int(learned["n_outputs"]))
+            try:
+                inner = (inner_cls.from_arrays(meta["estimator"], inner_arrays, _MEMBERS) if inner_cls is Residual
+                         else inner_cls.from_arrays(meta["estimator"], inner_arrays))
+            except ModelFileError as exc:
+                raise ModelFileError(f"{who}: inner model (arrays 'estimator.*'): {exc}") from exc
+            params, learned = dict(meta["params"]), meta["learned"]
+            chk = LoadCheck(who)
+            for name in ("input_lags", "output_lags"):
+                lags = params[name]
+                if isinstance(lags, list):
+                    if len(lags) > MAX_LAG + 1:
+                        chk.problem(f"field 'params.{name}' lists {len(lags)} lags, expected at most {MAX_LAG + 1}")
+                    for v in lags[:MAX_LAG + 2]:
+                        chk.integer(f"params.{name}", v, 0, MAX_LAG)
+                else:
+                    chk.integer(f"params.{name}", lags, 0, MAX_LAG)
+            chk.integer("params.stride", params.get("stride", 1), 1, MAX_STRIDE)
+            n_y = int(inner.n_outputs_)
+            chk.integer("learned.n_inputs", learned["n_inputs"], 0)
+            if chk.integer("learned.n_outputs", learned["n_outputs"], 1) and learned["n_outputs"] != n_y:
+                chk.problem(f"field 'learned.n_outputs' = {learned['n_outputs']}, expected {n_y} (the inner model's outputs)")
+            chk.done()
+            sm = cls(clone(inner), **params)
+            try:
+                sm._setup(int(learned["n_inputs"]), n_y)
+            except ValidationError as exc:
+                raise ModelFileError(f"{who}: the stored parameters are invalid: {exc}") from exc
+            n_x = len(sm.input_lags_) * sm.n_inputs_ + len(sm.output_lags_) * n_y
+            if int(inner.n_features_in_) != n_x:
+                chk.problem(f"the inner model takes {inner.n_features_in_} features, expected {n_x} "
+                            f"({len(sm.input_lags_)} input lags x {sm.n_inputs_} inputs + "
+                            f"{len(sm.output_lags_)} output lags x {n_y} outputs)")
+            if [learned["input_lags"], learned["output_lags"]] != [list(sm.input_lags_), list(sm.output_lags_)]:
+                chk.problem("fields 'learned.input_lags' and 'learned.output_lags' do not match the parameters' lags")
+            if chk.array("y_lo", arrays["y_lo"], "f", (n_y,)) & chk.array("y_hi", arrays["y_hi"], "f", (n_y,)):
+                bad = np.flatnonzero(arrays["y_lo"] > arrays["y_hi"])
+                if bad.size:
+                    chk.problem(f"arrays 'y_lo' and 'y_hi' give output {int(bad[0])} the range "
+                                f"[{arrays['y_lo'][bad[0]]:g}, {arrays['y_hi'][bad[0]]:g}], expected low <= high")
+            chk.array("y_std", arrays["y_std"], "f", (n_y,), lo=0.0)
+            chk.done()
             sm.y_lo_, sm.y_hi_, sm.y_std_ = arrays["y_lo"], arrays["y_hi"], arrays["y_std"]
-        except (KeyError, TypeError) as exc:
-            raise ModelFileError(f"StepMap.from_arrays: metadata or arrays incomplete ({exc!r}); not a StepMap file.") from exc
+        except (KeyError, TypeError, AttributeError, ValueError) as exc:
+            if isinstance(exc, ModelFileError):
+                raise
+            raise ModelFileError(f"{who}: metadata or arrays incomplete ({exc!r}); not a StepMap file.") from exc
         sm.estimator_ = inner
         return sm
 
@@ -475,7 +526,10 @@ def save_step_map(path: str | os.PathLike, model: StepMap) -> None:
 def load_step_map(path: str | os.PathLike) -> StepMap:
     """Load a StepMap saved by :func:`save_step_map`; refuses corrupt or foreign files."""
     meta, arrays = load_arrays(path, kind=_KIND)
-    return StepMap.from_arrays(meta, arrays)
+    try:
+        return StepMap.from_arrays(meta, arrays)
+    except ModelFileError as exc:
+        raise ModelFileError(f"load_step_map({str(path)!r}): {exc}") from exc
 
 
 @njit(cache=True, nogil=True)

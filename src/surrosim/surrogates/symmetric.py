@@ -158,12 +158,18 @@ class Symmetric(RegressorMixin, BaseEstimator):
             if meta.get("family") != "Symmetric":
                 raise ModelFileError(f"Symmetric.from_arrays: metadata is for family {meta.get('family')!r}.")
             inner_cls = _INNER[meta["inner"]["family"]]
-            inner = inner_cls.from_arrays(meta["inner"], {k[6:]: v for k, v in arrays.items() if k.startswith("inner.")})
+            try:
+                inner = inner_cls.from_arrays(meta["inner"], {k[6:]: v for k, v in arrays.items() if k.startswith("inner.")})
+            except ModelFileError as exc:
+                raise ModelFileError(f"Symmetric.from_arrays: inner model (arrays 'inner.*'): {exc}") from exc
             m = cls(clone(inner), arrays["x_perm"], arrays["x_sign"], arrays["y_perm"], arrays["y_sign"],
                     meta.get("random_state"))
             xp, xs, yp, ys = m._maps()
         except (KeyError, TypeError, ValidationError) as exc:
             raise ModelFileError(f"Symmetric.from_arrays: metadata or arrays incomplete or inconsistent ({exc}).") from exc
+        if (int(inner.n_features_in_), int(inner.n_outputs_)) != (xp.size, yp.size):
+            raise ModelFileError(f"Symmetric.from_arrays: the inner model has {inner.n_features_in_} inputs and "
+                                 f"{inner.n_outputs_} outputs; the mirror maps cover {xp.size} and {yp.size}.")
         m.estimator_ = inner
         m._xp, m._xs, m._yp, m._ys = xp, xs, yp, ys
         m.n_features_in_, m.n_outputs_ = int(xp.size), int(yp.size)

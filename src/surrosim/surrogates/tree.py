@@ -16,6 +16,7 @@ from sklearn.utils._param_validation import Interval
 
 from ._base import Surrogate
 from ._fast import eval_tree
+from ._spec import LoadCheck
 
 __all__ = ["Tree"]
 
@@ -90,6 +91,39 @@ class Tree(Surrogate):
         self.children_ = np.ascontiguousarray(np.column_stack([t.children_left, t.children_right]), dtype=np.int64)
         self.value_ = np.ascontiguousarray(t.value.reshape(t.node_count, -1), dtype=np.float64)
         self.depth_ = int(t.max_depth)
+
+    def _check_learned(self, chk: LoadCheck, nf: int, no: int) -> None:
+        if not (chk.array("feature", self.feature_, "i", (None,), lo=-1, hi=nf - 1)
+                and chk.integer("learned.depth", self.depth_, 0)):
+            return
+        n = self.feature_.shape[0]
+        ok = chk.array("children", self.children_, "i", (n, 2), lo=-1, hi=n - 1)
+        chk.array("threshold", self.threshold_, "f", (n,))
+        chk.array("value", self.value_, "f", (n, no))
+        if n == 0:
+            chk.problem("array 'feature' is empty, expected at least the root node")
+        if not ok or n == 0:
+            return
+        # fit numbers a child after its parent: children above the node rule out cycles, and
+        # every walk from the root, always moving to a higher node, ends at a leaf
+        inner = self.feature_ >= 0
+        node = np.arange(n)
+        bad = np.flatnonzero(inner & ((self.children_[:, 0] <= node) | (self.children_[:, 1] <= node)))
+        if bad.size:
+            i = int(bad[0])
+            chk.problem(f"array 'children' gives node {i} the children {self.children_[i].tolist()}, expected "
+                        f"nodes above {i} (a cycle or a path without a leaf)")
+            return
+        bad = np.flatnonzero(~inner & np.any(self.children_ != -1, axis=1))
+        if bad.size:
+            chk.problem(f"array 'children' gives leaf {int(bad[0])} the children "
+                        f"{self.children_[int(bad[0])].tolist()}, expected [-1, -1]")
+            return
+        depth = np.zeros(n, dtype=np.int64)
+        for i in np.flatnonzero(inner):
+            depth[self.children_[i]] = depth[i] + 1
+        if int(depth.max()) != self.depth_:
+            chk.problem(f"field 'learned.depth' = {self.depth_}, expected {int(depth.max())} (the deepest leaf)")
 
     def _predict(self, Xs: np.ndarray) -> np.ndarray:
         node = np.zeros(Xs.shape[0], dtype=np.int64)

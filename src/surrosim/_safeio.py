@@ -3,12 +3,16 @@
 A model file is a ``.npz`` zip whose members are plain ``.npy`` arrays (loaded with
 ``allow_pickle=False``) plus ``__header__``: UTF-8 JSON holding the format name, version,
 kind, user metadata, and the SHA-256 of every array and of the metadata.  Loading verifies
-all of it, so a corrupt, truncated or foreign file is refused before any value is used.
+all of it, so a corrupt, truncated or foreign file is refused before any value is used, and
+bounds every member's size before reading it.  The hashes carry no key (anyone can re-hash an
+edited file), so the loaders also check each array's content; with ``SURROSIM_MODEL_KEY`` set,
+files are signed (HMAC-SHA256 over the header) and only files signed with that key load.
 """
 
 from __future__ import annotations
 
 import hashlib
+import hmac
 import io
 import json
 import os
@@ -23,9 +27,11 @@ import numpy as np
 from .errors import ModelFileError
 
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "save_arrays", "load_arrays",
-           "FORMAT_NAME", "FORMAT_VERSION", "digest", "MAX_ARRAY_BYTES"]
+           "FORMAT_NAME", "FORMAT_VERSION", "digest", "MAX_ARRAY_BYTES", "KEY_VARIABLE"]
 
 FORMAT_NAME = "surrosim-arrays"
+#: Environment variable holding the key that signs saved files and that loading insists on.
+KEY_VARIABLE = "SURROSIM_MODEL_KEY"
 FORMAT_VERSION = 1
 _ALLOWED_DTYPES = {"float64", "float32", "int64", "int32", "int8", "uint8", "bool"}
 
@@ -76,6 +82,18 @@ def _meta_digest(kind: str, meta: Any) -> str:
     return hashlib.sha256(json.dumps([kind, meta], sort_keys=True).encode()).hexdigest()
 
 
+def _model_key() -> bytes | None:
+    """The signing key from ``SURROSIM_MODEL_KEY`` (UTF-8), or None when unset or empty."""
+    key = os.environ.get(KEY_VARIABLE, "")
+    return key.encode("utf-8") if key else None
+
+
+def _signature(key: bytes, header: Mapping[str, Any]) -> str:
+    """HMAC-SHA256 under ``key`` of the canonical header without its signature (it holds every hash)."""
+    body = json.dumps({k: v for k, v in header.items() if k != "signature"}, sort_keys=True, allow_nan=False)
+    return hmac.new(key, body.encode("utf-8"), hashlib.sha256).hexdigest()
+
+
 def save_arrays(path: str | os.PathLike, kind: str, meta: Mapping[str, Any],
                 arrays: Mapping[str, np.ndarray]) -> Path:
     """Save named arrays and JSON-able metadata atomically as a safe model file.
@@ -90,6 +108,12 @@ def save_arrays(path: str | os.PathLike, kind: str, meta: Mapping[str, Any],
         JSON-serialisable metadata (no NaN).
     arrays : mapping of str to ndarray
         Arrays with dtypes among float64, float32, int64, int32, int8, uint8, bool.
+
+    Notes
+    -----
+    With the environment variable ``SURROSIM_MODEL_KEY`` set (non-empty), the header carries
+    ``signature``: HMAC-SHA256 under that key (UTF-8) of the canonical header JSON without the
+    signature, which holds the hash of every array and of the metadata.
     """
     header = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "kind": kind,
               "meta": meta, "meta_sha256": _meta_digest(kind, meta), "arrays": {}}
@@ -103,6 +127,9 @@ def save_arrays(path: str | os.PathLike, kind: str, meta: Mapping[str, Any],
         clean[name] = np.ascontiguousarray(a)
         header["arrays"][name] = {"dtype": str(a.dtype), "shape": list(a.shape), "sha256": digest(a)}
     try:
+        key = _model_key()
+        if key is not None:
+            header["signature"] = _signature(key, header)
         head_bytes = json.dumps(header, sort_keys=True, allow_nan=False).encode("utf-8")
     except (TypeError, ValueError) as exc:
         raise ModelFileError(f"save_arrays: metadata of {kind!r} is not plain JSON: {exc}") from exc
@@ -187,7 +214,8 @@ def load_arrays(path: str | os.PathLike, kind: str | None = None, *,
     Raises
     ------
     ModelFileError
-        If the file is missing, not a surrosim file, of another version or kind, truncated,
+        If ``SURROSIM_MODEL_KEY`` is set and the file is unsigned or signed with another key;
+        if the file is missing, not a surrosim file, of another version or kind, truncated,
         holds a member it does not declare, declares more than ``max_bytes``, or if any
         member's size, any array or the metadata does not match its recorded header or hash.
     """
@@ -228,6 +256,19 @@ def load_arrays(path: str | os.PathLike, kind: str | None = None, *,
             raise ModelFileError(f"{who}: holds {header.get('kind')!r}, expected {kind!r}.")
         if _meta_digest(header.get("kind"), header.get("meta")) != header.get("meta_sha256"):
             raise ModelFileError(f"{who}: metadata does not match its hash (file corrupt or edited).")
+        key = _model_key()
+        if key is not None:
+            sig = header.get("signature")
+            if not isinstance(sig, str):
+                raise ModelFileError(f"{who}: the file is not signed, and {KEY_VARIABLE} is set (only files saved "
+                                     "with that key load); re-save it with the key or unset the variable.")
+            try:
+                good = hmac.compare_digest(sig, _signature(key, header))
+            except (TypeError, ValueError):
+                good = False
+            if not good:
+                raise ModelFileError(f"{who}: the signature does not match the key in {KEY_VARIABLE} (file edited, "
+                                     "or signed with another key).")
         specs = header.get("arrays", {})
         if not isinstance(specs, dict):
             raise ModelFileError(f"{who}: header field 'arrays' is a {type(specs).__name__}, expected a mapping.")

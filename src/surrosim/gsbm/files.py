@@ -107,6 +107,8 @@ def load_gsbm(path: str | os.PathLike) -> GSBM:
         where = "wiring"
         return GSBM(stages, dt=wiring["dt"], input_names=wiring["input_names"],
                     output_names=wiring["output_names"], envelope=env)
+    except ModelFileError as exc:
+        raise ModelFileError(f"{who}: {where}: {exc}") from exc
     except SurrosimError as exc:
         raise ModelFileError(f"{who}: {where}: the stored GSBM is invalid: {exc}") from exc
     except (KeyError, TypeError, AttributeError, ValueError) as exc:

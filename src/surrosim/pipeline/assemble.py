@@ -397,7 +397,7 @@ def simulate_gsbm(source: Any, scenario: Scenario | str, *, road_mode: str = "co
         k, j = (int(i) for i in bad[0])
         model = "the GSBM" if isinstance(source, GSBM | VehicleGSBM) else f"the GSBM of {str(source)!r}"
         raise DivergenceError(f"simulate_gsbm: {model} went non-finite on scenario {sc.name!r}: "
-                              f"{m.output_names[j]!r} = {Y[k, j]!r} at t = {k * m.dt:g} s (step {k} of {len(Y)}); "
+                              f"{m.output_names[j]!r} = {float(Y[k, j])!r} at t = {k * m.dt:g} s (step {k} of {len(Y)}); "
                               "the model diverged or its file was edited.")
     return pd.DataFrame({"time": np.arange(U.shape[0]) * m.dt, **{c: Y[:, j] for j, c in enumerate(m.output_names)}})
 

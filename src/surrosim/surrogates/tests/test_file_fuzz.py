@@ -25,6 +25,7 @@ from surrosim.surrogates import (
     save_surrogate,
 )
 from surrosim.surrogates.residual import Residual
+from surrosim.surrogates.symmetric import Symmetric
 from surrosim.surrogates.step_map import StepMap, load_step_map, save_step_map
 from surrosim.testing import rehash_model_file
 
@@ -194,6 +195,39 @@ def step_map_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("fuzz_sm") / "sm.npz"
     save_step_map(path, sm)
     return path, sm
+
+
+@pytest.fixture(scope="module")
+def symmetric_map_file(tmp_path_factory):
+    """An odd system mirrored by a sign flip of every regressor and output (as the vehicle's maps)."""
+    us, ys = _trajectories()
+    inner = Symmetric(MARS(max_terms=6), x_perm=[0, 1, 2, 3], x_sign=[-1, -1, -1, -1], y_perm=[0], y_sign=[-1])
+    sm = StepMap(inner, input_lags=1, output_lags=2).fit(us, ys)
+    path = tmp_path_factory.mktemp("fuzz_sym") / "sm.npz"
+    save_step_map(path, sm)
+    return path, sm
+
+
+@pytest.mark.parametrize("which", ["step_map_file", "symmetric_map_file"])
+def test_every_edited_step_map_array_is_refused_or_still_runs_finite(which, request, tmp_path):
+    src, sm = request.getfixturevalue(which)
+    us, ys = _trajectories()
+    _, arrays = sm.to_arrays()
+    refused = 0
+    for name, a in arrays.items():
+        for what, b in _mutations(np.asarray(a)).items():
+            path = _edited_sm((src, sm), tmp_path, _set(name, lambda _, b=b: b))
+            try:
+                m = load_step_map(path)
+            except ModelFileError as exc:
+                assert "sm.npz" in str(exc) and "\n" not in str(exc), (name, what, str(exc))
+                refused += 1
+                continue
+            ev = m.fast_evaluator()
+            ev.reset(us[0], ys[0])
+            fast = np.array([ev.step(u).copy() for u in us[0][2:40]])
+            assert np.all(np.isfinite(fast)) and np.all(np.isfinite(m.simulate(us[0][:40], ys[0][:2]))), (name, what)
+    assert refused > 0
 
 
 def _edited_sm(step_map_file, tmp_path, edit):

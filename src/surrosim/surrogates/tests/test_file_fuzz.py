@@ -25,8 +25,8 @@ from surrosim.surrogates import (
     save_surrogate,
 )
 from surrosim.surrogates.residual import Residual
-from surrosim.surrogates.symmetric import Symmetric
 from surrosim.surrogates.step_map import StepMap, load_step_map, save_step_map
+from surrosim.surrogates.symmetric import Symmetric
 from surrosim.testing import rehash_model_file
 
 FAMILIES = {
@@ -271,3 +271,10 @@ def test_an_edited_step_map_is_refused_naming_the_file_and_the_member(step_map_f
     with pytest.raises(ModelFileError, match=match) as info:
         load_step_map(_edited_sm(step_map_file, tmp_path, edit))
     assert "sm.npz" in str(info.value)
+
+
+def test_a_mirror_that_does_not_cover_the_inner_model_is_refused(symmetric_map_file, tmp_path):
+    def edit(meta, arrays):
+        arrays["estimator.x_perm"], arrays["estimator.x_sign"] = arrays["estimator.x_perm"][:3], arrays["estimator.x_sign"][:3]
+    with pytest.raises(ModelFileError, match="the inner model has 4 inputs and 1 outputs; the mirror maps cover 3 and 1"):
+        load_step_map(_edited_sm(symmetric_map_file, tmp_path, edit))

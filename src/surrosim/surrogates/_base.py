@@ -3,7 +3,8 @@
 A family subclasses :class:`Surrogate` (SMT's template method) and supplies ``_fit(Xs, Ys,
 seed)`` and ``_predict(Xs)`` working on standardised arrays, the names of its learned arrays
 (``_learned_arrays``) and scalars (``_learned_meta``), its compiled kernel ``_fast_fn`` and
-the scratch buffers it needs (``_scratch``).  Everything a fitted surrogate knows is in those
+the scratch buffers it needs (``_scratch``), and the checks of its loaded arrays
+(``_check_learned``, run by ``from_arrays`` before any kernel sees them).  Everything a fitted surrogate knows is in those
 named arrays, so the safe file, the fast evaluator and ``predict`` share one source of truth.
 """
 

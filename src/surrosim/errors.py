@@ -12,6 +12,7 @@ __all__ = [
     "ValidationError",
     "LockError",
     "NotWritableError",
+    "DivergenceError",
 ]
 
 
@@ -56,3 +57,7 @@ class LockError(SurrosimError, RuntimeError):
 
 class NotWritableError(SurrosimError, PermissionError):
     """A study or output location cannot be written (read-only, or not a directory)."""
+
+
+class DivergenceError(SurrosimError, ArithmeticError):
+    """A finished run's outputs hold NaN or infinity; names the model, the column and the time."""

@@ -289,7 +289,7 @@ def _free_run(study: Path, ref_sys: System, seconds: float, seed: int, outputs: 
                          name=f"free-run-{seed}")
     ranges = _port_ranges(ref_sys)
     entry: dict[str, Any] = {"scenario": sc.name, "duration": seconds, "seed": seed, "modes": {}}
-    ref, coarse, runs = _run_pair(study, sc, ref_sys, outputs)
+    ref, coarse, runs = _run_pair(study, sc, ref_sys, outputs, check_finite=False)
     for mode, df in runs.items():
         cols = [c for c in df.columns if c != "time"]
         per = {}
@@ -309,8 +309,14 @@ def _free_run(study: Path, ref_sys: System, seconds: float, seed: int, outputs: 
 
 
 # --------------------------------------------------------------------------- scenarios
-def _run_pair(study: Path, sc: Scenario, ref_sys: System, outputs: Sequence[str]) -> tuple[Any, Any, dict[str, Any]]:
-    """Reference at its dt, the reference on the GSBM's grid, and the GSBM in both road modes."""
+def _run_pair(study: Path, sc: Scenario, ref_sys: System, outputs: Sequence[str], *,
+              check_finite: bool = True) -> tuple[Any, Any, dict[str, Any]]:
+    """Reference at its dt, the reference on the GSBM's grid, and the GSBM in both road modes.
+
+    ``check_finite`` as :func:`simulate_gsbm`: a validation scenario whose GSBM run goes
+    non-finite stops the validation (DivergenceError); the long free run, whose purpose is to
+    report whether the GSBM stays finite and bounded, passes False and records it.
+    """
     ref = simulate_scenario(sc, system=ref_sys, columns=tuple(outputs) + ROAD_COLUMNS)
     runs: dict[str, Any] = {}
     for mode in ROAD_MODES:
@@ -328,7 +334,7 @@ def _run_pair(study: Path, sc: Scenario, ref_sys: System, outputs: Sequence[str]
             road = coarse[list(ROAD_COLUMNS)].to_numpy()[:T]
             if road.shape[0] < T:
                 road = np.vstack([road, np.repeat(road[-1:], T - road.shape[0], axis=0)])
-        runs[mode] = simulate_gsbm(m, sc, road_mode=mode, road_inputs=road)
+        runs[mode] = simulate_gsbm(m, sc, road_mode=mode, road_inputs=road, check_finite=check_finite)
     return ref, coarse, runs
 
 

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from ._safeio import remove_stale_parts
-from .errors import LockError, NotWritableError
+from .errors import LockError, NotWritableError, ValidationError
 
 __all__ = ["STUDY_LOCK", "study_lock", "file_lock", "lock_holder", "writes_study"]
 
@@ -118,8 +118,8 @@ def _locked(lock_path: Path, who: str, what: str, hint: str) -> Iterator[bool]:
 
 @contextmanager
 def study_lock(study: str | os.PathLike, who: str, *, hint: str = "", clean: bool = False,
-               label: str = "study") -> Iterator[bool]:
-    """Hold the write lock of a study directory (created if missing) for the ``with`` block.
+               label: str = "study", create: bool = True) -> Iterator[bool]:
+    """Hold the write lock of a study directory (created if missing and ``create``) for the ``with`` block.
 
     Parameters
     ----------
@@ -134,6 +134,9 @@ def study_lock(study: str | os.PathLike, who: str, *, hint: str = "", clean: boo
         (no live writer can hold one then: every writer of a study holds its lock).
     label : str, default="study"
         What the directory is, in messages ("study", "output folder").
+    create : bool, default=True
+        Create a missing directory; False refuses it (a stage that reads an existing study must
+        not make a mistyped path).
 
     Yields
     ------
@@ -146,8 +149,12 @@ def study_lock(study: str | os.PathLike, who: str, *, hint: str = "", clean: boo
         Another live process holds the lock; the message names it.
     NotWritableError
         The directory cannot be created or written.
+    ValidationError
+        ``create`` is False and the directory does not exist.
     """
     root = Path(study)
+    if not create and not root.is_dir():
+        raise ValidationError(f"{who}: {label} {str(root)!r} is not a directory (expected one from surrosim build).")
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -175,12 +182,13 @@ def file_lock(target: str | os.PathLike, who: str) -> Iterator[bool]:
         yield first
 
 
-def writes_study(who: str, *, out: str | None = None) -> Callable[[F], F]:
+def writes_study(who: str, *, out: str | None = None, create: bool = False) -> Callable[[F], F]:
     """Run the decorated function under :func:`study_lock` of its first argument (a study directory).
 
     With ``out`` (the name of an output-folder parameter) given and not None in a call, that
-    folder is locked instead (the study is only read then); otherwise the study is, and stale
-    ``.part`` files in it are removed first.
+    folder is locked instead (created if missing; the study is only read then); otherwise the
+    study is, and stale ``.part`` files in it are removed first.  The study must exist unless
+    ``create`` (the stage that starts a study).
     """
     def decorate(fn: F) -> F:
         sig = inspect.signature(fn)
@@ -195,7 +203,7 @@ def writes_study(who: str, *, out: str | None = None) -> Callable[[F], F]:
             else:
                 hint = (f"give --out DIR ({out}= in Python) to write elsewhere" if out is not None
                         else "copy the study somewhere writable")
-                lock = study_lock(bound.get(first.name, first.default), who, hint=hint, clean=True)
+                lock = study_lock(bound.get(first.name, first.default), who, hint=hint, clean=True, create=create)
             with lock:
                 return fn(*args, **kwargs)
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ._jsonio import parse_json
-from .errors import ModelFileError
+from .errors import ModelFileError, NotWritableError
 
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "remove_stale_parts", "current_umask",
            "PART_PATTERN", "save_arrays", "load_arrays", "FORMAT_NAME", "FORMAT_VERSION", "digest",
@@ -75,9 +75,14 @@ def atomic_write(path: str | os.PathLike, write: Callable[[io.BufferedWriter], N
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        mode = stat.S_IMODE(os.stat(path).st_mode)
+        st = os.stat(path)
     except (FileNotFoundError, NotADirectoryError):
         mode = 0o666 & ~current_umask()
+    else:
+        if not stat.S_ISREG(st.st_mode):
+            raise NotWritableError(f"atomic_write: {str(path)!r} exists and is not a regular file (a directory?); "
+                                   "expected a file name to write.")
+        mode = stat.S_IMODE(st.st_mode)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
     try:
         os.fchmod(fd, mode)

@@ -59,6 +59,20 @@ def _check_out(flag: str, path: Path | None) -> None:
                             f"({exc.strerror or exc}).") from None
 
 
+def _check_out_dir(flag: str, path: Path | None) -> None:
+    """Refuse an output folder that cannot be written, before any long work (it is created now)."""
+    if path is None:
+        return
+    if path.exists() and not path.is_dir():
+        raise SurrosimError(f"{flag} {str(path)!r}: is a file or another non-folder, expected a folder to write into.")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise SurrosimError(f"{flag} {str(path)!r}: cannot write into it ({exc.strerror or exc}).") from None
+
+
 @contextmanager
 def _progress(label: str):
     """A Rich progress bar fed by a library ``progress(done, total, what)`` callback."""
@@ -158,10 +172,8 @@ def simulate(
 
             plot_outputs(df, plot, title=f"{sc.name}: {model}", label="reference" if model == "reference" else "GSBM")
         for e in df.attrs.get("outside_envelope", []):
-            msg = (f"input {e['name']!r} ran over [{e['low']:.6g}, {e['high']:.6g}], outside its training range "
-                   f"[{e['lo']:.6g}, {e['hi']:.6g}], on {e['steps']} of {len(df)} steps: the GSBM extrapolates "
-                   "there and its outputs are not validated.")
-            err.print(f"[yellow]warning:[/] {escape(msg)}", soft_wrap=True, highlight=False)
+            err.print(f"[yellow]warning:[/] {escape(e.describe(float(df['time'].iloc[1]) if len(df) > 1 else None, len(df)))}",
+                      soft_wrap=True, highlight=False)
         _say(f"wrote {out} ({len(df)} rows, {len(df.columns)} columns)")
     except SurrosimError as exc:
         _fail(exc)
@@ -186,6 +198,9 @@ def bench(
         _check_count("--batch", batch, 0)
         for n in dsm or ():
             _check_count("--dsm", n, 2)
+        if dsm and (target is not None or scenario):
+            raise SurrosimError("--dsm times the decomposition of random DSMs alone: give it without a study, "
+                                "--model or --scenario.")
         if dsm:
             from .decompose.bench import bench_decompose
 
@@ -273,6 +288,8 @@ def validate(
         console.print_json(json.dumps(jsonable(res), allow_nan=False))   # inf -> null: strict JSON
     else:
         typer.echo(format_validation(res))
+    if res["diverged"]:
+        _fail(SurrosimError(f"validate: the GSBM went non-finite on {res['diverged']}; see above."))
 
 
 @app.command()
@@ -322,6 +339,7 @@ def export_fmu(
     from .pipeline.fmu import export_vehicle_fmu
 
     try:
+        _check_out("--out", out)
         with file_lock(out, "export-fmu"):
             path = export_vehicle_fmu(study, out, initial_speed=initial_speed, initial_speeds=tuple(also_speed or ()))
     except SurrosimError as exc:
@@ -368,6 +386,7 @@ def realtime(
             raise SurrosimError(f"{'--udp-peer' if udp_peer is not None else '--udp-key-file'} needs --udp-in (the address live inputs arrive on).")
         peer = parse_address(udp_peer, who="--udp-peer") if udp_peer is not None else None
         key = load_key(udp_key_file) if udp_in else None
+        _check_out_dir("--out", out)
         sc = get_scenario(scenario)
         if model == "reference":
             if fallback:
@@ -396,7 +415,10 @@ def realtime(
 
             result = run_realtime(m, source, publisher=pub, duration=duration or sc.duration, late=late, on_status=show)
         if out is not None:
-            result.write(out)
+            from ._lock import file_lock
+
+            with file_lock(out, "realtime"):
+                result.write(out)
     except SurrosimError as exc:
         _fail(exc)
     console.print_json(json.dumps(result.report.to_dict()))

@@ -82,8 +82,8 @@ class Excursion:
                 f"[{self.lo:.6g}, {self.hi:.6g}], on {self.steps} steps{share} {when}: the GSBM extrapolates there.")
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able (NaN as None)."""
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
+        """The fields as a dict (``low``/``high`` may be NaN: JSON writers turn it into null)."""
+        return asdict(self)
 
 
 class Envelope:

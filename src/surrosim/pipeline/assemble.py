@@ -410,7 +410,7 @@ def simulate_gsbm(source: Any, scenario: Scenario | str, *, road_mode: str = "co
                               f"{m.output_names[j]!r} = {float(Y[k, j])!r} at t = {k * m.dt:g} s (step {k} of {len(Y)}); "
                               "the model diverged or its file was edited.")
     df = pd.DataFrame({"time": np.arange(U.shape[0]) * m.dt, **{c: Y[:, j] for j, c in enumerate(m.output_names)}})
-    df.attrs["outside_envelope"] = [e.to_dict() for e in run_excursions(m, U, Y)]
+    df.attrs["outside_envelope"] = run_excursions(m, U, Y)
     return df
 
 
@@ -430,10 +430,7 @@ def run_excursions(model: VehicleGSBM, inputs: np.ndarray, outputs: np.ndarray) 
         road = inputs[:, len(DRIVER_COLUMNS):]
     else:
         road = model.road.lookup(outputs[:, model.output_names.index("travelled_distance")], model.wheelbase)
-    found = env.excursions(np.hstack([driver, road]))
-    for e in found:
-        log.warning("GSBM run: %s", e.describe(model.dt, inputs.shape[0]))
-    return found
+    return env.excursions(np.hstack([driver, road]))
 
 
 def _hold_last(y: np.ndarray) -> np.ndarray:

@@ -241,7 +241,7 @@ def _campaign(root: Path, seed: int, quick: bool, campaign: Sequence[Scenario] |
     return scenarios, files
 
 
-@writes_study("sample")
+@writes_study("sample", create=True)
 def sample_vehicle(out_dir: str | Path, *, decomposition: Decomposition | None = None,
                    campaign: Sequence[Scenario] | None = None, dt_list: Sequence[float] = (0.001,),
                    workers: int | None = None, scheduler: Any = None, seed: int = 1, quick: bool = False,

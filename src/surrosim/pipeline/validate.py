@@ -19,8 +19,9 @@ import numpy as np
 
 from .._lock import writes_study
 from .._safeio import atomic_write
-from ..errors import SurrosimError, ValidationError
+from ..errors import DivergenceError, SurrosimError, ValidationError
 from ..evaluate import DEFAULT_FLOORS, pre_series, pre_summary
+from ..gsbm import Excursion
 from ..system import System
 from ..vehicle import (
     PathDriver,
@@ -379,7 +380,9 @@ def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] =
         JSON-able: ``dt`` (GSBM and reference), ``acceptance``, ``floors``, ``outputs``,
         ``scenarios`` ``{name: {"description", "duration", "modes": {"coupled"|"fed":
         {"outputs": [PreSummary dicts], "accepted", "worst_max_abs_pre", "worst_mean_abs_pre",
-        "steps"}}, "figure"}}``, ``accepted`` (every scenario in both modes), ``lane_change``
+        "steps", "outside_envelope"}}, "figure"}}`` (a scenario whose GSBM run went non-finite has no
+        modes and ``"diverged"``: the message), ``diverged`` (those scenarios' names),
+        ``accepted`` (every scenario in both modes, none diverged), ``lane_change``
         (per model max/RMS lateral path deviation in m, the paths' difference at equal x) and
         ``free_run`` (per mode: per output min, max, max |value|, bound, finite, within; PRE).
 
@@ -406,10 +409,16 @@ def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] =
             progress(i, total, f"validate {label}")
         sc = get_scenario(src, system=ref_sys)
         key = sc.name if sc.name not in result["scenarios"] else f"{sc.name} ({Path(str(src)).name})"
-        ref, coarse, runs = _run_pair(study, sc, ref_sys, outputs)
+        try:
+            ref, coarse, runs = _run_pair(study, sc, ref_sys, outputs)
+        except DivergenceError as exc:   # recorded, not accepted; the other scenarios still run
+            log.warning("validate %s: %s", key, exc)
+            result["scenarios"][key] = {"description": sc.description, "duration": float(sc.duration), "modes": {},
+                                        "figure": None, "diverged": str(exc)}
+            continue
         cmp = {mode: compare_frames(coarse, df, outputs, acceptance=acc, floors=floors) for mode, df in runs.items()}
         entry = {"description": sc.description, "duration": float(sc.duration),
-                 "modes": {mode: {**_public(c), "outside_envelope": runs[mode].attrs.get("outside_envelope", [])}
+                 "modes": {mode: {**_public(c), "outside_envelope": [e.to_dict() for e in runs[mode].attrs.get("outside_envelope", [])]}
                            for mode, c in cmp.items()}, "figure": None}
         if figures:
             entry["figure"] = str(_plot(out / "validation" / f"{_file_name(key)}.png",
@@ -418,7 +427,9 @@ def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] =
         result["scenarios"][key] = entry
         log.info("validate %s: worst max |PRE| coupled %.3g %%, fed %.3g %%.", key,
                  cmp["coupled"]["worst_max_abs_pre"], cmp["fed"]["worst_max_abs_pre"])
-    result["accepted"] = all(m["accepted"] for e in result["scenarios"].values() for m in e["modes"].values())
+    result["diverged"] = [k for k, e in result["scenarios"].items() if e.get("diverged")]
+    result["accepted"] = not result["diverged"] and all(m["accepted"] for e in result["scenarios"].values()
+                                                        for m in e["modes"].values())
     done = len(names)
     if lane_change:
         if progress:
@@ -451,11 +462,11 @@ def format_validation(result: Mapping[str, Any]) -> str:
                 lines.append(f"{name:<18} {mode:<8} {p['output']:<22} {p['mean_abs_pre']:>11.3g} "
                              f"{p['max_abs_pre']:>10.3g}  {'yes' if p['accepted'] else 'no'}")
     for name, e in result["scenarios"].items():
+        if e.get("diverged"):
+            lines.append(f"{name:<18} DIVERGED: {e['diverged']}")
         for mode, m in e["modes"].items():
             for x in m.get("outside_envelope", []):
-                lines.append(f"warning: {name} {mode}: input {x['name']!r} outside its training range "
-                             f"[{x['lo']:.6g}, {x['hi']:.6g}] on {x['steps']} steps (ran over "
-                             f"[{x['low']:.6g}, {x['high']:.6g}]): the GSBM extrapolates there")
+                lines.append(f"warning: {name} {mode}: {Excursion(**x).describe(result['dt']['gsbm'])}")
     lines.append(f"all accepted: {'yes' if result['accepted'] else 'no'}")
     lc = result.get("lane_change")
     if lc:

@@ -18,14 +18,14 @@ from typing import Any
 import numpy as np
 
 from .._checks import did_you_mean
-from .._jsonio import read_json, read_text
-from .._safeio import atomic_write_text
+from .._jsonio import MAX_BYTES, read_json, read_text
+from .._safeio import atomic_write, atomic_write_text
 from ..errors import ScenarioError
 from .road import RoadProfile
 
 __all__ = ["Scenario", "load_scenario", "save_scenario", "check_scenario", "scenario_from_dict",
            "scenario_to_dict", "load_driver_csv", "FORMAT", "VERSION", "DRIVER_COLUMNS",
-           "DRIVER_LIMITS", "ROAD_LIMITS", "MAX_DURATION"]
+           "DRIVER_LIMITS", "ROAD_LIMITS", "MAX_DURATION", "MAX_FILE_BYTES"]
 
 FORMAT = "surrosim-scenario"
 VERSION = 1
@@ -42,6 +42,8 @@ _TOP = ("format", "version", "name", "description", "duration", "initial", "driv
 #: 1.2 MiB per simulated second at peak, so an hour takes about 4.5 GiB; see
 #: docs/scenario-format.md. Split longer drives into several scenarios.
 MAX_DURATION = 3600.0
+#: Largest scenario file (bytes) :func:`load_scenario` reads and :func:`save_scenario` writes.
+MAX_FILE_BYTES = MAX_BYTES
 _MAX_SPEED = 100.0
 
 
@@ -351,15 +353,23 @@ def load_scenario(path: str | Path) -> Scenario:
         (duplicate keys, huge integers, deep nesting; see :mod:`surrosim._jsonio`), or
         invalid (see :func:`scenario_from_dict`).
     """
-    doc = read_json(path, "scenario file", error=ScenarioError)
+    doc = read_json(path, "scenario file", error=ScenarioError, max_bytes=MAX_FILE_BYTES)
     return scenario_from_dict(doc, str(path))
 
 
 def save_scenario(scenario: Scenario, path: str | Path) -> Path:
-    """Write a scenario file atomically (temporary name, then rename); returns the path."""
+    """Write a scenario file atomically (temporary name, then rename); returns the path.
+
+    Refuses (ScenarioError, nothing written) a scenario :func:`load_scenario` could not read
+    back: invalid, or above :data:`MAX_FILE_BYTES` once encoded.
+    """
     check_scenario(scenario)
-    text = json.dumps(scenario_to_dict(scenario), indent=1, allow_nan=False)
-    return atomic_write_text(path, text + "\n")
+    data = (json.dumps(scenario_to_dict(scenario), indent=1, allow_nan=False) + "\n").encode("utf-8")
+    if len(data) > MAX_FILE_BYTES:
+        raise ScenarioError(f"save_scenario({str(path)!r}): scenario {scenario.name!r} would take {len(data)} bytes, "
+                            f"above the {MAX_FILE_BYTES} bytes load_scenario reads; nothing was written. Give the "
+                            "road fewer points (RoadProfile.resample) or split the drive.")
+    return atomic_write(path, lambda fh: fh.write(data))
 
 
 def load_driver_csv(path: str | Path, *, name: str | None = None, duration: float | None = None,

@@ -67,6 +67,7 @@ def test_a_run_that_goes_non_finite_is_refused_naming_the_column_and_time(quick_
         simulate_gsbm(study, "bump")
     df = simulate_gsbm(study, "bump", check_finite=False)   # a candidate that diverges can still be scored
     assert not np.all(np.isfinite(df["longitudinal_acceleration"]))
-    with pytest.raises(DivergenceError, match="went non-finite on scenario 'bump'"):
-        validate_study(study, scenarios=("bump",), figures=False, lane_change=False, free_run_seconds=0.0,
-                       out_dir=tmp_path / "out")
+    res = validate_study(study, scenarios=("bump", "sine-steer"), figures=False, lane_change=False,
+                         free_run_seconds=0.0, out_dir=tmp_path / "out")
+    assert res["accepted"] is False and res["diverged"] == ["bump", "sine-steer"]   # recorded, every scenario run
+    assert "went non-finite on scenario 'bump'" in res["scenarios"]["bump"]["diverged"]

@@ -127,6 +127,21 @@ def test_save_load_round_trip_is_exact(tmp_path):
     assert not list((tmp_path / "sub").glob("*.part"))
 
 
+def test_save_refuses_a_scenario_the_loader_could_not_read_back(tmp_path, monkeypatch):
+    import surrosim.vehicle.scenario as scenario_module
+
+    sc = Scenario(name="long-road", duration=5.0, time=[0.0], throttle=[10.0], brake_torque=[0.0],
+                  steering_wheel_angle_deg=[0.0], road=bump(3.0, 1.0, 0.1))   # 1 cm road points
+    p = save_scenario(sc, tmp_path / "ok.json")
+    size = p.stat().st_size
+    monkeypatch.setattr(scenario_module, "MAX_FILE_BYTES", size - 1)   # both ends read the same limit
+    with pytest.raises(ScenarioError, match=rf"long-road.*{size} bytes.*above the {size - 1} bytes"):
+        save_scenario(sc, tmp_path / "big.json")
+    assert not (tmp_path / "big.json").exists()
+    with pytest.raises(ScenarioError, match="above the limit"):
+        load_scenario(p)
+
+
 def test_scenario_object_is_frozen_and_validated():
     sc = scenario_from_dict(DOC)
     with pytest.raises(ValueError):

@@ -19,7 +19,7 @@ import numpy as np
 
 from .._checks import did_you_mean
 from .._jsonio import MAX_BYTES, read_json, read_text
-from .._safeio import atomic_write, atomic_write_text
+from .._safeio import atomic_write
 from ..errors import ScenarioError
 from .road import RoadProfile
 

@@ -37,7 +37,7 @@ from ._vehicle_step import VehicleStep
 from .fit import load_fitted, load_training, map_file, submodel_maps
 
 __all__ = ["assemble_vehicle", "VehicleGSBM", "VehicleGSBMState", "simulate_gsbm", "compare_to_reference",
-           "format_comparison", "GSBM_FILE", "ROAD_MODES"]
+           "format_comparison", "gsbm_initial", "GSBM_FILE", "ROAD_MODES"]
 
 log = logging.getLogger(__name__)
 #: File name of the assembled cascade inside ``study_dir/models``.
@@ -138,6 +138,26 @@ def assemble_vehicle(study_dir: str | Path, *, stagger: bool = True) -> Path:
 
 
 # ------------------------------------------------------------------------------ the model
+def gsbm_initial(gsbm: GSBM, row: Any) -> dict[str, float]:
+    """The GSBM's carried columns (``state_names``) read from one row of a reference frame.
+
+    ``row`` is a row of ``Record.to_frame(states=True)``: each stage output is a signal column
+    of that name or the state ``state.<name>``.
+
+    Raises
+    ------
+    ValidationError
+        If a stage output is neither.
+    """
+    initial = {}
+    for c in gsbm.state_names:
+        key = c if c in row.index else f"state.{c}"
+        if key not in row.index:
+            raise ValidationError(f"VehicleGSBM: stage output {c!r} is neither a signal nor a state of the reference.")
+        initial[c] = float(row[key])
+    return initial
+
+
 @dataclass(frozen=True)
 class VehicleGSBMState:
     """What :class:`VehicleGSBM` needs to continue: the cascade's state, the travelled distance (m), the pose."""
@@ -282,14 +302,7 @@ class VehicleGSBM:
         ref = VehicleModel(False, system=_reference_system(), initial_speed=v)
         order = [list(_EXTERNAL).index(c) for c in ref.input_names]
         frame = ref.simulate(full[order][None, :]).to_frame(states=True)
-        row = frame.iloc[0]
-        initial = {}
-        for c in self.gsbm.state_names:
-            key = c if c in frame.columns else f"state.{c}"
-            if key not in frame.columns:
-                raise ValidationError(f"VehicleGSBM: stage output {c!r} is neither a signal nor a state of the reference.")
-            initial[c] = float(row[key])
-        return initial
+        return gsbm_initial(self.gsbm, frame.iloc[0])
 
     def reset(self, u0: Any = None, *, initial_speed: float | None = None) -> None:
         """Back to ``t = 0`` cruising at ``initial_speed`` (m/s; default the constructor's), distance 0.

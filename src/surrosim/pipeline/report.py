@@ -216,6 +216,16 @@ def _validation(doc: Mapping[str, Any] | None, figures: Sequence[Path]) -> str:
                          f"worst max |PRE| {_num(m.get('pre', {}).get('worst_max_abs_pre'))} %.</p>")
             parts.append(_table(["output", "min", "max", "max |value|", "bound", "within"], rows,
                                 [not r[-1] for r in rows]))
+    rest = doc.get("resting")
+    if rest:
+        parts.append(f"<h3>Resting state: {rest.get('starts')} starts around cruising at {_num(rest.get('speed'))} m/s, "
+                     f"inputs held {_num(rest.get('seconds'))} s</h3>")
+        parts.append(f"<p>{'every judged output returned' if rest.get('passed') else '<b>did NOT return to rest</b>'} "
+                     f"(tolerance: a quarter of each output's PRE floor).</p>")
+        rows = [(o["output"], o.get("reference"), o.get("worst_end"), o.get("worst_deviation"), o.get("tolerance"),
+                 o.get("returned")) for o in rest.get("outputs", [])]
+        parts.append(_table(["output", "reference rest", "worst end", "|deviation|", "tolerance", "returned"], rows,
+                            [not r[-1] for r in rows]))
     parts += [_img(p) for p in figures]
     return "\n".join(parts)
 

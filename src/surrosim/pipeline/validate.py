@@ -19,7 +19,7 @@ import numpy as np
 
 from .._safeio import atomic_write
 from ..errors import SurrosimError, ValidationError
-from ..evaluate import DEFAULT_FLOORS, pre_series, pre_summary
+from ..evaluate import DEFAULT_FLOORS, format_resting, pre_series, pre_summary, resting_check
 from ..system import System
 from ..vehicle import (
     PathDriver,
@@ -35,17 +35,23 @@ from ..vehicle.model import PAPER_OUTPUTS, simulate_scenario
 from ..vehicle.plot import MAIN_PLOTS
 from ..vehicle.road import ROAD_COLUMNS
 from ..vehicle.scenarios import VALIDATION_SCENARIOS, VALIDATION_SEEDS, random_scenario
-from .assemble import ROAD_MODES, VehicleGSBM, simulate_gsbm
+from .assemble import ROAD_MODES, VehicleGSBM, gsbm_initial, simulate_gsbm
 from .report import write_metrics_section
 
 __all__ = ["validate_study", "format_validation", "compare_frames", "grid_stride", "lane_change_path",
-           "FREE_RUN_SEED", "LANE_CHANGE_SPEED"]
+           "vehicle_rest", "FREE_RUN_SEED", "LANE_CHANGE_SPEED", "REST_SPEED", "REST_TOLERANCE"]
 
 log = logging.getLogger(__name__)
 #: Seed of the 10-minute free run: not a validation seed, not one of the training campaign's.
 FREE_RUN_SEED = 600_613
 #: Speed of the closed-loop lane change (m/s, 60 km/h).
 LANE_CHANGE_SPEED = 60.0 / 3.6
+#: Speed of the resting state (m/s, 25 km/h): cruising straight on a flat road, throttle held.
+REST_SPEED = 25.0 / 3.6
+#: A judged output has returned to rest when it ends within this fraction of its PRE floor of
+#: the reference's resting value (bounce 0.5 mm, pitch and roll 0.5 mrad, speed 0.25 m/s).
+REST_TOLERANCE = 0.25
+_REST_SETTLE = 20.0   # s: the speed driver finds the cruise throttle, then the reference settles with it held
 _WHEEL = ("_fl", "_fr", "_rl", "_rr")
 Progress = Callable[[int, int, str], None]
 
@@ -307,6 +313,51 @@ def _free_run(study: Path, ref_sys: System, seconds: float, seed: int, outputs: 
     return entry
 
 
+# ------------------------------------------------------------------------ resting state
+def vehicle_rest(ref_sys: System, speed: float = REST_SPEED, seconds: float = 10.0) -> dict[str, Any]:
+    """The reference vehicle's resting state: cruising straight on a flat road with its inputs held.
+
+    :class:`~surrosim.vehicle.SpeedDriver` holds ``speed`` for 20 s (the cruise throttle),
+    then the reference runs 20 s with those inputs held (settled) and ``seconds`` more.
+
+    Returns
+    -------
+    dict
+        ``inputs`` (external column -> value, driver and road columns), ``row`` (the settled
+        reference frame row: signals and ``state.*``), ``end`` (the row ``seconds`` later: the
+        resting values) and ``speed``.
+    """
+    sc = Scenario(name="rest", duration=_REST_SETTLE, time=np.array([0.0]), throttle=np.array([0.0]),
+                  brake_torque=np.array([0.0]), steering_wheel_angle_deg=np.array([0.0]), road=RoadProfile.flat(),
+                  initial_speed=speed, description=f"cruise at {speed:g} m/s on a flat straight road")
+    driven = run_scenario(VehicleModel(sc.road, system=ref_sys, initial_speed=speed), sc, [SpeedDriver(speed)])
+    m = VehicleModel(sc.road, system=ref_sys, initial_speed=speed)
+    settle = int(round(_REST_SETTLE / m.dt))
+    frame = m.simulate(np.tile(driven.inputs[-1], (settle + int(round(seconds / m.dt)), 1))).to_frame(states=True)
+    row = frame.iloc[settle]
+    inputs = {c: float(row[c]) for c in tuple(m.input_names) + ROAD_COLUMNS}
+    return {"inputs": inputs, "row": row, "end": frame.iloc[-1], "speed": float(speed)}
+
+
+def _resting(study: Path, ref_sys: System, outputs: Sequence[str], floors: Mapping[str, float] | None,
+             seconds: float, seed: int) -> dict[str, Any]:
+    """:func:`~surrosim.evaluate.resting_check` of the study's GSBM at the vehicle's resting state."""
+    g = VehicleGSBM(study, road_mode="fed").gsbm
+    rest = vehicle_rest(ref_sys, seconds=seconds)
+    fl = {**DEFAULT_FLOORS, **(floors or {})}
+    missing = [c for c in outputs if not fl.get(c)]
+    if missing:
+        raise ValidationError(f"validate_study: outputs {missing} have no PRE floor, which sets their resting "
+                              f"tolerance; give floors for them.")
+    u = np.array([rest["inputs"][c] for c in g.input_names])
+    res = resting_check(g, u, gsbm_initial(g, rest["row"]), {c: float(rest["end"][c]) for c in outputs},
+                        tolerance={c: REST_TOLERANCE * float(fl[c]) for c in outputs}, seconds=seconds, seed=seed)
+    out = res.to_dict()
+    out.update({"speed": rest["speed"], "inputs": rest["inputs"],
+                "reference_drift": {c: float(rest["end"][c] - rest["row"][c]) for c in outputs}})
+    return out
+
+
 # --------------------------------------------------------------------------- scenarios
 def _run_pair(study: Path, sc: Scenario, ref_sys: System, outputs: Sequence[str]) -> tuple[Any, Any, dict[str, Any]]:
     """Reference at its dt, the reference on the GSBM's grid, and the GSBM in both road modes."""
@@ -336,7 +387,7 @@ def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] =
                    scenarios: Sequence[str] = VALIDATION_SCENARIOS, outputs: Sequence[str] = PAPER_OUTPUTS,
                    floors: Mapping[str, float] | None = None, lane_change: bool = True,
                    free_run_seconds: float = 600.0, free_run_seed: int = FREE_RUN_SEED,
-                   progress: Progress | None = None) -> dict[str, Any]:
+                   resting_seconds: float = 10.0, progress: Progress | None = None) -> dict[str, Any]:
     """Validate the study's GSBM against the reference: PRE per scenario and road mode, closed loop, free run.
 
     Parameters
@@ -364,6 +415,12 @@ def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] =
         Length of the free run on a random scenario (``random_scenario(free_run_seed)``); 0 skips it.
     free_run_seed : int, default=FREE_RUN_SEED
         Never a validation seed.
+    resting_seconds : float, default=10.0
+        Length of each run of the resting-state check (0 skips it): the GSBM from 8 seeded
+        states around the reference's resting state (cruising at :data:`REST_SPEED` on a flat
+        straight road; carried states moved by up to 5 % of their training range), inputs
+        held; each judged output must end within :data:`REST_TOLERANCE` of its PRE floor of
+        the reference's resting value.
 
     Returns
     -------
@@ -373,7 +430,10 @@ def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] =
         {"outputs": [PreSummary dicts], "accepted", "worst_max_abs_pre", "worst_mean_abs_pre",
         "steps"}}, "figure"}}``, ``accepted`` (every scenario in both modes), ``lane_change``
         (per model max/RMS lateral path deviation in m, the paths' difference at equal x) and
-        ``free_run`` (per mode: per output min, max, max |value|, bound, finite, within; PRE).
+        ``free_run`` (per mode: per output min, max, max |value|, bound, finite, within; PRE)
+        and ``resting`` (:meth:`~surrosim.evaluate.RestingCheck.to_dict` with the resting
+        ``speed``, ``inputs`` and the reference's own ``reference_drift`` over the run).
+        ``accepted`` also needs ``resting["passed"]`` (``scenarios_accepted`` is the PRE part alone).
 
     Notes
     -----
@@ -388,7 +448,7 @@ def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] =
     ref_sys = build_reference()
     g = VehicleGSBM(study, road_mode="fed")
     names: list[tuple[str, Any]] = [(s, s) for s in scenarios] + [(str(f), f) for f in scenario_files]
-    total = len(names) + int(lane_change) + int(free_run_seconds > 0)
+    total = len(names) + int(lane_change) + int(free_run_seconds > 0) + int(resting_seconds > 0)
     result: dict[str, Any] = {"study": str(study), "dt": {"gsbm": g.dt, "reference": float(ref_sys.dt)},
                               "acceptance": {"max_abs_pre": acc[0], "mean_abs_pre": acc[1]},
                               "floors": {c: float({**DEFAULT_FLOORS, **(floors or {})}.get(c, 0.0)) for c in outputs},
@@ -410,7 +470,14 @@ def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] =
         log.info("validate %s: worst max |PRE| coupled %.3g %%, fed %.3g %%.", key,
                  cmp["coupled"]["worst_max_abs_pre"], cmp["fed"]["worst_max_abs_pre"])
     result["accepted"] = all(m["accepted"] for e in result["scenarios"].values() for m in e["modes"].values())
+    result["scenarios_accepted"] = result["accepted"]
     done = len(names)
+    if resting_seconds > 0:
+        if progress:
+            progress(done, total, "resting state")
+        result["resting"] = _resting(study, ref_sys, outputs, floors, float(resting_seconds), seed=0)
+        result["accepted"] = result["accepted"] and result["resting"]["passed"]
+        done += 1
     if lane_change:
         if progress:
             progress(done, total, "closed-loop lane change")
@@ -441,6 +508,9 @@ def format_validation(result: Mapping[str, Any]) -> str:
             for p in m["outputs"]:
                 lines.append(f"{name:<18} {mode:<8} {p['output']:<22} {p['mean_abs_pre']:>11.3g} "
                              f"{p['max_abs_pre']:>10.3g}  {'yes' if p['accepted'] else 'no'}")
+    rest = result.get("resting")
+    if rest:
+        lines.append(format_resting(rest) + f" at {rest['speed']:.3g} m/s")
     lines.append(f"all accepted: {'yes' if result['accepted'] else 'no'}")
     lc = result.get("lane_change")
     if lc:

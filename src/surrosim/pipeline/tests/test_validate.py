@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 
 from surrosim.errors import ValidationError
+from surrosim.evaluate import DEFAULT_FLOORS
 from surrosim.pipeline.assemble import ROAD_MODES, VehicleGSBM, simulate_gsbm
 from surrosim.pipeline.validate import (
+    REST_SPEED,
+    REST_TOLERANCE,
     compare_frames,
     format_validation,
     grid_stride,
@@ -62,7 +65,8 @@ def test_every_scenario_is_scored_in_both_road_modes_on_the_gsbm_grid(run, quick
 
 
 def test_acceptance_follows_the_thresholds(quick_study, tmp_path):
-    kw = dict(out_dir=tmp_path, scenarios=("bump",), figures=False, lane_change=False, free_run_seconds=0)
+    kw = dict(out_dir=tmp_path, scenarios=("bump",), figures=False, lane_change=False, free_run_seconds=0,
+              resting_seconds=0)
     loose = validate_study(quick_study, acceptance=(1e9, 1e9), **kw)
     strict = validate_study(quick_study, acceptance=(0.0, 0.0), **kw)
     assert loose["accepted"] and not strict["accepted"]
@@ -117,3 +121,22 @@ def test_a_validation_seed_is_refused_for_the_free_run(quick_study, tmp_path):
     with pytest.raises(ValidationError, match="validation seed"):
         validate_study(quick_study, out_dir=tmp_path, scenarios=(), lane_change=False, free_run_seconds=5.0,
                        free_run_seed=next(iter(VALIDATION_SEEDS)))
+
+
+def test_the_resting_check_runs_from_perturbed_states_and_decides_acceptance(run):
+    r = run[1]
+    rest = r["resting"]
+    assert rest["speed"] == pytest.approx(REST_SPEED) and rest["starts"] == 8 and rest["seconds"] == 10.0
+    assert rest["inputs"]["steering_wheel_angle"] == 0.0 and rest["inputs"]["road_height_fr"] == 0.0
+    assert 0.0 < rest["inputs"]["throttle"] < 100.0   # the cruise throttle the speed driver found
+    assert [o["output"] for o in rest["outputs"]] == list(PAPER_OUTPUTS)
+    assert "bounce" in rest["perturbed"] and "gear" not in rest["perturbed"]   # a rounded state is not perturbed
+    for o in rest["outputs"]:
+        assert o["tolerance"] == pytest.approx(REST_TOLERANCE * DEFAULT_FLOORS[o["output"]])
+        assert o["returned"] == (o["worst_deviation"] is not None and o["worst_deviation"] <= o["tolerance"])
+    # the reference itself stays at its resting state: its drift over the run is within the tolerances
+    for o in rest["outputs"]:
+        assert abs(rest["reference_drift"][o["output"]]) <= o["tolerance"]
+    assert rest["passed"] == all(o["returned"] for o in rest["outputs"])
+    assert r["accepted"] == (r["scenarios_accepted"] and rest["passed"])
+    assert "resting state" in format_validation(r)

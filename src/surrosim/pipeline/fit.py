@@ -165,7 +165,11 @@ def submodel_signals(data: SubmodelData, config: dict[str, Any]) -> tuple[list[s
 
     Inputs: external, coupled and torn columns (torn ones from the previous step), constant
     columns dropped.  Outputs: the columns other submodels read and the paper's outputs;
-    with ``state="full"`` also the members' states (not the pose integrators), constants dropped.
+    with ``state="full"`` also the members' states (not the pose integrators), constants dropped,
+    and a state equal on every training row to an earlier column (the suspension's ``zs`` is its
+    ``bounce`` output) left out: fed back twice, the twins' difference is a direction the data
+    never shows, so the map cannot learn to restore it and any difference stays for ever (a
+    resting state the reference does not have, docs/step-maps.md).
     """
     roles = data.layout["feature_roles"]
     ports = _read_by_others(data.meta, data.name) | set(PAPER_OUTPUTS)
@@ -176,10 +180,20 @@ def submodel_signals(data: SubmodelData, config: dict[str, Any]) -> tuple[list[s
     inputs = [c for c in roles["external"] + roles["coupled"] + roles["torn"] if _varies(data, c)]
     outputs = [c for c in roles["outputs"] if read(c) and _varies(data, c)]
     if config.get("state") == "full":
-        outputs += [c for c in roles["states"] if c not in _POSE_STATES and _varies(data, c)]
+        for c in roles["states"]:
+            if c not in _POSE_STATES and _varies(data, c) and _twin(data, c, outputs) is None:
+                outputs.append(c)
     if not outputs:
         raise ValidationError(f"submodel_signals: submodel {data.name!r} has no varying output to feed back.")
     return inputs, outputs
+
+
+def _twin(data: SubmodelData, c: str, columns: Sequence[str]) -> str | None:
+    """The first of ``columns`` equal to column ``c`` on every training row, or None."""
+    for o in columns:
+        if all(np.array_equal(r[c], r[o]) for r in data.runs.values()):
+            return o
+    return None
 
 
 def _varies(data: SubmodelData, c: str) -> bool:

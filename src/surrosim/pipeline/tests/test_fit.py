@@ -207,3 +207,19 @@ def test_a_symmetric_map_holds_its_outputs_in_a_mirror_invariant_range(study):
             assert (lo[out.index(a)], hi[out.index(a)]) == (lo[out.index(b)], hi[out.index(b)])
     perm, sign = mirror_maps(out)
     np.testing.assert_array_equal(np.sort(np.c_[lo, hi] * sign[:, None], axis=1), np.c_[lo, hi][perm])
+
+
+def test_a_state_equal_to_an_output_is_fed_back_once(study):
+    """The suspension's heave, pitch and roll states equal its bounce, pitch and roll outputs on
+    every row: fed back twice, their difference would be a direction no training row shows (kept
+    for ever by the map, a resting state the reference has not), so the states are left out."""
+    from surrosim.pipeline.fit import STEP_CONFIGS, map_columns
+
+    root, _, _ = study
+    data = load_training(root / "training" / "submodel_3.parquet")
+    run = next(iter(data.runs.values()))
+    assert np.array_equal(run["bounce"], run["suspension.zs"])
+    (_, outputs), = map_columns(data, STEP_CONFIGS[("suspension",)]["maps"])
+    assert outputs[:3] == ["bounce", "pitch", "roll"]
+    assert not {"suspension.zs", "suspension.theta", "suspension.phi"} & set(outputs)
+    assert {"suspension.vzs", "suspension.dtheta", "suspension.dphi", "suspension.zu_fl"} <= set(outputs)

@@ -103,7 +103,8 @@ def _run_stage(name: str, root: Path, quick: bool, seed: int, workers: int | Non
         res = validate_study(root, lane_change=not quick, free_run_seconds=20.0 if quick else 600.0,
                              figures=True, progress=progress,
                              scenarios=("accel-brake", "bump") if quick else _all_validation())
-        return {"accepted": res["accepted"]}
+        return {"accepted": res["accepted"], "scenarios_accepted": res["scenarios_accepted"],
+                "resting_passed": res["resting"]["passed"]}
     if name == "bench":
         from .bench_study import bench_study
 

@@ -39,7 +39,7 @@ from .assemble import ROAD_MODES, VehicleGSBM, gsbm_initial, simulate_gsbm
 from .report import write_metrics_section
 
 __all__ = ["validate_study", "format_validation", "compare_frames", "grid_stride", "lane_change_path",
-           "vehicle_rest", "FREE_RUN_SEED", "LANE_CHANGE_SPEED", "REST_SPEED", "REST_TOLERANCE"]
+           "vehicle_rest", "FREE_RUN_SEED", "LANE_CHANGE_SPEED", "REST_SPEED", "REST_TOLERANCE", "REST_OUTPUTS"]
 
 log = logging.getLogger(__name__)
 #: Seed of the 10-minute free run: not a validation seed, not one of the training campaign's.
@@ -51,6 +51,10 @@ REST_SPEED = 25.0 / 3.6
 #: A judged output has returned to rest when it ends within this fraction of its PRE floor of
 #: the reference's resting value (bounce 0.5 mm, pitch and roll 0.5 mrad, speed 0.25 m/s).
 REST_TOLERANCE = 0.25
+#: Outputs the resting check judges: the paper's but the speed, which at held throttle returns
+#: over tens of seconds in the reference too (from 2 m/s above rest it upshifts and is still
+#: 1.9 m/s above after 10 s), so its end says nothing about a spurious resting state.
+REST_OUTPUTS = ("lateral_acceleration", "yaw_rate", "bounce", "roll", "pitch")
 _REST_SETTLE = 20.0   # s: the speed driver finds the cruise throttle, then the reference settles with it held
 _WHEEL = ("_fl", "_fr", "_rl", "_rr")
 Progress = Callable[[int, int, str], None]
@@ -387,7 +391,8 @@ def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] =
                    scenarios: Sequence[str] = VALIDATION_SCENARIOS, outputs: Sequence[str] = PAPER_OUTPUTS,
                    floors: Mapping[str, float] | None = None, lane_change: bool = True,
                    free_run_seconds: float = 600.0, free_run_seed: int = FREE_RUN_SEED,
-                   resting_seconds: float = 10.0, progress: Progress | None = None) -> dict[str, Any]:
+                   resting_seconds: float = 10.0, resting_outputs: Sequence[str] = REST_OUTPUTS,
+                   progress: Progress | None = None) -> dict[str, Any]:
     """Validate the study's GSBM against the reference: PRE per scenario and road mode, closed loop, free run.
 
     Parameters
@@ -421,6 +426,8 @@ def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] =
         straight road; carried states moved by up to 5 % of their training range), inputs
         held; each judged output must end within :data:`REST_TOLERANCE` of its PRE floor of
         the reference's resting value.
+    resting_outputs : sequence of str, default=REST_OUTPUTS
+        Outputs the resting check judges (not the speed: see :data:`REST_OUTPUTS`).
 
     Returns
     -------
@@ -475,7 +482,7 @@ def validate_study(study_dir: str | Path, scenario_files: Sequence[str | Path] =
     if resting_seconds > 0:
         if progress:
             progress(done, total, "resting state")
-        result["resting"] = _resting(study, ref_sys, outputs, floors, float(resting_seconds), seed=0)
+        result["resting"] = _resting(study, ref_sys, resting_outputs, floors, float(resting_seconds), seed=0)
         result["accepted"] = result["accepted"] and result["resting"]["passed"]
         done += 1
     if lane_change:

@@ -11,6 +11,7 @@ from surrosim.errors import ValidationError
 from surrosim.evaluate import DEFAULT_FLOORS
 from surrosim.pipeline.assemble import ROAD_MODES, VehicleGSBM, simulate_gsbm
 from surrosim.pipeline.validate import (
+    REST_OUTPUTS,
     REST_SPEED,
     REST_TOLERANCE,
     compare_frames,
@@ -129,7 +130,7 @@ def test_the_resting_check_runs_from_perturbed_states_and_decides_acceptance(run
     assert rest["speed"] == pytest.approx(REST_SPEED) and rest["starts"] == 8 and rest["seconds"] == 10.0
     assert rest["inputs"]["steering_wheel_angle"] == 0.0 and rest["inputs"]["road_height_fr"] == 0.0
     assert 0.0 < rest["inputs"]["throttle"] < 100.0   # the cruise throttle the speed driver found
-    assert [o["output"] for o in rest["outputs"]] == list(PAPER_OUTPUTS)
+    assert [o["output"] for o in rest["outputs"]] == list(REST_OUTPUTS)
     assert "bounce" in rest["perturbed"] and "gear" not in rest["perturbed"]   # a rounded state is not perturbed
     for o in rest["outputs"]:
         assert o["tolerance"] == pytest.approx(REST_TOLERANCE * DEFAULT_FLOORS[o["output"]])

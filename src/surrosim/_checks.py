@@ -4,13 +4,33 @@ from __future__ import annotations
 
 import difflib
 import keyword
+import math
 from collections.abc import Iterable
 
 import numpy as np
 
 from .errors import ValidationError
 
-__all__ = ["check_name", "check_finite", "check_range", "did_you_mean", "as_2d", "check_positive"]
+__all__ = ["check_name", "check_finite", "check_range", "did_you_mean", "as_2d", "check_positive",
+           "is_number", "is_finite_number", "is_version"]
+
+
+def is_number(x: object) -> bool:
+    """True for an int or float that is not a bool (as JSON numbers arrive)."""
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def is_finite_number(x: object) -> bool:
+    """True for a finite int or float that is not a bool; an int beyond the float range is not."""
+    try:
+        return is_number(x) and math.isfinite(x)  # type: ignore[arg-type]
+    except OverflowError:
+        return False
+
+
+def is_version(v: object, expected: int) -> bool:
+    """True if a file's version field is the int ``expected`` (``true`` is not version 1)."""
+    return type(v) is int and v == expected
 
 
 def check_name(who: str, field: str, name: object) -> str:

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from ._checks import is_version
 from ._jsonio import parse_json
 from .errors import ModelFileError, NotWritableError
 
@@ -319,7 +320,7 @@ def load_arrays(path: str | os.PathLike, kind: str | None = None, *,
         header = parse_json(head_text, f"{who}: header", error=ModelFileError)
         if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
             raise ModelFileError(f"{who}: foreign file (format {header.get('format') if isinstance(header, dict) else None!r}, expected {FORMAT_NAME!r}).")
-        if type(header.get("version")) is not int or header.get("version") != FORMAT_VERSION:
+        if not is_version(header.get("version"), FORMAT_VERSION):
             raise ModelFileError(f"{who}: format version {header.get('version')!r} is not supported (expected {FORMAT_VERSION}).")
         if kind is not None and header.get("kind") != kind:
             raise ModelFileError(f"{who}: holds {header.get('kind')!r}, expected {kind!r}.")

@@ -7,7 +7,6 @@ above the diagonal (provider after receiver) is *feedback*.
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -16,7 +15,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from .._checks import did_you_mean
+from .._checks import did_you_mean, is_finite_number
 from .._jsonio import read_json
 from ..errors import ValidationError
 
@@ -25,12 +24,6 @@ __all__ = ["Link", "Mark", "DSM", "feedback_marks", "CONVENTION"]
 CONVENTION = ("rows are receivers, columns are providers; a mark (i, j) means an output of j "
               "is an input of i; marks above the diagonal are feedback")
 
-
-def _finite(x: float) -> bool:
-    try:
-        return math.isfinite(x)
-    except OverflowError:  # an int beyond the float range
-        return False
 
 
 @dataclass(frozen=True)
@@ -180,7 +173,7 @@ class DSM:
                 continue
             s = None
             if len(e) == 3:
-                if isinstance(e[2], bool) or not isinstance(e[2], int | float) or not _finite(e[2]):
+                if isinstance(e[2], bool) or not is_finite_number(e[2]):
                     problems.append(f"edge {k} = {e!r}: strength {e[2]!r} must be a finite number")
                     continue
                 s = float(e[2])

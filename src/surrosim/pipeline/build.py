@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .._checks import is_number, is_version
 from .._jsonio import read_json
 from .._lock import STUDY_LOCK, study_lock
 from .._safeio import PART_PATTERN, atomic_write_text, remove_stale_parts
@@ -140,19 +141,16 @@ def _read_state(path: Path) -> dict[str, Any]:
         state = read_json(path, "build state file", error=ModelFileError)
     except ModelFileError as exc:
         raise ModelFileError(f"{exc}{hint}") from None
-    if isinstance(state, dict) and not (type(state.get("format")) is int and state["format"] == _FORMAT):
+    if isinstance(state, dict) and not is_version(state.get("format"), _FORMAT):
         log.info("build: %s is of another format; running every stage again.", path)
         return {}
     stages = state.get("stages") if isinstance(state, dict) else None
-    if not isinstance(stages, dict) or not all(isinstance(v, dict) and _num(v.get("wall_s"))
+    if not isinstance(stages, dict) or not all(isinstance(v, dict) and is_number(v.get("wall_s"))
                                                for v in stages.values()):
         raise ModelFileError(f"build state file {str(path)!r}: expected an object with 'stages' holding "
                              f"one object with 'wall_s' per finished stage.{hint}")
     return state
 
-
-def _num(x: object) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool)
 
 
 def build_vehicle(out: str | Path = "runs/vehicle", *, quick: bool = False, seed: int = 0, workers: int | None = None,

@@ -21,6 +21,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from .._checks import is_version
 from .._jsonio import read_json
 from .._safeio import atomic_write, atomic_write_json, digest
 from ..errors import SurrosimError
@@ -229,7 +230,7 @@ class StudyDataset:
             head = read_json(man, f"{who}: manifest", error=DatasetError)
             if not isinstance(head, dict) or head.get("format") != _FORMAT:
                 raise DatasetError(f"{who}: {MANIFEST} is not a surrosim dataset manifest (format {head.get('format') if isinstance(head, dict) else None!r}).")
-            if type(head.get("version")) is not int or head.get("version") != _VERSION:
+            if not is_version(head.get("version"), _VERSION):
                 raise DatasetError(f"{who}: dataset format version {head.get('version')!r} is not supported (expected {_VERSION}).")
             if head.get("config_sha256") != self.config_sha256:
                 diff = sorted(k for k in set(head.get("config", {})) | set(self.config)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .._checks import did_you_mean
+from .._checks import did_you_mean, is_version
 from .._jsonio import parse_json, read_text
 from ..errors import ValidationError
 
@@ -39,8 +39,7 @@ def load_param_file(path: str | Path | None = None) -> dict[str, dict[str, Any]]
         text = read_text(path, "vehicle parameter file")
         where = str(path)
     doc = parse_json(text, f"vehicle parameters ({where})")
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT or type(doc.get("version")) is not int \
-            or doc.get("version") != 1:
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT or not is_version(doc.get("version"), 1):
         doc = doc if isinstance(doc, dict) else {}
         raise ValidationError(f"vehicle parameters ({where}): expected format {FORMAT!r} version 1, got {doc.get('format')!r} {doc.get('version')!r}.")
     out: dict[str, dict[str, Any]] = {}

@@ -10,14 +10,13 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .._checks import did_you_mean
+from .._checks import did_you_mean, is_finite_number, is_number, is_version
 from .._jsonio import MAX_BYTES, read_json, read_text
 from .._safeio import atomic_write
 from ..errors import ScenarioError
@@ -207,7 +206,7 @@ def check_scenario(scenario: Scenario, source: str | None = None) -> Scenario:
         p.append(f"description = {scenario.description!r} must be a string")
     _duration_problem(scenario.duration, p)
     v0 = scenario.initial_speed
-    if not (_finite(v0) and 0 <= v0 <= _MAX_SPEED):
+    if not (is_finite_number(v0) and 0 <= v0 <= _MAX_SPEED):
         p.append(f"initial.speed = {v0!r} m/s is outside [0, {_MAX_SPEED:g}] m/s")
     if not isinstance(scenario.road, RoadProfile):
         p.append(f"road must be a RoadProfile, got {type(scenario.road).__name__}")
@@ -219,19 +218,8 @@ def check_scenario(scenario: Scenario, source: str | None = None) -> Scenario:
     return scenario
 
 
-def _num(x: Any) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool)
-
-
-def _finite(x: Any) -> bool:
-    try:
-        return _num(x) and math.isfinite(x)
-    except OverflowError:  # an int beyond the float range
-        return False
-
-
 def _duration_problem(d: Any, p: list[str]) -> None:
-    if not (_finite(d) and d > 0):
+    if not (is_finite_number(d) and d > 0):
         p.append(f"duration = {d!r} s must be a finite number > 0")
     elif d > MAX_DURATION:
         p.append(f"duration = {d:g} s is above the limit of {MAX_DURATION:g} s (a run records every step, "
@@ -253,10 +241,10 @@ def _columns(doc: Any, table: str, required: str, allowed: tuple[str, ...], p: l
         if k not in doc:
             continue
         v = doc[k]
-        if not isinstance(v, list) or not all(_num(x) for x in v):
+        if not isinstance(v, list) or not all(is_number(x) for x in v):
             p.append(f"{table}.{k} must be a list of numbers")
             continue
-        if not all(_finite(x) for x in v if isinstance(x, int)):
+        if not all(is_finite_number(x) for x in v if isinstance(x, int)):
             p.append(f"{table}.{k} holds an integer beyond the float range")
             continue
         out[k] = np.array(v, dtype=np.float64)
@@ -279,7 +267,7 @@ def scenario_from_dict(doc: Any, source: str | None = None) -> Scenario:
     if doc.get("format") != FORMAT:
         raise ScenarioError(f"{who}: format = {doc.get('format')!r}, expected {FORMAT!r}.")
     v = doc.get("version")
-    if type(v) is not int or v != VERSION:
+    if not is_version(v, VERSION):
         raise ScenarioError(f"{who}: version = {doc.get('version')!r} is not supported (expected {VERSION}).")
     p: list[str] = []
     for k in doc:
@@ -299,7 +287,7 @@ def scenario_from_dict(doc: Any, source: str | None = None) -> Scenario:
             if k != "speed":
                 p.append(f"unknown key initial.{k!r} (allowed: speed){did_you_mean(k, ('speed',))}")
         speed = init.get("speed", 0.0)
-        if not (_finite(speed) and 0 <= speed <= _MAX_SPEED):
+        if not (is_finite_number(speed) and 0 <= speed <= _MAX_SPEED):
             p.append(f"initial.speed = {speed!r} m/s is outside [0, {_MAX_SPEED:g}] m/s")
     if "driver" not in doc:
         p.append("driver is missing (an object with at least a 'time' column)")

@@ -59,6 +59,19 @@ def _check_out(flag: str, path: Path | None) -> None:
                             f"({exc.strerror or exc}).") from None
 
 
+def _check_finished(df, what: str) -> None:
+    """Refuse a finished run whose numeric columns hold NaN or infinity (nothing is written then)."""
+    import numpy as np
+
+    values = df.select_dtypes("number").to_numpy()
+    bad = np.argwhere(~np.isfinite(values))
+    if len(bad):
+        k, j = (int(i) for i in bad[0])
+        col = df.select_dtypes("number").columns[j]
+        raise SurrosimError(f"simulate: {what} went non-finite: {col!r} = {values[k, j]!r} at row {k}; nothing "
+                            "was written.")
+
+
 def _check_out_dir(flag: str, path: Path | None) -> None:
     """Refuse an output folder that cannot be written, before any long work (it is created now)."""
     if path is None:
@@ -158,6 +171,7 @@ def simulate(
             progress(1, 2, f"running {sc.name} ({sc.duration:g} s)")
             if model == "reference":
                 df = simulate_scenario(sc)
+                _check_finished(df, f"the reference on scenario {sc.name!r}")
             else:
                 from .pipeline.assemble import simulate_gsbm
 
@@ -422,6 +436,11 @@ def realtime(
     except SurrosimError as exc:
         _fail(exc)
     console.print_json(json.dumps(result.report.to_dict()))
+    bad = result.report.non_finite
+    if bad and bad["steps"]:
+        _fail(SurrosimError(f"realtime: the model's outputs went non-finite on {bad['steps']} steps, first "
+                            f"{bad['first_output']!r} at t = {bad['time']:g} s (step {bad['first_step']}); "
+                            "the run is not valid."))
 
 
 @app.command()

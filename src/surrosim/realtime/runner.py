@@ -124,6 +124,10 @@ class RunReport:
         :meth:`GuardedModel.guard_report` of the paced steps when the model is a
         :class:`~surrosim.realtime.guard.GuardedModel` (steps outside the envelope per input,
         steps in fallback, handovers), None otherwise.
+    non_finite : dict or None
+        Recorded steps whose outputs hold NaN or infinity (``steps``; ``first_step``,
+        ``first_output`` and ``time`` of the first), checked once the run is over (never in the
+        paced loop); None when nothing was recorded.  A run with any is a failed run.
     """
 
     steps: int
@@ -143,6 +147,7 @@ class RunReport:
     send_errors: int = 0
     initial_inputs: dict[str, float] = field(default_factory=dict)
     guard: dict[str, Any] | None = None
+    non_finite: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict of every field."""
@@ -297,8 +302,19 @@ def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
                        input_peer=_peer(source),
                        published=getattr(publisher, "sent", 0), send_errors=getattr(publisher, "send_errors", 0),
                        initial_inputs={n: float(v) for n, v in zip(model.input_names, u0, strict=True)},
-                       guard=model.guard_report() if isinstance(model, GuardedModel) else None)
+                       guard=model.guard_report() if isinstance(model, GuardedModel) else None,
+                       non_finite=_non_finite(recording) if record else None)
     return RunResult(report, recording)
+
+
+def _non_finite(recording: Recording) -> dict[str, Any]:
+    bad = ~np.isfinite(recording.outputs)
+    rows = np.flatnonzero(bad.any(axis=1))
+    if not rows.size:
+        return {"steps": 0}
+    k = int(rows[0])
+    return {"steps": int(rows.size), "first_step": k, "time": float(recording.time[k]),
+            "first_output": recording.output_names[int(np.argmax(bad[k]))]}
 
 
 def _peer(source: Any) -> str | None:

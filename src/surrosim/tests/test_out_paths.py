@@ -45,3 +45,17 @@ def test_a_stage_on_a_mistyped_study_creates_nothing(tmp_path):
     assert not (tmp_path / "typo").exists()
     with study_lock(typo, "sample"):          # the stage that starts a study makes it
         assert typo.is_dir()
+
+
+def test_a_finished_run_with_non_finite_values_is_refused():
+    import numpy as np
+    import pandas as pd
+
+    from surrosim.cli import _check_finished
+    from surrosim.errors import SurrosimError
+
+    good = pd.DataFrame({"time": [0.0, 0.001], "bounce": [0.0, 0.01], "gear": ["1", "1"]})
+    _check_finished(good, "the reference")
+    bad = good.assign(bounce=[0.0, np.inf])
+    with pytest.raises(SurrosimError, match=r"'bounce' = inf at row 1; nothing was written"):
+        _check_finished(bad, "the reference")

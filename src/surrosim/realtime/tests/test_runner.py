@@ -178,3 +178,20 @@ def test_a_forged_packet_does_not_take_the_car_in_a_loopback_run():
     assert (c["accepted"], c["too_far_ahead"], c["stale"], c["dropped"]) == (300, 1, 0, 1)
     assert res.report.input_peer == f"127.0.0.1:{sender[0][1]}"
     assert res.report.to_dict()["input_peer"] == res.report.input_peer
+
+
+def test_a_run_whose_outputs_go_non_finite_says_so_in_its_report():
+    class Diverging(KinematicCar):
+        def step(self, u):
+            y = super().step(u)
+            if self._s[0] > 0.05:            # after about 10 steps at 5 m/s
+                y[0, 3] = np.nan
+            return y
+
+    U = np.zeros((50, 3))
+    ok = run_realtime(KinematicCar(), ArrayInput(U)).report
+    assert ok.non_finite == {"steps": 0}
+    bad = run_realtime(Diverging(), ArrayInput(U)).report
+    assert bad.non_finite["first_output"] == "longitudinal_velocity" and 0 < bad.non_finite["first_step"] < 50
+    assert bad.non_finite["steps"] == 50 - bad.non_finite["first_step"]
+    assert run_realtime(Diverging(), ArrayInput(U), record=False).report.non_finite is None

@@ -68,7 +68,7 @@ def _check_finished(df, what: str) -> None:
     if len(bad):
         k, j = (int(i) for i in bad[0])
         col = df.select_dtypes("number").columns[j]
-        raise SurrosimError(f"simulate: {what} went non-finite: {col!r} = {values[k, j]!r} at row {k}; nothing "
+        raise SurrosimError(f"simulate: {what} went non-finite: {col!r} = {float(values[k, j])!r} at row {k}; nothing "
                             "was written.")
 
 

@@ -255,16 +255,29 @@ def _search(who, bases, n_trials, timeout, seed, outputs, n_train, n_features,
     return cands
 
 
+#: Scores closer than this (absolute, or relative to the best) are equal for the choice.
+SCORE_TIE = 1e-12
+
+
 def _choose(who: str, cands: list[Candidate], budget: float | None, weight: float) -> Candidate:
-    """Lowest score (x (1 + weight x latency / budget) with a budget) among feasible candidates."""
+    """Lowest score (x (1 + weight x latency / budget) with a budget) among feasible candidates.
+
+    Ties within :data:`SCORE_TIE` go to the first candidate in order, so the choice does not
+    depend on rounding or on measured latency noise between equally exact fits.
+    """
     ok = [c for c in cands if math.isfinite(c.score) and (budget is None or c.latency_median_us <= budget)]
     if not ok:
         fastest = min((c.latency_median_us for c in cands if math.isfinite(c.score)), default=math.nan)
         raise ValidationError(f"{who}: no candidate for outputs {cands[0].outputs} is finite and within the latency "
                               f"budget {budget} µs (fastest finite candidate: {fastest:.3g} µs); raise the budget.")
     if budget is None:
-        return min(ok, key=lambda c: c.score)
-    return min(ok, key=lambda c: c.score * (1.0 + weight * c.latency_median_us / budget))
+        key = [c.score for c in ok]
+    else:
+        key = [c.score * (1.0 + weight * c.latency_median_us / budget) for c in ok]
+    # scores within rounding of the best are a tie, taken by candidate order (families as
+    # given, then trial): two exact fits differ at 1e-15 by the BLAS kernel, not by merit
+    best = min(key)
+    return next(c for c, k in zip(ok, key, strict=True) if k <= best + max(SCORE_TIE, SCORE_TIE * abs(best)))
 
 
 def _static_latency(m: Any, x1: np.ndarray) -> tuple[float, float]:

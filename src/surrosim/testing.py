@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 import threading
 import time
 import zipfile
@@ -27,7 +29,7 @@ from .errors import SurrosimError
 from .system import Port, State, Subsystem, System, layout
 
 __all__ = ["TwoMassParams", "MassOne", "MassTwo", "two_mass_system", "two_mass_exact",
-           "two_mass_implicit_euler", "check_subsystem", "make_fifo", "rehash_model_file"]
+           "two_mass_implicit_euler", "check_subsystem", "make_fifo", "rehash_model_file", "hold_lock"]
 
 
 class TwoMassParams(NamedTuple):
@@ -235,3 +237,27 @@ def rehash_model_file(path: str | os.PathLike, edit: Callable[[dict, dict], None
     meta, arrays = load_arrays(path)
     edit(meta, arrays)
     return save_arrays(path, kind, meta, arrays)
+
+
+_HOLDER = """
+import sys
+from surrosim._lock import file_lock, study_lock
+with (study_lock if sys.argv[1] == "study" else file_lock)(sys.argv[2], "holder"):
+    print("held", flush=True)
+    sys.stdin.read()
+"""
+
+
+def hold_lock(kind: str, target: str | os.PathLike) -> subprocess.Popen:
+    """Another process holding the study lock (``kind="study"``) or file lock of ``target``.
+
+    Returns once the lock is held; closing the process's stdin releases it (then ``wait()``),
+    killing it shows that a dead holder does not block.
+    """
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    p = subprocess.Popen([sys.executable, "-c", _HOLDER, kind, str(target)], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, text=True, env=env)
+    if p.stdout is None or p.stdout.readline().strip() != "held":
+        p.kill()
+        raise SurrosimError(f"hold_lock: the holder process of {str(target)!r} did not take the lock.")
+    return p

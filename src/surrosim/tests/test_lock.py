@@ -2,36 +2,17 @@
 
 import os
 import signal
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
 from surrosim._lock import STUDY_LOCK, file_lock, lock_holder, study_lock
 from surrosim.errors import LockError, NotWritableError
-
-_HOLDER = """
-import sys
-from surrosim._lock import file_lock, study_lock
-kind, target = sys.argv[1], sys.argv[2]
-with (study_lock if kind == "study" else file_lock)(target, "holder"):
-    print("held", flush=True)
-    sys.stdin.read()
-"""
-
-
-def _hold(kind: str, target: Path) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    p = subprocess.Popen([sys.executable, "-c", _HOLDER, kind, str(target)], stdin=subprocess.PIPE,
-                         stdout=subprocess.PIPE, text=True, env=env)
-    assert p.stdout.readline().strip() == "held"
-    return p
+from surrosim.testing import hold_lock
 
 
 def test_a_second_writer_is_refused_naming_the_first_then_goes_ahead(tmp_path):
     study = tmp_path / "study"
-    p = _hold("study", study)
+    p = hold_lock("study", study)
     try:
         with pytest.raises(LockError) as info, study_lock(study, "build"):
             pass
@@ -48,7 +29,7 @@ def test_a_second_writer_is_refused_naming_the_first_then_goes_ahead(tmp_path):
 
 def test_a_holder_killed_with_sigkill_leaves_a_file_that_does_not_block(tmp_path):
     out = tmp_path / "run.csv"
-    p = _hold("file", out)
+    p = hold_lock("file", out)
     with pytest.raises(LockError, match=f"process {p.pid} on"), file_lock(out, "simulate"):
         pass
     os.kill(p.pid, signal.SIGKILL)

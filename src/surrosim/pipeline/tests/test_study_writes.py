@@ -6,8 +6,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -18,6 +16,7 @@ from surrosim._lock import STUDY_LOCK
 from surrosim.cli import app
 from surrosim.errors import LockError, NotWritableError, ValidationError
 from surrosim.pipeline.build import BUILD_FILE, STAGES, _options_sha, build_vehicle
+from surrosim.testing import hold_lock
 
 runner = CliRunner()
 
@@ -71,21 +70,6 @@ def test_resume_clears_parts_a_killed_writer_left_and_reruns_nothing(tmp_path):
     assert (study / "training" / "submodel_1.parquet").read_text() == "parquet"
 
 
-_HOLDER = """
-import sys
-from surrosim._lock import file_lock, study_lock
-with (study_lock if sys.argv[1] == "study" else file_lock)(sys.argv[2], "holder"):
-    print("held", flush=True)
-    sys.stdin.read()
-"""
-
-
-def _hold(kind: str, target: Path) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    p = subprocess.Popen([sys.executable, "-c", _HOLDER, kind, str(target)], stdin=subprocess.PIPE,
-                         stdout=subprocess.PIPE, text=True, env=env)
-    assert p.stdout.readline().strip() == "held"
-    return p
 
 
 @pytest.mark.parametrize("args", [["simulate", "accel-brake", "--out", "{out}.csv"],
@@ -94,7 +78,7 @@ def _hold(kind: str, target: Path) -> subprocess.Popen:
 def test_out_file_writers_refuse_a_file_another_process_writes(tmp_path, args):
     target = tmp_path / "out.csv"
     target.write_text("first result")
-    p = _hold("file", target)
+    p = hold_lock("file", target)
     try:
         r = runner.invoke(app, [a.format(out=tmp_path / "out", study=tmp_path) for a in args])
     finally:
@@ -108,7 +92,7 @@ def test_a_second_build_on_the_same_study_is_refused_naming_the_first(tmp_path):
     study = _fake_study(tmp_path / "study", quick=True)
     stale = study / ".metrics.json.abcdefgh.part"
     stale.write_bytes(b"")
-    p = _hold("study", study)
+    p = hold_lock("study", study)
     try:
         with pytest.raises(LockError, match=f"study .* is being written by process {p.pid} on .*since"):
             build_vehicle(study, quick=True)
@@ -203,7 +187,7 @@ def test_validate_refuses_a_study_another_process_writes(tmp_path):
     from surrosim.pipeline.validate import validate_study
 
     study = _fake_study(tmp_path / "study", quick=True)
-    p = _hold("study", study)
+    p = hold_lock("study", study)
     try:
         with pytest.raises(LockError, match=f"validate: study .* is being written by process {p.pid}"):
             validate_study(study)

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from .._checks import is_version
 from .._jsonio import read_json
 from .._safeio import atomic_write_json
 from ..decompose import (
@@ -158,7 +159,7 @@ def _load_cache(path: Path, key: str) -> dict[str, Any] | None:
     except ValidationError as e:
         log.warning("analyze_vehicle: ignoring unreadable strength cache %s (%s)", path, e)
         return None
-    if not (isinstance(doc, dict) and doc.get("format") == _CACHE_FORMAT and doc.get("version") == _CACHE_VERSION
+    if not (isinstance(doc, dict) and doc.get("format") == _CACHE_FORMAT and is_version(doc.get("version"), _CACHE_VERSION)
             and doc.get("key") == key):
         log.warning("analyze_vehicle: ignoring strength cache %s (other format, version or key)", path)
         return None

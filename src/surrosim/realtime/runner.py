@@ -159,7 +159,8 @@ class RunReport:
                 "input_peer": self.input_peer,
                 "published": self.published, "send_errors": self.send_errors,
                 "initial_inputs": dict(self.initial_inputs),
-                "guard": dict(self.guard) if self.guard is not None else None}
+                "guard": dict(self.guard) if self.guard is not None else None,
+                "non_finite": dict(self.non_finite) if self.non_finite is not None else None}
 
 
 @dataclass(frozen=True)

@@ -195,3 +195,4 @@ def test_a_run_whose_outputs_go_non_finite_says_so_in_its_report():
     assert bad.non_finite["first_output"] == "longitudinal_velocity" and 0 < bad.non_finite["first_step"] < 50
     assert bad.non_finite["steps"] == 50 - bad.non_finite["first_step"]
     assert run_realtime(Diverging(), ArrayInput(U), record=False).report.non_finite is None
+    assert bad.to_dict()["non_finite"] == bad.non_finite          # in report.json too

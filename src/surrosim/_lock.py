@@ -154,7 +154,8 @@ def study_lock(study: str | os.PathLike, who: str, *, hint: str = "", clean: boo
     """
     root = Path(study)
     if not create and not root.is_dir():
-        raise ValidationError(f"{who}: {label} {str(root)!r} is not a directory (expected one from surrosim build).")
+        raise ValidationError(f"{who}: {label} {str(root)!r} is not a directory; make the study with `surrosim build` "
+                              f"(or `surrosim sample`) first.")
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

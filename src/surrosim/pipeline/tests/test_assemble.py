@@ -171,12 +171,12 @@ def test_a_run_outside_the_training_friction_is_reported_not_passed_off(study, a
     assert simulate_gsbm(root, base).attrs["outside_envelope"] == []   # the quick campaign covers it
     # the quick campaign brakes at most 200 N*m: accel-brake's 300 N*m stop is reported, from 14 s
     (brake,) = simulate_gsbm(root, accel_brake).attrs["outside_envelope"]
-    assert brake["name"] == "brake_torque" and brake["high"] == 300.0 and brake["first"] == 14_000
+    assert brake.name == "brake_torque" and brake.high == 300.0 and brake.first == 14_000
     icy = RoadProfile(np.array([0.0, 1e4]), friction=np.array([0.5, 0.5]))
     sc = dataclasses.replace(base, road=icy)
     for mode in ROAD_MODES:
         m = VehicleGSBM(root, road_mode=mode)
         road = np.tile(icy.lookup(0.0), (sc.driver_inputs(m.dt).shape[0], 1)) if mode == "fed" else None
         found = simulate_gsbm(m, sc, road_mode=mode, road_inputs=road).attrs["outside_envelope"]
-        assert [e["name"] for e in found] == ["road_friction"], (mode, found)
-        assert found[0]["low"] == found[0]["high"] == 0.5 and found[0]["first"] == 0
+        assert [e.name for e in found] == ["road_friction"], (mode, found)
+        assert found[0].low == found[0].high == 0.5 and found[0].first == 0

@@ -44,19 +44,24 @@ def _check_count(flag: str, value: int | None, low: int) -> None:
         raise SurrosimError(f"{flag} {value}: expected a whole number >= {low}.")
 
 
+def _probe_folder(flag: str, path: Path, folder: Path) -> None:
+    """Make ``folder`` now, as the write would, and prove it writable with a probe file."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        where = "it" if folder == path else repr(str(folder))
+        raise SurrosimError(f"{flag} {str(path)!r}: cannot write into {where} ({exc.strerror or exc}).") from None
+
+
 def _check_out(flag: str, path: Path | None) -> None:
     """Refuse an output path that cannot be written, before any long work."""
     if path is None:
         return
     if path.exists() and not path.is_file():
         raise SurrosimError(f"{flag} {str(path)!r}: is a directory or another non-file, expected a file name.")
-    try:  # the folder is made now, as the write would make it; a probe file proves it writable
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path.parent):
-            pass
-    except OSError as exc:
-        raise SurrosimError(f"{flag} {str(path)!r}: cannot write into {str(path.parent)!r} "
-                            f"({exc.strerror or exc}).") from None
+    _probe_folder(flag, path, path.parent)
 
 
 def _check_finished(df, what: str) -> None:
@@ -78,12 +83,7 @@ def _check_out_dir(flag: str, path: Path | None) -> None:
         return
     if path.exists() and not path.is_dir():
         raise SurrosimError(f"{flag} {str(path)!r}: is a file or another non-folder, expected a folder to write into.")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
-    except OSError as exc:
-        raise SurrosimError(f"{flag} {str(path)!r}: cannot write into it ({exc.strerror or exc}).") from None
+    _probe_folder(flag, path, path)
 
 
 @contextmanager

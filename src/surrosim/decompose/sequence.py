@@ -200,18 +200,14 @@ def _eades_lin_smyth(n: int, prov: list[list[int]], recv: list[list[int]]) -> li
 
     def remove(v: int) -> None:
         gone[v] = True
-        for p in prov[v]:
-            if not gone[p]:
-                n_out[p] -= 1
-                if n_out[p] == 0:
-                    heapq.heappush(sinks, p)
-                heapq.heappush(delta, (n_in[p] - n_out[p], p))
-        for r in recv[v]:
-            if not gone[r]:
-                n_in[r] -= 1
-                if n_in[r] == 0:
-                    heapq.heappush(sources, r)
-                heapq.heappush(delta, (n_in[r] - n_out[r], r))
+        # v's providers lose a receiver (may become sinks), its receivers a provider (sources)
+        for nbrs, left_count, ends in ((prov[v], n_out, sinks), (recv[v], n_in, sources)):
+            for w in nbrs:
+                if not gone[w]:
+                    left_count[w] -= 1
+                    if left_count[w] == 0:
+                        heapq.heappush(ends, w)
+                    heapq.heappush(delta, (n_in[w] - n_out[w], w))
 
     left = n
     while left:

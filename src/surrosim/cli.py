@@ -308,15 +308,20 @@ def validate(
 
 @app.command()
 def build(
-    out: Annotated[Path, typer.Option("--out", help="Study directory (resumed if a build was interrupted there).")] = Path("runs/vehicle"),
-    quick: Annotated[bool, typer.Option("--quick", help="CI budget: short campaign, linear maps, short validation (~3 min).")] = False,
-    seed: Annotated[int, typer.Option(help="Seed of every random choice.")] = 0,
+    study_file: Annotated[Path | None, typer.Argument(metavar="[STUDY.toml]", help="A study file (docs/study-format.md); default: the bundled vehicle.")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Study directory (resumed if a build was interrupted there); default runs/vehicle, or runs/<study name>.")] = None,
+    quick: Annotated[bool, typer.Option("--quick", help="CI budget: short campaign, small maps, short validation (~3 min).")] = False,
+    seed: Annotated[int, typer.Option(help="Seed of every random choice (the vehicle; a study file holds its own seeds).")] = 0,
     workers: Annotated[int | None, typer.Option(help="Local sampling processes (default: CPU count).")] = None,
     stage: Annotated[list[str] | None, typer.Option("--stage", help="Run only this stage (repeatable); the earlier ones must have run.")] = None,
 ) -> None:
-    """The whole pipeline on the bundled vehicle: analyze, sample, fit, assemble, refine, validate, bench, report."""
+    """The whole pipeline: analyze, sample, fit, assemble, (refine,) validate, bench, report."""
+    if study_file is not None:
+        _build_study(study_file, out, quick, workers, stage)
+        return
     from .pipeline.build import STAGES, build_vehicle
 
+    out = out if out is not None else Path("runs/vehicle")
     try:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                       TimeElapsedColumn(), console=err) as bar:
@@ -339,6 +344,38 @@ def build(
         t.add_row(name, f"{info['wall_s']:.0f}", str(info["budget_s"]), escape(json.dumps(extra, default=str)[:80]))
     console.print(t)
     _say(f"report: {res.report}\nmetrics: {res.metrics}")
+
+
+def _build_study(study_file: Path, out: Path | None, quick: bool, workers: int | None, stage: list[str] | None) -> None:
+    from .study import Study, build_study, format_metrics
+
+    _check_count("--workers", workers, 1)
+    try:
+        study = Study.from_toml(study_file)
+        res = build_study(study, out, quick=quick, workers=workers, stages=tuple(stage) if stage else None,
+                                 log_stage=lambda s, what: err.print(escape(f"{s}: {what}")))
+    except SurrosimError as exc:
+        _fail(exc)
+    _say(format_metrics(res))
+    if res.metrics and res.metrics.get("accepted") is False:
+        _fail(SurrosimError(f"build: the GSBM in {str(res.root)!r} does not meet the study's acceptance; see above."))
+
+
+@app.command()
+def init(
+    system: Annotated[str, typer.Option("--system", help="The system factory, 'package.module:function' (importable from the current folder).")],
+    out: Annotated[Path, typer.Option("--out", help="Study file to write (refused if it exists).")],
+    name: Annotated[str | None, typer.Option("--name", help="Study name (default: the factory's module).")] = None,
+) -> None:
+    """Write a commented study file for a system: its inputs, units and ranges taken from the ports."""
+    from .study import init_study
+
+    try:
+        path = init_study(system, out, name=name)
+    except SurrosimError as exc:
+        _fail(exc)
+    _say(f"wrote {path}: fill in the outputs to judge, the campaign and the validation scenarios, then "
+         f"`surrosim build {path}`")
 
 
 @app.command("export-fmu")

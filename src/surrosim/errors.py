@@ -13,6 +13,7 @@ __all__ = [
     "LockError",
     "NotWritableError",
     "DivergenceError",
+    "StudyError",
 ]
 
 
@@ -61,3 +62,14 @@ class NotWritableError(SurrosimError, PermissionError):
 
 class DivergenceError(SurrosimError, ArithmeticError):
     """A finished run's outputs hold NaN or infinity; names the model, the column and the time."""
+
+
+class StudyError(SurrosimError, ValueError):
+    """A study file is invalid; lists every problem at once, each naming the file and the key."""
+
+    def __init__(self, path: str, problems: list[str]):
+        self.path = path
+        self.problems = list(problems)
+        lines = "\n".join(f"  - {p}" for p in self.problems)
+        n = len(self.problems)
+        super().__init__(f"study file {path!r}: {n} problem{'s' if n != 1 else ''}:\n{lines}")

@@ -19,6 +19,7 @@ import numpy as np
 from .._checks import did_you_mean, is_finite_number, is_number, is_version
 from .._jsonio import MAX_BYTES, read_json, read_text
 from .._safeio import atomic_write
+from .._tables import interp_steps
 from ..errors import ScenarioError
 from .road import RoadProfile
 
@@ -133,20 +134,7 @@ class Scenario:
         """
         t = np.arange(self.n_steps(dt)) * dt
         cols = (self.throttle, self.brake_torque, np.radians(self.steering_wheel_angle_deg))
-        return np.column_stack([_interp_steps(t, self.time, c) for c in cols])
-
-
-def _interp_steps(t: np.ndarray, tp: np.ndarray, fp: np.ndarray) -> np.ndarray:
-    # right-continuous linear interpolation that allows pairs of equal stamps (steps)
-    j = np.searchsorted(tp, t, side="right")
-    hi = np.clip(j, 1, tp.size - 1) if tp.size > 1 else np.zeros_like(j)
-    lo = np.maximum(hi - 1, 0)
-    span = tp[hi] - tp[lo]
-    w = np.where(span > 0, (t - tp[lo]) / np.where(span > 0, span, 1.0), 0.0)
-    w = np.clip(w, 0.0, 1.0)
-    out = fp[lo] + w * (fp[hi] - fp[lo])
-    out = np.where(t >= tp[-1], fp[-1], out)
-    return np.where(t < tp[0], fp[0], out)
+        return np.column_stack([interp_steps(t, self.time, c) for c in cols])
 
 
 def _where(src: str | None) -> str:

@@ -1,0 +1,26 @@
+"""The study engine: any multi-subsystem model, declared in one ``study.toml``, through the whole pipeline.
+
+:class:`Study` is the typed, frozen study (``Study.from_toml``); :func:`build` runs analyze ->
+sample -> fit -> assemble -> validate -> bench -> report on it. The engine imports the stages
+only, never a particular model (import-linter contract).
+"""
+
+from .engine import STAGES, BuildResult, build_study, default_out, format_metrics, load_built_study
+from .init import init_study
+from .scenario import InputScenario, load_input_scenario, save_input_scenario
+from .spec import (
+    CampaignSpec,
+    DecompositionSpec,
+    FitSpec,
+    InputSpec,
+    MapOverride,
+    OutputSpec,
+    RealtimeSpec,
+    Study,
+    SystemSpec,
+    ValidationSpec,
+)
+
+__all__ = ["Study", "SystemSpec", "InputSpec", "OutputSpec", "CampaignSpec", "DecompositionSpec", "FitSpec",
+           "ValidationSpec", "RealtimeSpec", "MapOverride", "build_study", "format_metrics", "init_study", "BuildResult", "STAGES", "default_out",
+           "load_built_study", "InputScenario", "load_input_scenario", "save_input_scenario"]

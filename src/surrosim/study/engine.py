@@ -1,0 +1,657 @@
+"""The study engine: the whole pipeline for any study, as named steps over a study directory.
+
+``build(study, root)`` runs, resuming from the last finished step:
+
+1. **analyze** (:func:`analyze`): the System's DSM, lag errors of its state-carried loop
+   couplings measured on training runs, tears, submodels (``decomposition.json``);
+2. **sample** (:func:`sample`): the generated training campaign (signal generators over a
+   design, :func:`surrosim.sampling.campaign_signals`) run on the reference in parallel
+   (``dataset/``);
+3. **fit** (:func:`fit`): per submodel an automatic map configuration chosen from the
+   training data (:func:`configure_submodel`), then the family by free-run scores on
+   held-out *training* runs (``models/``, ``fit.json``);
+4. **assemble** (:func:`assemble`): the GSBM (``gsbm.npz``);
+5. **validate** (:func:`validate`): free runs against the reference over the study's
+   validation scenarios, PRE and acceptance (``validation.json``);
+6. **bench** (:func:`bench`): per-step time of the GSBM, the reference and the reference at
+   coarser steps, in one run (``bench.json``);
+7. **report**: ``metrics.json``.
+
+The engine knows no particular model; the study file says everything (docs/study-format.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._jsonio import read_json
+from .._lock import study_lock
+from .._safeio import atomic_write_text, load_arrays, save_arrays
+from ..decompose import decompose, tear_candidates
+from ..decompose.dsm import DSM
+from ..errors import ModelFileError, StudyError, ValidationError
+from ..evaluate import bench_steps, pre_summary
+from ..gsbm import GSBM, Envelope, Stage, load_gsbm, save_gsbm
+from ..sampling import Scenario, read_dataset, sample_runs
+from ..sampling.signals import campaign_signals
+from ..surrogates import ANN, Kriging, Polynomial, select_step_map
+from ..surrogates.files import FAMILIES
+from ..surrogates.step_map import StepMap, load_step_map
+from ..system import System, SystemModel
+from .scenario import load_input_scenario
+from .spec import Study
+
+__all__ = ["STAGES", "build_study", "format_metrics", "analyze", "sample", "fit", "assemble", "validate", "bench", "MapSpec",
+           "SubmodelPlan", "configure_submodel", "choose_stride", "training_runs", "StudyModelFactory",
+           "default_out", "load_built_study", "BuildResult"]
+
+log = logging.getLogger(__name__)
+STAGES = ("analyze", "sample", "fit", "assemble", "validate", "bench", "report")
+_MAP_KIND = "surrogate/StepMap"
+#: Strides a dynamic map may take (data rows per map step).
+STRIDES = (1, 2, 5, 10, 20, 50)
+#: A map step may be at most this fraction of the fastest fed-back signal's time scale
+#: ``std(x) / std(dx/dt)`` (1 / (2 pi f) for a sine of frequency f: about 12 map steps a period).
+STRIDE_FRACTION = 0.5
+#: Lag-error runs of the analysis: the first runs of the campaign, at most this many seconds each.
+ANALYZE_RUNS, ANALYZE_SECONDS = 4, 20.0
+#: Coarser steps the bench runs the reference at, as multiples of its step.
+COARSE_FACTORS = (2, 5, 10)
+
+
+def default_out(study: Study) -> Path:
+    """``runs/<study name>``."""
+    return Path("runs") / study.name
+
+
+def _sha(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _write_json(path: Path, doc: Any) -> Path:
+    return atomic_write_text(path, json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
+
+
+def _finite(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+# ------------------------------------------------------------------------ the reference
+@dataclass(frozen=True)
+class StudyModelFactory:
+    """Picklable model factory for sampling workers: the study's System as a SystemModel."""
+
+    study_file: str
+    quick: bool = False
+
+    def __call__(self, dt: float | None = None) -> SystemModel:
+        study = Study.from_toml(self.study_file, check_system=False)
+        system = study.build_system()
+        if dt is not None and dt != system.dt:
+            system = System(list(system.subsystems), torn=sorted(system.torn), solver=system.solver, dt=dt,
+                            name=system.name)
+        return SystemModel(system, inputs=study.input_names)
+
+
+def reference_model(study: Study, dt: float | None = None) -> SystemModel:
+    """The study's reference at its step (or ``dt``), inputs in the study's order."""
+    return StudyModelFactory(str(study.path))(dt)
+
+
+def campaign(study: Study, quick: bool) -> list[Scenario]:
+    """The training runs: generated signals per input, a design over their parameters, seeded."""
+    c = study.campaign
+    n, duration = (c.quick_runs, c.quick_duration) if quick else (c.runs, c.duration)
+    runs = campaign_signals([i.channel() for i in study.inputs], n, duration, study.system.dt, seed=c.seed,
+                            design_method=c.design)
+    T = max(int(round(duration / study.system.dt)), 1)
+    return [Scenario(r.id, np.ascontiguousarray(r.inputs[:T]), seed=r.seed,
+                     meta={"kinds": r.kinds, "params": r.params}) for r in runs]
+
+
+# --------------------------------------------------------------------------- 1. analyze
+def analyze(study: Study, root: Path, quick: bool = False) -> dict[str, Any]:
+    """Decompose the System: tears by measured lag error on training runs; ``decomposition.json``."""
+    system = study.build_system()
+    dsm = DSM.from_system(system)
+    runs = campaign(study, quick)[:ANALYZE_RUNS]
+    T = min(int(round(ANALYZE_SECONDS / system.dt)), runs[0].inputs.shape[0])
+    model = SystemModel(system, inputs=study.input_names)
+    order = [model.input_names.index(c) for c in SystemModel(system).input_names]
+    inputs = [r.inputs[:T, order] for r in runs]
+    mode = study.decomposition.tear
+    if mode == "none":
+        dec = decompose(system, tear="declared", untearable=tear_candidates(dsm, "measured"), verify=False)
+    elif mode == "declared":
+        dec = decompose(system, tear="declared", threshold=study.decomposition.threshold, inputs=inputs)
+    else:
+        dec = decompose(system, tear=study.decomposition.threshold, inputs=inputs)
+    doc = {"format": 1, "study": study.name, "tear": mode, "threshold": study.decomposition.threshold,
+           "lag_error_runs": [r.id for r in runs], "lag_error_seconds": T * system.dt, **dec.to_dict()}
+    _write_json(root / "decomposition.json", doc)
+    return doc
+
+
+def _columns(system: System) -> dict[str, tuple[str, ...]]:
+    return {p.name: tuple(p.columns) for p in system.signals}
+
+
+def submodel_roles(decomposition: dict[str, Any], system: System) -> dict[str, dict[str, list[str]]]:
+    """Recorded columns of every submodel by role: external, coupled, torn, outputs, states, members."""
+    cols = _columns(system)
+
+    def flat(ports: Sequence[str]) -> list[str]:
+        return list(dict.fromkeys(c for p in ports for c in cols[p]))
+
+    out = {}
+    for s in decomposition["submodels"]:
+        states = [f"{m}.{x}" for m in s["members"] for x in system.subsystem(m).state_names()]
+        out[s["name"]] = {"members": list(s["members"]), "external": flat(s["external_inputs"]),
+                          "coupled": flat([p for _, p in s["coupled_inputs"] if p is not None]),
+                          "torn": flat([t["port"] for t in s["torn_inputs"]]), "outputs": flat(s["outputs"]),
+                          "states": states}
+    return out
+
+
+# ---------------------------------------------------------------------------- 2. sample
+def sample(study: Study, root: Path, quick: bool = False, workers: int | None = None,
+           progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Run the training campaign on the reference into ``dataset/`` (resumable parts)."""
+    scenarios = campaign(study, quick)
+    config = {"study": study.name, "system": study.system.factory, "params": _file_sha(study.system.params),
+              "dt": study.system.dt, "inputs": [i.__dict__ for i in study.inputs], "quick": quick}
+    t0 = time.perf_counter()
+    run = sample_runs(StudyModelFactory(str(study.path), quick), scenarios, out_dir=root / "dataset", config=config,
+                      workers=workers, progress=progress)
+    doc = {"format": 1, "runs": [s.id for s in scenarios], "seconds": sum(s.inputs.shape[0] for s in scenarios) * study.system.dt,
+           "parts_written": len(run.written), "parts_skipped": len(run.skipped), "wall_s": time.perf_counter() - t0,
+           "simulate_s": run.simulate_s}
+    _write_json(root / "sample.json", doc)
+    return doc
+
+
+def _file_sha(path: Path | None) -> str | None:
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path is not None else None
+
+
+def training_runs(root: Path) -> dict[str, dict[str, np.ndarray]]:
+    """Every training run of the dataset: scenario -> column -> values at every step."""
+    df = read_dataset(root / "dataset")
+    runs = {}
+    for name, g in df.groupby("scenario", sort=True):
+        g = g.sort_values("time")
+        runs[str(name)] = {c: g[c].to_numpy(dtype=float) for c in g.columns if c not in ("scenario", "dt")}
+    return runs
+
+
+# ------------------------------------------------------------------------------- 3. fit
+@dataclass(frozen=True)
+class MapSpec:
+    """One step map of a submodel: ``dynamic`` (fed back its outputs) or ``static`` (algebraic)."""
+
+    kind: str
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    torn: tuple[str, ...]
+    stride: int
+    families: tuple[str, ...]
+    discrete: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class SubmodelPlan:
+    """The configuration chosen for one submodel, with the evidence and any override."""
+
+    name: str
+    members: tuple[str, ...]
+    maps: tuple[MapSpec, ...]
+    evidence: dict[str, Any] = field(default_factory=dict)
+    override: str | None = None
+
+
+def _varies(runs: dict[str, dict[str, np.ndarray]], c: str) -> bool:
+    v = np.concatenate([r[c] for r in runs.values()])
+    return bool(np.ptp(v) > 1e-12 * max(1.0, float(np.max(np.abs(v)))))
+
+
+def _twin(runs: dict[str, dict[str, np.ndarray]], c: str, columns: Sequence[str]) -> str | None:
+    for o in columns:
+        if all(np.array_equal(r[c], r[o]) for r in runs.values()):
+            return o
+    return None
+
+
+def _integer_valued(runs: dict[str, dict[str, np.ndarray]], c: str) -> bool:
+    v = np.concatenate([r[c] for r in runs.values()])
+    return bool(np.all(v == np.round(v)) and np.unique(v).size >= 2)
+
+
+def _monotone(runs: dict[str, dict[str, np.ndarray]], c: str) -> bool:
+    return all(np.all(np.diff(r[c]) >= 0) for r in runs.values()) or all(np.all(np.diff(r[c]) <= 0) for r in runs.values())
+
+
+def time_scale(runs: dict[str, dict[str, np.ndarray]], c: str, dt: float) -> float:
+    """``std(x) / std(dx/dt)`` over every run (s): 1 / (2 pi f) for a sine of frequency f."""
+    x = np.concatenate([r[c] - r[c].mean() for r in runs.values()])
+    d = np.concatenate([np.diff(r[c]) / dt for r in runs.values()])
+    sd = float(np.std(d))
+    return float(np.std(x)) / sd if sd > 0 else math.inf
+
+
+def choose_stride(scales: Sequence[float], dt: float, realtime_dt: float) -> int:
+    """The largest of :data:`STRIDES` whose map step is at most ``STRIDE_FRACTION`` of the fastest scale.
+
+    A stride must be a whole number of real-time steps as well (the map steps on the loop's grid).
+    """
+    fastest = min(scales) if scales else math.inf
+    k_rt = max(int(round(realtime_dt / dt)), 1)
+    ok = [s for s in STRIDES if s * dt <= STRIDE_FRACTION * fastest and s % k_rt == 0]
+    return max(ok) if ok else k_rt
+
+
+def configure_submodel(name: str, roles: dict[str, list[str]], runs: dict[str, dict[str, np.ndarray]], *,
+                       needed: set[str], dt: float, realtime_dt: float, families: Sequence[str],
+                       override: Any = None) -> SubmodelPlan:
+    """Choose a submodel's maps from its training data alone.
+
+    - **Inputs**: its external, coupled and torn columns that vary in training.
+    - **Fed back** (the dynamic map's outputs): its members' states that vary, each replaced by
+      an output equal to it on every row (fed back once, never twice: docs/step-maps.md,
+      "Resting states"), less states no one reads that only ever grow or only ever fall (an
+      integrated position: feeding it back makes the map extrapolate in it).
+    - **Stride**: :func:`choose_stride` of the fed-back signals' time scales (integer-valued
+      signals switch: their jumps are not counted).
+    - **Static map**: the outputs others read or the study judges that are not fed back, as a
+      function of the inputs and the fed-back signals of the same step.
+    - **Discrete**: fed-back columns that take only integer values in training.
+    """
+    inputs = [c for c in roles["external"] + roles["coupled"] + roles["torn"] if _varies(runs, c)]
+    outputs = [c for c in roles["outputs"] if _varies(runs, c)]
+    evidence: dict[str, Any] = {"left_out": {}}
+    fed: list[str] = []
+    for c in roles["states"]:
+        if not _varies(runs, c):
+            evidence["left_out"][c] = "constant in training"
+            continue
+        twin = _twin(runs, c, outputs)
+        if twin is not None:
+            if twin not in fed:
+                fed.append(twin)
+            evidence["left_out"][c] = f"equal to output {twin!r} on every training row (fed back once, as {twin!r})"
+            continue
+        if _monotone(runs, c):
+            evidence["left_out"][c] = "only ever grows or only ever falls in training, and no one reads it (an integrator)"
+            continue
+        fed.append(c)
+    override_text = None
+    if override is not None and override.feed_back is not None:
+        fed = list(override.feed_back)
+        override_text = override.reason
+    want = [c for c in outputs if c in needed and c not in fed]
+    if not fed:   # no dynamics: a static map of the inputs
+        maps = (MapSpec("static", tuple(inputs), tuple(want), tuple(c for c in inputs if c in roles["torn"]), 1,
+                        tuple(families)),)
+        return SubmodelPlan(name, tuple(roles["members"]), maps, evidence, override_text)
+    discrete = tuple(c for c in fed if _integer_valued(runs, c))
+    # a switching (integer) signal jumps: its jumps are events, not a time scale of the dynamics
+    scales = {c: time_scale(runs, c, dt) for c in fed if c not in discrete}
+    stride = choose_stride(list(scales.values()), dt, realtime_dt)
+    evidence["time_scales_s"] = scales
+    evidence["stride_rule"] = f"largest of {STRIDES} with stride * dt <= {STRIDE_FRACTION} * min time scale"
+    fams = tuple(families)
+    if override is not None:
+        if override.stride is not None:
+            stride = override.stride
+            override_text = override.reason
+        if override.families is not None:
+            fams = override.families
+            override_text = override.reason
+    torn = tuple(c for c in inputs if c in roles["torn"])
+    maps = [MapSpec("dynamic", tuple(inputs), tuple(fed), torn, stride, fams, discrete)]
+    if want:
+        maps.append(MapSpec("static", tuple(inputs + fed), tuple(want), torn, stride, fams))
+    return SubmodelPlan(name, tuple(roles["members"]), tuple(maps), evidence, override_text)
+
+
+def _needed(roles: dict[str, dict[str, list[str]]], judged: Sequence[str]) -> set[str]:
+    read = {c for r in roles.values() for c in r["coupled"] + r["torn"]}
+    return read | set(judged)
+
+
+def _family(name: str, quick: bool) -> Any:
+    if quick:
+        return {"Polynomial": Polynomial(degree=1), "ANN": ANN(hidden_layer_sizes=(16,), max_iter=300),
+                "Kriging": Kriging(max_points=100)}.get(name, FAMILIES[name]())
+    if name == "Kriging":
+        return Kriging(max_points=200)
+    return FAMILIES[name]()
+
+
+def trajectories(runs: dict[str, dict[str, np.ndarray]], inputs: Sequence[str], outputs: Sequence[str],
+                 torn: Sequence[str] = (), decimate: int = 1) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``(U, Y)`` per run, every ``decimate``-th row; torn columns taken from the previous step."""
+    out = []
+    for r in runs.values():
+        cols = [np.concatenate([r[c][:1], r[c][:-1]]) if c in torn else r[c] for c in inputs]
+        out.append((np.column_stack(cols)[::decimate], np.column_stack([r[c] for c in outputs])[::decimate]))
+    return out
+
+
+def _restride(model: StepMap, stride: int) -> StepMap:
+    meta, arrays = model.to_arrays()
+    meta["params"]["stride"] = int(stride)
+    return StepMap.from_arrays(meta, arrays)
+
+
+def fit(study: Study, root: Path, quick: bool = False, progress: Callable[[int, int, str], None] | None = None) -> dict[str, Any]:
+    """Configure and fit every submodel's maps (``models/<submodel>+<k>.npz``, ``fit.json``)."""
+    system = study.build_system()
+    dec = read_json(root / "decomposition.json", "decomposition", error=ModelFileError)
+    roles = submodel_roles(dec, system)
+    runs = training_runs(root)
+    needed = _needed(roles, study.output_names)
+    fams = ("Polynomial", "ANN", "Kriging") if quick else study.fit.families
+    n_maps_guess = 2 * len(roles)
+    budget = study.realtime.budget_us / max(n_maps_guess, 1)
+    names = sorted(runs)
+    report: dict[str, Any] = {"format": 1, "quick": quick, "training_runs": names, "latency_budget_us_per_map": budget,
+                              "submodels": {}}
+    for i, (name, r) in enumerate(roles.items()):
+        plan = configure_submodel(name, r, runs, needed=needed, dt=study.system.dt, realtime_dt=study.realtime.dt,
+                                  families=fams, override=study.override_for(r["members"]))
+        entries = []
+        for k, m in enumerate(plan.maps):
+            entries.append(_fit_map(root, name, k, m, runs, study, quick, budget))
+        report["submodels"][name] = {"members": list(plan.members), "evidence": plan.evidence,
+                                     "override": plan.override, "maps": entries}
+        _write_json(root / "fit.json", report)
+        if progress is not None:
+            progress(i + 1, len(roles), name)
+    return report
+
+
+def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str, np.ndarray]], study: Study,
+             quick: bool, budget: float) -> dict[str, Any]:
+    static = m.kind == "static"
+    template = StepMap(Polynomial(), input_lags=[0] if static else 1, output_lags=0 if static else 1,
+                       target="next" if static else "increment", discrete=[m.outputs.index(c) for c in m.discrete],
+                       bounded="all", random_state=study.campaign.seed)
+    cands = [_family(f, quick) for f in m.families]
+    decimate = max(m.stride, 10) if static else m.stride
+    trajs = trajectories(runs, m.inputs, m.outputs, m.torn, decimate=decimate)
+    t0 = time.perf_counter()
+    try:
+        rep = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=study.fit.cv,
+                              n_trials=study.fit.trials, latency_budget_us=budget, seed=study.campaign.seed)
+    except ValidationError:   # nothing under the per-map budget: the fastest candidate, reported as such
+        rep = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=study.fit.cv,
+                              n_trials=study.fit.trials, seed=study.campaign.seed)
+    model = _restride(rep.models[0], m.stride)
+    meta, arrays = model.to_arrays()
+    meta["fit"] = {"submodel": name, "map": k, "kind": m.kind, "inputs": list(m.inputs), "outputs": list(m.outputs),
+                   "torn": list(m.torn), "stride": m.stride}
+    path = root / "models" / f"{name}+{k}.npz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_arrays(path, _MAP_KIND, meta, arrays)
+    sel = rep.to_dict()
+    return {"kind": m.kind, "inputs": list(m.inputs), "outputs": list(m.outputs), "torn": list(m.torn),
+            "stride": m.stride, "discrete": list(m.discrete), "families": list(m.families), "model": path.name,
+            "chosen": _finite(sel["chosen"][0]), "candidates": _finite(sel["candidates"]), "wall_s": time.perf_counter() - t0}
+
+
+# -------------------------------------------------------------------------- 4. assemble
+def assemble(study: Study, root: Path) -> GSBM:
+    """Chain the fitted maps in submodel order into the GSBM (``gsbm.npz``)."""
+    rep = read_json(root / "fit.json", "fit report", error=ModelFileError)
+    stages = []
+    for name, sub in rep["submodels"].items():
+        for k, m in enumerate(sub["maps"]):
+            path = root / "models" / m["model"]
+            meta, _ = load_arrays(path, kind=_MAP_KIND)
+            stages.append(Stage(f"{name}+{k}", load_step_map(path), inputs=tuple(meta["fit"]["inputs"]),
+                                outputs=tuple(meta["fit"]["outputs"]), torn=tuple(meta["fit"]["torn"])))
+    runs = training_runs(root)
+    U = np.concatenate([np.column_stack([r[c] for c in study.input_names]) for r in runs.values()])
+    gsbm = GSBM(stages, dt=study.system.dt, input_names=study.input_names, output_names=study.output_names,
+                envelope=Envelope.from_data(study.input_names, U))
+    save_gsbm(gsbm, root / "gsbm.npz")
+    return gsbm
+
+
+def _initial(gsbm: GSBM, frame: dict[str, np.ndarray]) -> dict[str, float]:
+    return {c: float(frame[c][0]) for s in gsbm.stages for c in s.outputs if c in frame}
+
+
+def _record_frame(record: Any) -> dict[str, np.ndarray]:
+    """One instance's signal and state columns of a Record, column -> (T,)."""
+    out = {c: np.ascontiguousarray(record.signals[:, 0, j]) for j, c in enumerate(record.signal_columns)}
+    out.update({c: np.ascontiguousarray(record.states[:, 0, j]) for j, c in enumerate(record.state_columns)})
+    return out
+
+
+def run_pair(study: Study, gsbm: GSBM, inputs: np.ndarray, ref: SystemModel) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The reference record and the GSBM's free run from the reference's start, same inputs."""
+    ref.reset(u0=inputs[0])
+    frame = _record_frame(ref.simulate(inputs))
+    y = gsbm.simulate(inputs, initial=_initial(gsbm, frame))
+    return frame, y
+
+
+# -------------------------------------------------------------------------- 5. validate
+def validate(study: Study, root: Path) -> dict[str, Any]:
+    """Free runs of the GSBM against the reference on every validation scenario; ``validation.json``."""
+    gsbm = load_gsbm(root / "gsbm.npz")
+    ref = reference_model(study)
+    outs = list(study.output_names)
+    acc = study.validation
+    if not acc.scenarios:
+        raise StudyError(str(study.path), ["validation.scenarios: no validation scenario; write held-out scenario "
+                                           "files (surrosim-scenario version 2) before the first fit and list them"])
+    result: dict[str, Any] = {"format": 1, "acceptance": {"max_abs_pre": acc.max_abs_pre, "mean_abs_pre": acc.mean_abs_pre},
+                              "scenarios": {}}
+    for path in acc.scenarios:
+        sc = load_input_scenario(path, study.inputs)
+        U = sc.inputs(study.inputs, study.system.dt)
+        frame, y = run_pair(study, gsbm, U, ref)
+        Y = np.column_stack([frame[c] for c in outs])
+        rows = pre_summary(Y, y, outs, floors=study.floors, max_bound=acc.max_abs_pre, mean_bound=acc.mean_abs_pre)
+        exc = gsbm.envelope.excursions(U) if gsbm.envelope is not None else []
+        result["scenarios"][sc.name] = {"file": str(path), "duration_s": U.shape[0] * study.system.dt,
+                                        "outputs": {r.output: r.to_dict() for r in rows},
+                                        "accepted": all(r.accepted for r in rows),
+                                        "outside_envelope": [dataclasses.asdict(e) for e in exc]}
+    result["accepted"] = bool(result["scenarios"]) and all(s["accepted"] for s in result["scenarios"].values())
+    _write_json(root / "validation.json", result)
+    return result
+
+
+# ----------------------------------------------------------------------------- 6. bench
+def bench(study: Study, root: Path, quick: bool = False) -> dict[str, Any]:
+    """Per-step time of the GSBM, the reference and the coarsened reference, on one validation input, one run."""
+    gsbm = load_gsbm(root / "gsbm.npz")
+    if not study.validation.scenarios:
+        raise StudyError(str(study.path), ["validation.scenarios: the bench needs at least one validation scenario"])
+    sc = load_input_scenario(study.validation.scenarios[0], study.inputs)
+    U = sc.inputs(study.inputs, study.system.dt)
+    if quick:
+        U = U[: min(U.shape[0], 3000)]
+    runs = 2 if quick else 4
+    ref = reference_model(study)
+    t_ref = bench_steps(ref, U, label="reference", runs=runs)
+    t_gs = bench_steps(gsbm, U, label="gsbm", runs=runs)
+    coarse = []
+    for f in COARSE_FACTORS:
+        dt = study.system.dt * f
+        try:
+            model = reference_model(study, dt)
+            Uc = U[::f]
+            t = bench_steps(model, Uc, label=f"reference dt={dt:g}", runs=runs)
+            model.reset(u0=Uc[0])
+            frame = _record_frame(model.simulate(Uc))
+            ref.reset(u0=U[0])
+            full = _record_frame(ref.simulate(U))
+            outs = list(study.output_names)
+            rows = pre_summary(np.column_stack([full[c][::f][: Uc.shape[0]] for c in outs]),
+                               np.column_stack([frame[c] for c in outs]), outs, floors=study.floors,
+                               max_bound=study.validation.max_abs_pre, mean_bound=study.validation.mean_abs_pre)
+            coarse.append({"dt": dt, "median_us_per_ms": t.median_us / (f * study.system.dt / 1e-3),
+                           "median_us": t.median_us, "p99_us": t.p99_us,
+                           "worst_max_abs_pre": max(r.max_abs for r in rows), "accepted": all(r.accepted for r in rows)})
+        except Exception as exc:   # a coarse step the reference cannot take is a result, not a crash
+            coarse.append({"dt": dt, "failed": f"{type(exc).__name__}: {exc}"})
+    per_ms = 1e-3 / study.system.dt
+    doc = {"format": 1, "scenario": sc.name, "steps": int(U.shape[0]), "reference": t_ref.to_dict(),
+           "gsbm": t_gs.to_dict(), "speedup": t_ref.median_us / t_gs.median_us,
+           "speedup_p99": t_ref.p99_us / t_gs.p99_us, "coarse": coarse,
+           "gsbm_median_us_per_ms": t_gs.median_us * per_ms, "budget_us": study.realtime.budget_us,
+           "within_budget": t_gs.p99_us <= study.realtime.budget_us}
+    ok = [c for c in coarse if "failed" not in c and c["accepted"]]
+    fastest = min(ok, key=lambda c: c["median_us_per_ms"]) if ok else None
+    doc["fastest_accurate_coarse"] = fastest
+    doc["speedup_vs_coarse"] = (fastest["median_us_per_ms"] / doc["gsbm_median_us_per_ms"]) if fastest else None
+    _write_json(root / "bench.json", doc)
+    return doc
+
+
+# ----------------------------------------------------------------------------- build
+@dataclass(frozen=True)
+class BuildResult:
+    root: Path
+    ran: tuple[str, ...]
+    skipped: tuple[str, ...]
+    metrics: dict[str, Any]
+
+
+def _record_study(root: Path, study: Study, quick: bool) -> dict[str, Any]:
+    text = study.path.read_text(encoding="utf-8")
+    doc = {"format": 1, "study_file": str(study.path), "study_sha256": hashlib.sha256(text.encode()).hexdigest(),
+           "params_sha256": _file_sha(study.system.params), "quick": quick, "name": study.name}
+    path = root / "study.json"
+    if path.is_file():
+        old = read_json(path, "study record", error=ModelFileError)
+        if not isinstance(old, dict) or {k: old.get(k) for k in ("study_sha256", "params_sha256", "quick")} != \
+                {k: doc[k] for k in ("study_sha256", "params_sha256", "quick")}:
+            raise StudyError(str(study.path), [f"the folder {str(root)!r} holds a build of another study file, "
+                                               "parameter file or budget; give another --out or remove it"])
+        return old
+    atomic_write_text(root / "study.toml", text)
+    _write_json(path, doc)
+    return doc
+
+
+def load_built_study(root: str | Path) -> Study:
+    """The study a build folder was made from (its recorded copy ``study.toml`` beside ``study.json``)."""
+    root = Path(root)
+    rec = read_json(root / "study.json", "study record", error=ModelFileError)
+    if not isinstance(rec, dict) or not isinstance(rec.get("study_file"), str):
+        raise ModelFileError(f"{str(root / 'study.json')!r} is not a study record written by surrosim build.")
+    return Study.from_toml(rec["study_file"], check_system=False)
+
+
+def build_study(study: Study, root: str | Path | None = None, *, quick: bool = False, workers: int | None = None,
+          stages: Sequence[str] | None = None, log_stage: Callable[[str, str], None] | None = None) -> BuildResult:
+    """Run the pipeline into ``root`` (default ``runs/<name>``), resuming from the last finished stage."""
+    root = Path(root) if root is not None else default_out(study)
+    wanted = tuple(stages) if stages else STAGES
+    for s in wanted:
+        if s not in STAGES:
+            raise ValidationError(f"build: stage {s!r} is not one of {', '.join(STAGES)}.")
+    ran, skipped = [], []
+    with study_lock(root, "surrosim build", clean=True):
+        _record_study(root, study, quick)
+        state_path = root / "build.json"
+        state = read_json(state_path, "build state", error=ModelFileError) if state_path.is_file() else {"done": {}}
+        done = state.get("done", {}) if isinstance(state, dict) else {}
+        metrics: dict[str, Any] = {}
+        for s in STAGES:
+            if s not in wanted:
+                continue
+            if s in done and not stages:
+                skipped.append(s)
+                continue
+            if log_stage:
+                log_stage(s, "start")
+            t0 = time.perf_counter()
+            if s == "analyze":
+                analyze(study, root, quick)
+            elif s == "sample":
+                sample(study, root, quick, workers)
+            elif s == "fit":
+                fit(study, root, quick)
+            elif s == "assemble":
+                assemble(study, root)
+            elif s == "validate":
+                validate(study, root)
+            elif s == "bench":
+                bench(study, root, quick)
+            else:
+                metrics = _metrics(study, root)
+            done[s] = {"wall_s": time.perf_counter() - t0}
+            _write_json(state_path, {"format": 1, "done": done})
+            ran.append(s)
+            if log_stage:
+                log_stage(s, "done")
+        if not metrics and (root / "metrics.json").is_file():
+            metrics = read_json(root / "metrics.json", "metrics", error=ModelFileError)
+    return BuildResult(root, tuple(ran), tuple(skipped), metrics)
+
+
+def _metrics(study: Study, root: Path) -> dict[str, Any]:
+    val = read_json(root / "validation.json", "validation", error=ModelFileError)
+    ben = read_json(root / "bench.json", "bench", error=ModelFileError)
+    fitr = read_json(root / "fit.json", "fit", error=ModelFileError)
+    doc = {"format": 1, "study": study.name, "accepted": val.get("accepted"),
+           "scenarios": {k: {o: {"max_abs_pre": v["max_abs_pre"], "mean_abs_pre": v["mean_abs_pre"]}
+                             for o, v in s["outputs"].items()} for k, s in val["scenarios"].items()},
+           "speedup": ben.get("speedup"), "speedup_vs_coarse": ben.get("speedup_vs_coarse"),
+           "gsbm_median_us": ben["gsbm"]["median_us"], "gsbm_p99_us": ben["gsbm"]["p99_us"],
+           "reference_median_us": ben["reference"]["median_us"],
+           "overrides": {k: s["override"] for k, s in fitr["submodels"].items() if s.get("override")},
+           "maps": {f"{k}+{i}": {"kind": m["kind"], "family": m["chosen"].get("family"), "stride": m["stride"],
+                                 "outputs": m["outputs"]} for k, s in fitr["submodels"].items()
+                    for i, m in enumerate(s["maps"])}}
+    _write_json(root / "metrics.json", doc)
+    return doc
+
+
+def format_metrics(res: BuildResult) -> str:
+    """A plain-text summary of a build: stages, acceptance per scenario, speed."""
+    m = res.metrics or {}
+    lines = [f"built {res.root} (ran: {', '.join(res.ran) or 'nothing'}; already done: {', '.join(res.skipped) or 'none'})"]
+    for name, outs in (m.get("scenarios") or {}).items():
+        worst = max(outs.items(), key=lambda kv: kv[1]["max_abs_pre"] if kv[1]["max_abs_pre"] is not None else math.inf)
+        lines.append(f"  {name}: worst {worst[0]} max |PRE| {_pct(worst[1]['max_abs_pre'])}, "
+                     f"mean {_pct(worst[1]['mean_abs_pre'])}")
+    if m:
+        lines.append(f"accepted: {m.get('accepted')}; GSBM {m.get('gsbm_median_us', float('nan')):.1f} us median per step, "
+                     f"{m.get('speedup') or float('nan'):.1f}x the reference"
+                     + (f", {m['speedup_vs_coarse']:.1f}x the fastest accurate coarsened reference"
+                        if m.get("speedup_vs_coarse") else ", no coarsened reference met the acceptance"))
+        if m.get("overrides"):
+            lines.append(f"overrides: {m['overrides']}")
+    return "\n".join(lines)
+
+
+def _pct(v: Any) -> str:
+    return "inf" if v is None else f"{v:.2f} %"

@@ -1,0 +1,601 @@
+"""A study, declared in one TOML file: the typed, frozen specification the engine runs.
+
+``Study.from_toml(path)`` reads ``study.toml`` (format ``surrosim-study``, version 1,
+docs/study-format.md) with :mod:`tomllib`, checks every key and reports every problem in one
+:class:`~surrosim.errors.StudyError`, each naming the file and the key (unknown keys with a
+did-you-mean, reversed or empty ranges, a validation seed used for training, ...).  With
+``check_system=True`` (the default) it also imports the system factory, builds the
+:class:`~surrosim.system.System` and checks the study against its ports: every external input
+declared (none left unconnected), units equal, ranges inside the ports' ranges, judged
+outputs that exist.
+
+Below this edge everything is a frozen dataclass; no stage reads the TOML again.
+"""
+
+from __future__ import annotations
+
+import glob
+import importlib
+import math
+import re
+import sys
+import tomllib
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .._checks import did_you_mean, is_finite_number, is_version
+from ..errors import StudyError
+from ..sampling.signals import GENERATOR_KINDS, InputChannel
+from ..surrogates.files import FAMILIES as _FAMILIES
+from ..system import System
+
+__all__ = ["FORMAT", "VERSION", "Study", "SystemSpec", "InputSpec", "OutputSpec", "CampaignSpec", "DecompositionSpec",
+           "FitSpec", "ValidationSpec", "RealtimeSpec", "MapOverride", "TEAR_MODES", "DESIGNS", "MAX_FILE_BYTES"]
+
+FORMAT = "surrosim-study"
+VERSION = 1
+TEAR_MODES = ("measured", "declared", "none")
+DESIGNS = ("lhs", "sobol", "halton", "random")
+MAX_FILE_BYTES = 1 << 20
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+_FACTORY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*$")
+#: Largest macro step and duration a study may ask for (s); runs take duration / dt steps.
+MAX_DT, MIN_DT = 1.0, 1e-6
+MAX_DURATION = 3600.0
+MAX_RUNS = 10_000
+
+
+@dataclass(frozen=True)
+class SystemSpec:
+    """The reference: ``factory`` (``"package.module:function"``) returning a System.
+
+    ``path``: folders put in front of ``sys.path`` while the factory is imported (absolute);
+    ``params``: a parameter file handed to the factory as ``factory(params=str(path))``, or None
+    (then the factory is called with no argument); ``dt``: the macro step (s).
+    """
+
+    factory: str
+    path: tuple[Path, ...] = ()
+    params: Path | None = None
+    dt: float = 1e-3
+
+    @contextmanager
+    def _on_path(self) -> Iterator[None]:
+        added = [str(p) for p in self.path if str(p) not in sys.path]
+        sys.path[:0] = added
+        try:
+            yield
+        finally:
+            for p in added:
+                if p in sys.path:
+                    sys.path.remove(p)
+
+    def resolve(self) -> Callable[..., Any]:
+        """The factory function (imports its module)."""
+        module, _, func = self.factory.partition(":")
+        with self._on_path():
+            mod = importlib.import_module(module)
+        fn = getattr(mod, func, None)
+        if not callable(fn):
+            raise AttributeError(f"module {module!r} has no function {func!r}")
+        return fn
+
+    def build(self, params: Path | None = None) -> System:
+        """Call the factory (with ``params``, default this spec's parameter file) and check it returns a System."""
+        fn = self.resolve()
+        p = params if params is not None else self.params
+        system = fn(params=str(p)) if p is not None else fn()
+        if not isinstance(system, System):
+            raise TypeError(f"factory {self.factory!r} returned {type(system).__name__}, expected a surrosim.system.System")
+        if abs(system.dt - self.dt) > 1e-12 * self.dt:
+            system = System(list(system.subsystems), torn=sorted(system.torn), solver=system.solver, dt=self.dt,
+                            name=system.name)
+        return system
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """An external input: SI ``unit``, range ``[low, high]``, optional slew ``rate_limit`` (unit/s),
+    the ``rest`` value runs start from, and the generator kinds that excite it in training."""
+
+    name: str
+    unit: str
+    low: float
+    high: float
+    rate_limit: float | None = None
+    rest: float = 0.0
+    excite: tuple[str, ...] = GENERATOR_KINDS
+
+    def channel(self) -> InputChannel:
+        """The sampling stage's view of this input."""
+        return InputChannel(self.name, self.low, self.high, rate_limit=self.rate_limit, rest=self.rest,
+                            kinds=self.excite)
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """A judged output and its PRE floor (output units: the smallest max|y| PRE divides by)."""
+
+    name: str
+    floor: float
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """The training campaign: ``runs`` generated runs of ``duration`` s (the quick budget's
+    ``quick_runs`` x ``quick_duration``), their generator parameters from a ``design``, ``seed``."""
+
+    seed: int = 0
+    runs: int = 32
+    duration: float = 30.0
+    design: str = "lhs"
+    quick_runs: int = 6
+    quick_duration: float = 10.0
+
+
+@dataclass(frozen=True)
+class DecompositionSpec:
+    """``tear``: "measured" (every state-carried coupling in a loop whose lag error, measured on
+    training runs, is at most ``threshold`` max |PRE| %), "declared" (the subsystems' declared
+    tears, each verified) or "none"."""
+
+    tear: str = "measured"
+    threshold: float = 1.0
+
+
+@dataclass(frozen=True)
+class FitSpec:
+    """Candidate families, Optuna trials per family and folds over training runs."""
+
+    families: tuple[str, ...] = ("Polynomial", "MARS", "ANN", "RBF", "Kriging")
+    trials: int = 1
+    cv: int = 2
+
+
+@dataclass(frozen=True)
+class ValidationSpec:
+    """Held-out scenario files, the acceptance (max and mean |PRE| %), the long free run's
+    duration (0: none) and seed (never a training seed)."""
+
+    scenarios: tuple[Path, ...] = ()
+    max_abs_pre: float = 20.0
+    mean_abs_pre: float = 10.0
+    free_run_duration: float = 0.0
+    free_run_seed: int = 1_000_003
+
+
+@dataclass(frozen=True)
+class RealtimeSpec:
+    """The real-time step (s) and the per-step budget (µs) the GSBM must meet."""
+
+    dt: float = 1e-3
+    budget_us: float = 100.0
+
+
+@dataclass(frozen=True)
+class MapOverride:
+    """A hand choice for one submodel (named by its member subsystems), reported as an override."""
+
+    members: tuple[str, ...]
+    reason: str
+    stride: int | None = None
+    families: tuple[str, ...] | None = None
+    feed_back: tuple[str, ...] | None = None
+
+
+@dataclass(frozen=True)
+class Study:
+    """One study: the system, its inputs and judged outputs, campaign, checks and budgets."""
+
+    path: Path
+    name: str
+    system: SystemSpec
+    inputs: tuple[InputSpec, ...]
+    outputs: tuple[OutputSpec, ...]
+    description: str = ""
+    campaign: CampaignSpec = field(default_factory=CampaignSpec)
+    decomposition: DecompositionSpec = field(default_factory=DecompositionSpec)
+    fit: FitSpec = field(default_factory=FitSpec)
+    validation: ValidationSpec = field(default_factory=ValidationSpec)
+    realtime: RealtimeSpec = field(default_factory=RealtimeSpec)
+    overrides: tuple[MapOverride, ...] = ()
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(i.name for i in self.inputs)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return tuple(o.name for o in self.outputs)
+
+    @property
+    def floors(self) -> dict[str, float]:
+        return {o.name: o.floor for o in self.outputs}
+
+    def override_for(self, members: Sequence[str]) -> MapOverride | None:
+        key = tuple(sorted(members))
+        return next((o for o in self.overrides if tuple(sorted(o.members)) == key), None)
+
+    def build_system(self, params: Path | None = None) -> System:
+        """The reference System at this study's macro step."""
+        return self.system.build(params)
+
+    def input(self, name: str) -> InputSpec:
+        return next(i for i in self.inputs if i.name == name)
+
+    @classmethod
+    def from_toml(cls, path: str | Path, *, check_system: bool = True) -> Study:
+        """Read and check a study file; every problem in one :class:`StudyError`."""
+        return _parse(Path(path), check_system=check_system)
+
+
+# ----------------------------------------------------------------------------- parsing
+class _Reader:
+    """Collects problems, each as ``key: what is wrong (expected ...)``."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.problems: list[str] = []
+
+    def bad(self, key: str, msg: str) -> None:
+        self.problems.append(f"{key}: {msg}")
+
+    def table(self, doc: Mapping[str, Any], key: str, allowed: Sequence[str], *, required: bool = False) -> dict[str, Any]:
+        v = doc.get(key.rsplit(".", 1)[-1]) if "." in key else doc.get(key)
+        if v is None:
+            if required:
+                self.bad(key, "missing table")
+            return {}
+        if not isinstance(v, dict):
+            self.bad(key, f"must be a table, got {type(v).__name__}")
+            return {}
+        self.keys(v, key, allowed)
+        return v
+
+    def keys(self, doc: Mapping[str, Any], where: str, allowed: Sequence[str]) -> None:
+        for k in doc:
+            if k not in allowed:
+                self.bad(f"{where}.{k}" if where else k, f"unknown key{did_you_mean(k, allowed)} "
+                                                         f"(allowed: {', '.join(allowed)})")
+
+    def number(self, doc: Mapping[str, Any], where: str, key: str, default: float | None, *, lo: float | None = None,
+               hi: float | None = None, open_lo: bool = False, required: bool = False) -> float | None:
+        k = f"{where}.{key}" if where else key
+        if key not in doc:
+            if required:
+                self.bad(k, "missing")
+            return default
+        v = doc[key]
+        rng = _range_text(lo, hi, open_lo)
+        if not is_finite_number(v):
+            self.bad(k, f"{v!r} is not a finite number{rng}")
+            return default
+        v = float(v)
+        if (lo is not None and (v <= lo if open_lo else v < lo)) or (hi is not None and v > hi):
+            self.bad(k, f"{v:g} is outside{rng}")
+            return default
+        return v
+
+    def integer(self, doc: Mapping[str, Any], where: str, key: str, default: int, *, lo: int, hi: int) -> int:
+        k = f"{where}.{key}" if where else key
+        if key not in doc:
+            return default
+        v = doc[key]
+        if type(v) is not int or not lo <= v <= hi:
+            self.bad(k, f"{v!r} must be an integer in [{lo}, {hi}]")
+            return default
+        return v
+
+    def string(self, doc: Mapping[str, Any], where: str, key: str, default: str | None, *,
+               choices: Sequence[str] | None = None, required: bool = False) -> str | None:
+        k = f"{where}.{key}" if where else key
+        if key not in doc:
+            if required:
+                self.bad(k, "missing")
+            return default
+        v = doc[key]
+        if not isinstance(v, str):
+            self.bad(k, f"{v!r} must be a string")
+            return default
+        if choices is not None and v not in choices:
+            self.bad(k, f"{v!r} is not one of {', '.join(choices)}{did_you_mean(v, choices)}")
+            return default
+        return v
+
+    def strings(self, doc: Mapping[str, Any], where: str, key: str, *, choices: Sequence[str] | None = None,
+                nonempty: bool = True) -> tuple[str, ...] | None:
+        k = f"{where}.{key}" if where else key
+        if key not in doc:
+            return None
+        v = doc[key]
+        if isinstance(v, str):
+            v = [v]
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v) or (nonempty and not v):
+            self.bad(k, f"{v!r} must be a{' non-empty' if nonempty else ''} list of strings")
+            return None
+        if choices is not None:
+            for x in v:
+                if x not in choices:
+                    self.bad(k, f"{x!r} is not one of {', '.join(choices)}{did_you_mean(x, choices)}")
+        if len(set(v)) != len(v):
+            self.bad(k, f"{v!r} names an entry twice")
+        return tuple(v)
+
+
+def _range_text(lo: float | None, hi: float | None, open_lo: bool) -> str:
+    if lo is None and hi is None:
+        return ""
+    a = "(" if open_lo else "["
+    return f" (expected a number in {a}{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}])"
+
+
+_TOP = ("format", "version", "name", "description", "system", "decomposition", "inputs", "outputs", "campaign",
+        "fit", "validation", "realtime", "overrides")
+
+
+def _parse(path: Path, *, check_system: bool) -> Study:
+    where = str(path)
+    try:
+        st = path.stat()
+    except OSError as exc:
+        raise StudyError(where, [f"cannot read the study file ({exc.strerror or exc})"]) from None
+    if not path.is_file():
+        raise StudyError(where, ["is not a regular file (expected a study.toml)"])
+    if st.st_size > MAX_FILE_BYTES:
+        raise StudyError(where, [f"is {st.st_size} bytes, more than the {MAX_FILE_BYTES} a study file may have"])
+    try:
+        doc = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise StudyError(where, [f"is not UTF-8 text ({exc.reason} at byte {exc.start})"]) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(where, [f"is not valid TOML: {exc}"]) from None
+    r = _Reader(path)
+    base = path.resolve().parent
+    r.keys(doc, "", _TOP)
+    if doc.get("format") != FORMAT:
+        r.bad("format", f"{doc.get('format')!r} must be {FORMAT!r}")
+    if not is_version(doc.get("version"), VERSION):
+        r.bad("version", f"{doc.get('version')!r} must be {VERSION} (the only study format version)")
+    name = r.string(doc, "", "name", None, required=True)
+    if name is not None and not _NAME.match(name):
+        r.bad("name", f"{name!r} must be 1-64 letters, digits, '.', '_' or '-' (it names the study folder)")
+        name = None
+    description = r.string(doc, "", "description", "") or ""
+
+    system = _system(r, doc, base)
+    dec_t = r.table(doc, "decomposition", ("tear", "threshold"))
+    decomposition = DecompositionSpec(tear=r.string(dec_t, "decomposition", "tear", "measured", choices=TEAR_MODES) or "measured",
+                                      threshold=r.number(dec_t, "decomposition", "threshold", 1.0, lo=0.0, hi=100.0,
+                                                         open_lo=True) or 1.0)
+    inputs = _inputs(r, doc)
+    outputs = _outputs(r, doc)
+    campaign = _campaign(r, doc)
+    fit = _fit(r, doc)
+    validation = _validation(r, doc, base, campaign)
+    rt = r.table(doc, "realtime", ("dt", "budget_us"))
+    realtime = RealtimeSpec(dt=r.number(rt, "realtime", "dt", 1e-3, lo=MIN_DT, hi=MAX_DT) or 1e-3,
+                            budget_us=r.number(rt, "realtime", "budget_us", 100.0, lo=0.0, hi=1e6, open_lo=True) or 100.0)
+    overrides = _overrides(r, doc)
+    if system is None and "system" in doc and not any(x.startswith("system") for x in r.problems):
+        r.bad("system", "missing")
+    study = None
+    if system is not None:
+        study = Study(path=path.resolve(), name=name or "study", description=description, system=system,
+                      inputs=inputs, outputs=outputs, campaign=campaign, decomposition=decomposition, fit=fit,
+                      validation=validation, realtime=realtime, overrides=overrides)
+        if check_system:   # also when other keys are wrong: one error lists every problem
+            declared = set(doc["inputs"]) if isinstance(doc.get("inputs"), dict) else set()
+            _check_against_system(r, study, declared)
+    if r.problems or study is None:
+        raise StudyError(where, r.problems)
+    return study
+
+
+def _system(r: _Reader, doc: Mapping[str, Any], base: Path) -> SystemSpec | None:
+    t = r.table(doc, "system", ("factory", "path", "params", "dt"), required=True)
+    if not t:
+        return None
+    factory = r.string(t, "system", "factory", None, required=True)
+    if factory is not None and not _FACTORY.match(factory):
+        r.bad("system.factory", f"{factory!r} must be 'package.module:function'")
+        factory = None
+    paths = r.strings(t, "system", "path", nonempty=False)
+    folders = []
+    for p in paths if paths is not None else (".",):
+        f = (base / p).resolve()
+        if not f.is_dir():
+            r.bad("system.path", f"{p!r} is not a folder (relative to the study file: {str(f)!r})")
+        folders.append(f)
+    params = None
+    ps = r.string(t, "system", "params", None)
+    if ps is not None:
+        params = (base / ps).resolve()
+        if not params.is_file():
+            r.bad("system.params", f"{ps!r} is not a file (relative to the study file: {str(params)!r})")
+    dt = r.number(t, "system", "dt", 1e-3, lo=MIN_DT, hi=MAX_DT)
+    if factory is None:
+        return None
+    return SystemSpec(factory=factory, path=tuple(folders), params=params, dt=dt or 1e-3)
+
+
+def _inputs(r: _Reader, doc: Mapping[str, Any]) -> tuple[InputSpec, ...]:
+    t = doc.get("inputs")
+    if not isinstance(t, dict) or not t:
+        r.bad("inputs", "missing or empty: one [inputs.<name>] table per external input of the system")
+        return ()
+    out = []
+    for name, spec in t.items():
+        key = f"inputs.{name}"
+        if not isinstance(spec, dict):
+            r.bad(key, f"must be a table, got {type(spec).__name__}")
+            continue
+        r.keys(spec, key, ("unit", "range", "rate_limit", "rest", "excite"))
+        unit = r.string(spec, key, "unit", None, required=True)
+        lo_hi = _pair(r, spec, key, "range")
+        rate = r.number(spec, key, "rate_limit", None, lo=0.0, open_lo=True)
+        excite = r.strings(spec, key, "excite", choices=GENERATOR_KINDS) or GENERATOR_KINDS
+        excite = tuple(k for k in excite if k in GENERATOR_KINDS) or GENERATOR_KINDS
+        if lo_hi is None or unit is None:
+            continue
+        lo, hi = lo_hi
+        rest_default = min(max(0.0, lo), hi)
+        rest = r.number(spec, key, "rest", rest_default, lo=lo, hi=hi)
+        out.append(InputSpec(name=name, unit=unit, low=lo, high=hi, rate_limit=rate,
+                             rest=rest_default if rest is None else rest, excite=excite))
+    return tuple(out)
+
+
+def _pair(r: _Reader, doc: Mapping[str, Any], where: str, key: str) -> tuple[float, float] | None:
+    k = f"{where}.{key}"
+    v = doc.get(key)
+    if v is None:
+        r.bad(k, "missing (expected [low, high])")
+        return None
+    if not (isinstance(v, list) and len(v) == 2 and all(is_finite_number(x) for x in v)):
+        r.bad(k, f"{v!r} must be [low, high], two finite numbers")
+        return None
+    lo, hi = float(v[0]), float(v[1])
+    if not lo < hi:
+        r.bad(k, f"[{lo:g}, {hi:g}] is {'empty' if lo == hi else 'reversed'} (expected low < high)")
+        return None
+    return lo, hi
+
+
+def _outputs(r: _Reader, doc: Mapping[str, Any]) -> tuple[OutputSpec, ...]:
+    t = doc.get("outputs")
+    if not isinstance(t, dict) or not t:
+        r.bad("outputs", "missing or empty: one [outputs.<name>] table per judged output, with its PRE floor")
+        return ()
+    out = []
+    for name, spec in t.items():
+        key = f"outputs.{name}"
+        if not isinstance(spec, dict):
+            r.bad(key, f"must be a table, got {type(spec).__name__}")
+            continue
+        r.keys(spec, key, ("floor",))
+        floor = r.number(spec, key, "floor", None, lo=0.0, open_lo=True, required=True)
+        if floor is not None:
+            out.append(OutputSpec(name, floor))
+    return tuple(out)
+
+
+def _campaign(r: _Reader, doc: Mapping[str, Any]) -> CampaignSpec:
+    t = r.table(doc, "campaign", ("seed", "runs", "duration", "design", "quick_runs", "quick_duration"))
+    d = CampaignSpec()
+    runs = r.integer(t, "campaign", "runs", d.runs, lo=2, hi=MAX_RUNS)
+    quick_runs = r.integer(t, "campaign", "quick_runs", min(d.quick_runs, runs), lo=2, hi=MAX_RUNS)
+    if quick_runs > runs:
+        r.bad("campaign.quick_runs", f"{quick_runs} is more than campaign.runs = {runs}")
+    return CampaignSpec(seed=r.integer(t, "campaign", "seed", d.seed, lo=0, hi=2**63 - 1), runs=runs,
+                        duration=r.number(t, "campaign", "duration", d.duration, lo=0.0, hi=MAX_DURATION, open_lo=True) or d.duration,
+                        design=r.string(t, "campaign", "design", d.design, choices=DESIGNS) or d.design,
+                        quick_runs=quick_runs,
+                        quick_duration=r.number(t, "campaign", "quick_duration", d.quick_duration, lo=0.0,
+                                                hi=MAX_DURATION, open_lo=True) or d.quick_duration)
+
+
+def _fit(r: _Reader, doc: Mapping[str, Any]) -> FitSpec:
+    t = r.table(doc, "fit", ("families", "trials", "cv"))
+    d = FitSpec()
+    fams = r.strings(t, "fit", "families", choices=sorted(_FAMILIES))
+    return FitSpec(families=tuple(f for f in fams if f in _FAMILIES) if fams else d.families,
+                   trials=r.integer(t, "fit", "trials", d.trials, lo=1, hi=1000),
+                   cv=r.integer(t, "fit", "cv", d.cv, lo=2, hi=20))
+
+
+def _validation(r: _Reader, doc: Mapping[str, Any], base: Path, campaign: CampaignSpec) -> ValidationSpec:
+    t = r.table(doc, "validation", ("scenarios", "max_abs_pre", "mean_abs_pre", "free_run_duration", "free_run_seed"))
+    d = ValidationSpec()
+    files: list[Path] = []
+    for pattern in r.strings(t, "validation", "scenarios", nonempty=False) or ():
+        full = str(base / pattern)
+        hits = sorted(Path(p).resolve() for p in glob.glob(full)) if glob.has_magic(pattern) else [Path(full).resolve()]
+        hits = [h for h in hits if h.is_file()]
+        if not hits:
+            r.bad("validation.scenarios", f"{pattern!r} matches no file (relative to the study file: {full!r})")
+        files += [h for h in hits if h not in files]
+    mx = r.number(t, "validation", "max_abs_pre", d.max_abs_pre, lo=0.0, hi=1e6, open_lo=True) or d.max_abs_pre
+    mean = r.number(t, "validation", "mean_abs_pre", d.mean_abs_pre, lo=0.0, hi=1e6, open_lo=True) or d.mean_abs_pre
+    if mean > mx:
+        r.bad("validation.mean_abs_pre", f"{mean:g} is above validation.max_abs_pre = {mx:g}")
+    seed = r.integer(t, "validation", "free_run_seed", d.free_run_seed, lo=0, hi=2**63 - 1)
+    if seed == campaign.seed:
+        r.bad("validation.free_run_seed", f"{seed} is the training campaign's seed (campaign.seed); a validation "
+                                          f"run must use a seed training does not")
+    return ValidationSpec(scenarios=tuple(files), max_abs_pre=mx, mean_abs_pre=mean,
+                          free_run_duration=r.number(t, "validation", "free_run_duration", d.free_run_duration,
+                                                     lo=0.0, hi=MAX_DURATION) or 0.0,
+                          free_run_seed=seed)
+
+
+def _overrides(r: _Reader, doc: Mapping[str, Any]) -> tuple[MapOverride, ...]:
+    v = doc.get("overrides")
+    if v is None:
+        return ()
+    if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
+        r.bad("overrides", "must be an array of tables ([[overrides]])")
+        return ()
+    out = []
+    for k, o in enumerate(v):
+        key = f"overrides[{k}]"
+        r.keys(o, key, ("submodel", "reason", "stride", "families", "feed_back"))
+        members = r.strings(o, key, "submodel")
+        reason = r.string(o, key, "reason", None, required=True)
+        if reason is not None and not reason.strip():
+            r.bad(f"{key}.reason", "must say why (an override is reported with its reason)")
+        stride = r.integer(o, key, "stride", 0, lo=1, hi=1000) or None
+        fams = r.strings(o, key, "families", choices=sorted(_FAMILIES))
+        feed = r.strings(o, key, "feed_back")
+        if members is None:
+            if "submodel" not in o:
+                r.bad(f"{key}.submodel", "missing (the member subsystems of the submodel it applies to)")
+            continue
+        out.append(MapOverride(members=members, reason=reason or "", stride=stride, families=fams, feed_back=feed))
+    return tuple(out)
+
+
+def _check_against_system(r: _Reader, study: Study, declared: set[str]) -> None:
+    if any(p.startswith(("system.path", "system.params")) for p in r.problems):
+        return   # the factory cannot be called as the file says
+    try:
+        system = study.system.build()
+    except (ImportError, AttributeError) as exc:
+        r.bad("system.factory", f"{study.system.factory!r} cannot be imported: {exc}")
+        return
+    except TypeError as exc:
+        r.bad("system.factory", f"{study.system.factory!r}: {exc}")
+        return
+    except Exception as exc:   # the user's own code failed: say so, with its message
+        r.bad("system.factory", f"{study.system.factory!r} raised {type(exc).__name__}: {exc}")
+        return
+    ports = {c: p for p in system.external_inputs for c in p.columns}
+    for name in ports:
+        if name not in declared:
+            p = ports[name]
+            r.bad("inputs", f"external input {name!r} ({p.unit}) of the system is not declared: add [inputs.{name}] "
+                            f"(left unconnected)")
+    for i in study.inputs:
+        p = ports.get(i.name)
+        if p is None:
+            r.bad(f"inputs.{i.name}", f"is not an external input of the system{did_you_mean(i.name, ports)} "
+                                      f"(external inputs: {', '.join(ports)})")
+            continue
+        if i.unit != p.unit:
+            r.bad(f"inputs.{i.name}.unit", f"{i.unit!r} does not match the port's unit {p.unit!r}")
+        if p.range is not None and (i.low < p.range[0] or i.high > p.range[1]):
+            r.bad(f"inputs.{i.name}.range", f"[{i.low:g}, {i.high:g}] reaches outside the port's range "
+                                            f"[{p.range[0]:g}, {p.range[1]:g}] {p.unit}")
+    columns = {c for p in system.signals for c in p.columns}
+    for o in study.outputs:
+        if o.name not in columns:
+            r.bad(f"outputs.{o.name}", f"is not a signal of the system{did_you_mean(o.name, sorted(columns))}")
+    names = {s.name for s in system.subsystems}
+    for k, o in enumerate(study.overrides):
+        for m in o.members:
+            if m not in names:
+                r.bad(f"overrides[{k}].submodel", f"{m!r} is not a subsystem{did_you_mean(m, sorted(names))}")
+    if not math.isclose(round(study.realtime.dt / study.system.dt) * study.system.dt, study.realtime.dt, rel_tol=1e-9):
+        r.bad("realtime.dt", f"{study.realtime.dt:g} s must be a whole multiple of system.dt = {study.system.dt:g} s")

@@ -1,0 +1,115 @@
+"""The study engine on the toy study: automatic map configuration, a quick build, resume, refusals."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from surrosim.errors import StudyError
+from surrosim.gsbm import load_gsbm
+from surrosim.study import Study, build_study
+from surrosim.study.engine import STAGES, choose_stride, configure_submodel, reference_model, time_scale
+
+
+def _roles(**kw):
+    base = {"members": ["a"], "external": [], "coupled": [], "torn": [], "outputs": [], "states": []}
+    return {**base, **kw}
+
+
+def _runs(n=3, T=4000, dt=1e-3, f=2.0, seed=0):
+    rng = np.random.default_rng(seed)
+    out = {}
+    for k in range(n):
+        t = np.arange(T) * dt
+        u = np.sin(2 * np.pi * 0.3 * t + rng.uniform(0, 6))
+        x = np.sin(2 * np.pi * f * t + rng.uniform(0, 6))
+        out[f"r{k}"] = {"u": u, "a.x": x, "y": x.copy(), "a.dist": np.cumsum(np.abs(u)) * dt,
+                        "a.gear": np.round(2 + 2 * u), "a.const": np.full(T, 3.0), "z": 2 * x + u}
+    return out
+
+
+def test_time_scale_of_a_sine_is_one_over_two_pi_f():
+    runs = _runs(f=2.0)
+    assert time_scale(runs, "a.x", 1e-3) == pytest.approx(1 / (2 * math.pi * 2.0), rel=0.02)
+
+
+def test_stride_follows_the_fastest_signal_and_the_real_time_grid():
+    # 0.5 * 1/(2 pi 2 Hz) = 40 ms -> 20 steps of 1 ms; 20 Hz -> 4 ms -> 2
+    assert choose_stride([1 / (2 * math.pi * 2.0)], 1e-3, 1e-3) == 20
+    assert choose_stride([1 / (2 * math.pi * 2.0), 1 / (2 * math.pi * 20.0)], 1e-3, 1e-3) == 2
+    assert choose_stride([1e-5], 1e-3, 1e-3) == 1
+    assert choose_stride([1 / (2 * math.pi * 2.0)], 1e-3, 5e-3) == 20   # a multiple of 5
+    assert choose_stride([1 / (2 * math.pi * 20.0)], 1e-3, 5e-3) == 5
+
+
+def test_configuration_from_the_data_alone():
+    runs = _runs()
+    roles = _roles(external=["u"], outputs=["y", "z"], states=["a.x", "a.dist", "a.gear", "a.const"])
+    plan = configure_submodel("sub", roles, runs, needed={"z"}, dt=1e-3, realtime_dt=1e-3, families=("Polynomial",))
+    dyn, static = plan.maps
+    assert dyn.kind == "dynamic" and static.kind == "static"
+    # the state equal to output y is fed back once, as y; the growing integrator and the constant are left out
+    assert dyn.outputs == ("y", "a.gear")
+    assert "equal to output 'y'" in plan.evidence["left_out"]["a.x"]
+    assert "only ever grows" in plan.evidence["left_out"]["a.dist"]
+    assert "constant" in plan.evidence["left_out"]["a.const"]
+    assert dyn.discrete == ("a.gear",)                           # integer-valued in training
+    assert static.outputs == ("z",) and static.inputs == ("u", "y", "a.gear")
+    assert dyn.stride == 20 and plan.override is None
+
+
+def test_an_override_is_applied_and_reported():
+    from surrosim.study.spec import MapOverride
+
+    runs = _runs()
+    roles = _roles(external=["u"], outputs=["y"], states=["a.x"])
+    o = MapOverride(("a",), "tuned by hand on the bundled scenarios", stride=5, families=("ANN",))
+    plan = configure_submodel("sub", roles, runs, needed=set(), dt=1e-3, realtime_dt=1e-3,
+                              families=("Polynomial",), override=o)
+    assert plan.maps[0].stride == 5 and plan.maps[0].families == ("ANN",)
+    assert plan.override == "tuned by hand on the bundled scenarios"
+
+
+@pytest.mark.slow
+def test_quick_build_runs_every_stage_and_writes_a_validated_gsbm(toy_build, toy_file):
+    res = toy_build
+    assert res.ran == STAGES
+    root = res.root
+    for f in ("study.json", "study.toml", "decomposition.json", "fit.json", "gsbm.npz", "validation.json",
+              "bench.json", "metrics.json"):
+        assert (root / f).is_file(), f
+    val = json.loads((root / "validation.json").read_text())
+    rows = val["scenarios"]["ramps"]["outputs"]
+    assert set(rows) == {"position", "measured", "spring_force"}
+    assert all(math.isfinite(r["max_abs_pre"]) for r in rows.values())
+    assert val["accepted"] == all(r["accepted"] for r in rows.values())
+    # the saved GSBM reproduces the validation: rerun it against the reference
+    study = Study.from_toml(toy_file)
+    from surrosim.study.engine import run_pair
+    from surrosim.study.scenario import load_input_scenario
+
+    g = load_gsbm(root / "gsbm.npz")
+    U = load_input_scenario(study.validation.scenarios[0], study.inputs).inputs(study.inputs, 1e-3)
+    frame, y = run_pair(study, g, U, reference_model(study))
+    j = g.output_names.index("position")
+    e = np.abs(frame["position"] - y[:, j]).max() / max(np.abs(frame["position"]).max(), 0.05) * 100
+    assert e == pytest.approx(rows["position"]["max_abs_pre"], rel=1e-9)
+    bench = json.loads((root / "bench.json").read_text())
+    assert bench["reference"]["median_us"] > 0 and bench["gsbm"]["median_us"] > 0
+    assert {c["dt"] for c in bench["coarse"]} == {0.002, 0.005, 0.01}
+    metrics = json.loads((root / "metrics.json").read_text())
+    assert metrics["accepted"] == val["accepted"] and metrics["overrides"] == {}
+
+
+@pytest.mark.slow
+def test_a_finished_build_resumes_without_rerunning_and_refuses_another_study(toy_build, toy_file, tmp_path):
+    root = toy_build.root
+    before = (root / "gsbm.npz").read_bytes()
+    again = build_study(Study.from_toml(toy_file), root, quick=True, workers=1)
+    assert again.ran == () and again.skipped == STAGES
+    assert (root / "gsbm.npz").read_bytes() == before
+    with pytest.raises(StudyError, match="holds a build of another study file"):
+        build_study(Study.from_toml(toy_file), root, quick=False, workers=1)

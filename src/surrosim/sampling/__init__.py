@@ -1,4 +1,4 @@
-"""Sampling (paper 5.3): designs of experiments, parallel runs, resumable Parquet datasets.
+"""Sampling (paper 5.3): designs of experiments, excitation signals, parallel runs, resumable Parquet datasets.
 
 Imports only :mod:`surrosim.system` and the shared helpers; a model is anything with
 ``reset``/``simulate``, a submodel is plain lists of column names.
@@ -18,6 +18,16 @@ from .datasets import (
 from .doe import Design, design, parse_ranges
 from .parallel import batch, default_workers, run_tasks
 from .runs import SampleRun, Scenario, resample, sample_runs, simulate_scenario
+from .signals import (
+    GENERATOR_KINDS,
+    KIND_PARAMS,
+    LOG_PARAMS,
+    CampaignRun,
+    InputChannel,
+    campaign_signals,
+    parameter_space,
+    signal,
+)
 from .training import TrainingSet, lag_name, next_name, training_set
 
 __all__ = [
@@ -27,5 +37,7 @@ __all__ = [
     "canonical_json", "config_hash",
     "Scenario", "SampleRun", "sample_runs", "simulate_scenario", "resample",
     "TrainingSet", "training_set", "lag_name", "next_name",
+    "GENERATOR_KINDS", "KIND_PARAMS", "LOG_PARAMS", "InputChannel", "CampaignRun",
+    "signal", "parameter_space", "campaign_signals",
     "bench_sampling",
 ]

@@ -2,7 +2,7 @@
 
 from .bench import StepTiming, bench_batch, bench_steps, sample_steps
 from .metrics import DEFAULT_FLOORS, PreSummary, pre_series, pre_summary
-from .resting import RestingCheck, format_resting, perturbed_starts, resting_check
+from .resting import REST_TOLERANCE, RestingCheck, format_resting, perturbed_starts, resting_check
 
 __all__ = ["pre_series", "pre_summary", "PreSummary", "DEFAULT_FLOORS", "bench_steps", "bench_batch", "StepTiming",
-           "sample_steps", "RestingCheck", "resting_check", "perturbed_starts", "format_resting"]
+           "sample_steps", "REST_TOLERANCE", "RestingCheck", "resting_check", "perturbed_starts", "format_resting"]

@@ -24,7 +24,11 @@ import numpy as np
 from ..errors import ValidationError
 from ..gsbm import GSBM
 
-__all__ = ["RestingCheck", "resting_check", "perturbed_starts", "format_resting"]
+__all__ = ["RestingCheck", "resting_check", "perturbed_starts", "format_resting", "REST_TOLERANCE"]
+
+#: A judged output has returned to rest when it ends within this fraction of its PRE floor of
+#: the reference's resting value.
+REST_TOLERANCE = 0.25
 
 
 @dataclass(frozen=True)

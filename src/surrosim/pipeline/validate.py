@@ -20,7 +20,14 @@ import numpy as np
 from .._lock import writes_study
 from .._safeio import atomic_write
 from ..errors import DivergenceError, SurrosimError, ValidationError
-from ..evaluate import DEFAULT_FLOORS, format_resting, pre_series, pre_summary, resting_check
+from ..evaluate import (
+    DEFAULT_FLOORS,
+    REST_TOLERANCE,
+    format_resting,
+    pre_series,
+    pre_summary,
+    resting_check,
+)
 from ..gsbm import Excursion
 from ..system import System
 from ..vehicle import (
@@ -50,9 +57,9 @@ FREE_RUN_SEED = 600_613
 LANE_CHANGE_SPEED = 60.0 / 3.6
 #: Speed of the resting state (m/s, 25 km/h): cruising straight on a flat road, throttle held.
 REST_SPEED = 25.0 / 3.6
-#: A judged output has returned to rest when it ends within this fraction of its PRE floor of
-#: the reference's resting value (bounce 0.5 mm, pitch and roll 0.5 mrad, speed 0.25 m/s).
-REST_TOLERANCE = 0.25
+#: REST_TOLERANCE (surrosim.evaluate): a judged output has returned to rest when it ends within
+#: this fraction of its PRE floor of the reference's resting value (bounce 0.5 mm, pitch and roll
+#: 0.5 mrad, speed 0.25 m/s).
 #: Outputs the resting check judges: the paper's but the speed, which at held throttle returns
 #: over tens of seconds in the reference too (from 2 m/s above rest it upshifts and is still
 #: 1.9 m/s above after 10 s), so its end says nothing about a spurious resting state.

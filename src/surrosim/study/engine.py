@@ -41,7 +41,7 @@ from .._safeio import atomic_write_text, load_arrays, save_arrays
 from ..decompose import decompose, tear_candidates
 from ..decompose.dsm import DSM
 from ..errors import ModelFileError, StudyError, ValidationError
-from ..evaluate import bench_steps, pre_summary
+from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary, resting_check
 from ..gsbm import GSBM, Envelope, Stage, load_gsbm, save_gsbm
 from ..sampling import Scenario, read_dataset, sample_runs
 from ..sampling.signals import campaign_signals
@@ -459,11 +459,68 @@ def run_pair(study: Study, gsbm: GSBM, inputs: np.ndarray, ref: SystemModel) -> 
 
 
 # -------------------------------------------------------------------------- 5. validate
+#: The resting check: the reference settles this long with its inputs at rest, then both run this long.
+REST_SETTLE_S, REST_SECONDS = 10.0, 10.0
+
+
+def _judge(study: Study, frame: dict[str, np.ndarray], y: np.ndarray, gsbm: GSBM) -> dict[str, Any]:
+    outs = list(study.output_names)
+    Y = np.column_stack([frame[c] for c in outs])
+    Yg = y[:, [gsbm.output_names.index(c) for c in outs]]
+    acc = study.validation
+    rows = pre_summary(Y, Yg, outs, floors=study.floors, max_bound=acc.max_abs_pre, mean_bound=acc.mean_abs_pre)
+    return {"outputs": {r.output: r.to_dict() for r in rows}, "accepted": all(r.accepted for r in rows)}
+
+
+def held_out_run(study: Study) -> tuple[np.ndarray, dict[str, Any]]:
+    """The long free run's inputs: a generated run of another recipe and seed than training.
+
+    Each input is excited by the generator kinds its training campaign does not use (steps
+    and ramps if it uses all six), seeded by ``validation.free_run_seed``.
+    """
+    from ..sampling.signals import GENERATOR_KINDS, InputChannel
+
+    channels, recipe = [], {}
+    for i in study.inputs:
+        kinds = tuple(k for k in GENERATOR_KINDS if k not in i.excite) or ("steps", "ramps")
+        channels.append(InputChannel(i.name, i.low, i.high, rate_limit=i.rate_limit, rest=i.rest, kinds=kinds))
+        recipe[i.name] = list(kinds)
+    d = study.validation.free_run_duration
+    run = campaign_signals(channels, 1, d, study.system.dt, seed=study.validation.free_run_seed)[0]
+    T = max(int(round(d / study.system.dt)), 1)
+    return np.ascontiguousarray(run.inputs[:T]), {"kinds": recipe, "seed": study.validation.free_run_seed,
+                                                  "duration_s": d, "drawn": run.kinds}
+
+
+def resting(study: Study, gsbm: GSBM, ref: SystemModel) -> dict[str, Any]:
+    """:func:`~surrosim.evaluate.resting_check` at the study's resting inputs (every input at its ``rest``).
+
+    The reference settles for :data:`REST_SETTLE_S` from its reset state; if its judged outputs
+    still move by more than their tolerance over the next :data:`REST_SECONDS`, those inputs
+    have no resting state to judge and the check is skipped, with the reason.
+    """
+    u = np.array([i.rest for i in study.inputs])
+    settle = int(round(REST_SETTLE_S / study.system.dt))
+    n = settle + int(round(REST_SECONDS / study.system.dt))
+    ref.reset(u0=u)
+    frame = _record_frame(ref.simulate(np.tile(u, (n, 1))))
+    outs = list(study.output_names)
+    tol = {c: REST_TOLERANCE * study.floors[c] for c in outs}
+    drift = {c: float(frame[c][-1] - frame[c][settle]) for c in outs}
+    if any(abs(drift[c]) > tol[c] for c in outs):
+        return {"skipped": "the reference itself is not at rest with every input at its rest value",
+                "reference_drift": drift}
+    start = {c: float(frame[c][settle]) for s in gsbm.stages for c in s.outputs if c in frame}
+    res = resting_check(gsbm, u, start, {c: float(frame[c][-1]) for c in outs}, tolerance=tol, seconds=REST_SECONDS,
+                        seed=study.validation.free_run_seed)
+    return {**res.to_dict(), "inputs": dict(zip(study.input_names, u.tolist(), strict=True)), "reference_drift": drift}
+
+
 def validate(study: Study, root: Path) -> dict[str, Any]:
-    """Free runs of the GSBM against the reference on every validation scenario; ``validation.json``."""
+    """Free runs of the GSBM against the reference on every validation scenario, the held-out
+    long free run and the resting check; ``validation.json``."""
     gsbm = load_gsbm(root / "gsbm.npz")
     ref = reference_model(study)
-    outs = list(study.output_names)
     acc = study.validation
     if not acc.scenarios:
         raise StudyError(str(study.path), ["validation.scenarios: no validation scenario; write held-out scenario "
@@ -474,14 +531,20 @@ def validate(study: Study, root: Path) -> dict[str, Any]:
         sc = load_input_scenario(path, study.inputs)
         U = sc.inputs(study.inputs, study.system.dt)
         frame, y = run_pair(study, gsbm, U, ref)
-        Y = np.column_stack([frame[c] for c in outs])
-        rows = pre_summary(Y, y, outs, floors=study.floors, max_bound=acc.max_abs_pre, mean_bound=acc.mean_abs_pre)
         exc = gsbm.envelope.excursions(U) if gsbm.envelope is not None else []
         result["scenarios"][sc.name] = {"file": str(path), "duration_s": U.shape[0] * study.system.dt,
-                                        "outputs": {r.output: r.to_dict() for r in rows},
-                                        "accepted": all(r.accepted for r in rows),
+                                        **_judge(study, frame, y, gsbm),
                                         "outside_envelope": [dataclasses.asdict(e) for e in exc]}
-    result["accepted"] = bool(result["scenarios"]) and all(s["accepted"] for s in result["scenarios"].values())
+    parts = [s["accepted"] for s in result["scenarios"].values()]
+    if acc.free_run_duration > 0:
+        U, recipe = held_out_run(study)
+        frame, y = run_pair(study, gsbm, U, ref)
+        result["free_run"] = {"recipe": recipe, **_judge(study, frame, y, gsbm)}
+        parts.append(result["free_run"]["accepted"])
+    result["resting"] = resting(study, gsbm, ref)
+    if "passed" in result["resting"]:
+        parts.append(result["resting"]["passed"])
+    result["accepted"] = bool(parts) and all(parts)
     _write_json(root / "validation.json", result)
     return result
 

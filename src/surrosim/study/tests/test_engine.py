@@ -11,7 +11,13 @@ import pytest
 from surrosim.errors import StudyError
 from surrosim.gsbm import load_gsbm
 from surrosim.study import Study, build_study
-from surrosim.study.engine import STAGES, choose_stride, configure_submodel, reference_model, time_scale
+from surrosim.study.engine import (
+    STAGES,
+    choose_stride,
+    configure_submodel,
+    reference_model,
+    time_scale,
+)
 
 
 def _roles(**kw):
@@ -128,3 +134,31 @@ def test_cli_build_of_a_study_file_reports_and_exits_by_the_acceptance(toy_build
     assert "ramps: worst" in r.output and "already done: analyze" in r.output
     bad = CliRunner().invoke(app, ["build", str(toy_file.parent / "missing.toml"), "--out", str(root)])
     assert bad.exit_code == 2 and "cannot read the study file" in bad.output
+
+
+def test_the_long_free_run_uses_other_generators_and_seed_than_training(toy_file):
+    import dataclasses
+
+    from surrosim.study.engine import campaign, held_out_run
+
+    study = Study.from_toml(toy_file)
+    study = dataclasses.replace(study, validation=dataclasses.replace(study.validation, free_run_duration=5.0))
+    U, recipe = held_out_run(study)
+    assert U.shape == (5000, 1)
+    assert set(recipe["kinds"]["force"]) == {"steps", "ramps", "sine"}      # training: aprbs, chirp, smooth
+    assert recipe["drawn"]["force"] in {"steps", "ramps", "sine"}
+    assert recipe["seed"] == 99 != study.campaign.seed
+    train = campaign(study, quick=True)
+    assert all(not np.array_equal(U[:100], s.inputs[:100]) or np.all(U[:100] == 0) for s in train)
+    assert U.min() >= -40.0 and U.max() <= 40.0
+
+
+@pytest.mark.slow
+def test_validation_holds_the_resting_check_and_acceptance_needs_it(toy_build):
+    val = json.loads((toy_build.root / "validation.json").read_text())
+    rest = val["resting"]
+    assert rest["starts"] == 8 and rest["inputs"] == {"force": 0.0}
+    assert {o["output"] for o in rest["outputs"]} == {"position", "measured", "spring_force"}
+    assert all(o["tolerance"] > 0 for o in rest["outputs"])
+    scen_ok = all(s["accepted"] for s in val["scenarios"].values())
+    assert val["accepted"] == (scen_ok and rest["passed"])

@@ -152,6 +152,7 @@ def simulate(
     out: Annotated[Path, typer.Option("--out", help="Time series to write: .csv or .parquet.")],
     model: Annotated[str, typer.Option("--model", help="'reference' or a study directory holding a GSBM.")] = "reference",
     plot: Annotated[Path | None, typer.Option("--plot", help="Also draw the main outputs to this PNG.")] = None,
+    params: Annotated[Path | None, typer.Option("--params", help="Vehicle parameter file (the bundled params.json format) for the reference.")] = None,
 ) -> None:
     """Run a model over a scenario and write its time series (SI units, radians)."""
     from ._lock import file_lock
@@ -163,6 +164,14 @@ def simulate(
             raise SurrosimError(f"--out {str(out)!r}: expected a .csv or .parquet file name.")
         if model != "reference" and not Path(model).is_dir():
             raise SurrosimError(f"--model {model!r}: expected 'reference' or a study directory (from surrosim fit).")
+        if params is not None and model != "reference":
+            raise SurrosimError(f"--params {str(params)!r}: a GSBM carries the parameters it was built with; "
+                                "--params applies to --model reference.")
+        system = None
+        if params is not None:
+            from .vehicle import build_reference
+
+            system = build_reference(params)   # checked before anything is written
         _check_out("--out", out)
         _check_out("--plot", plot)
         with file_lock(out, "simulate"), _progress("simulate") as progress:
@@ -170,7 +179,7 @@ def simulate(
             sc = get_scenario(scenario)
             progress(1, 2, f"running {sc.name} ({sc.duration:g} s)")
             if model == "reference":
-                df = simulate_scenario(sc)
+                df = simulate_scenario(sc, system=system)
                 _check_finished(df, f"the reference on scenario {sc.name!r}")
             else:
                 from .pipeline.assemble import simulate_gsbm
@@ -314,11 +323,15 @@ def build(
     seed: Annotated[int, typer.Option(help="Seed of every random choice (the vehicle; a study file holds its own seeds).")] = 0,
     workers: Annotated[int | None, typer.Option(help="Local sampling processes (default: CPU count).")] = None,
     stage: Annotated[list[str] | None, typer.Option("--stage", help="Run only this stage (repeatable); the earlier ones must have run.")] = None,
+    params: Annotated[Path | None, typer.Option("--params", help="With STUDY.toml: the model's parameter file, instead of the study's system.params.")] = None,
 ) -> None:
     """The whole pipeline: analyze, sample, fit, assemble, (refine,) validate, bench, report."""
     if study_file is not None:
-        _build_study(study_file, out, quick, workers, stage)
+        _build_study(study_file, out, quick, workers, stage, params)
         return
+    if params is not None:
+        _fail(SurrosimError(f"--params {str(params)!r}: the bundled vehicle's build uses its bundled parameters; "
+                            "give the parameter file to a study file's system.params, or to `surrosim simulate --params`."))
     from .pipeline.build import STAGES, build_vehicle
 
     out = out if out is not None else Path("runs/vehicle")
@@ -346,12 +359,13 @@ def build(
     _say(f"report: {res.report}\nmetrics: {res.metrics}")
 
 
-def _build_study(study_file: Path, out: Path | None, quick: bool, workers: int | None, stage: list[str] | None) -> None:
+def _build_study(study_file: Path, out: Path | None, quick: bool, workers: int | None, stage: list[str] | None,
+                 params: Path | None) -> None:
     from .study import Study, build_study, format_metrics
 
     _check_count("--workers", workers, 1)
     try:
-        study = Study.from_toml(study_file)
+        study = Study.from_toml(study_file, params=params)
         res = build_study(study, out, quick=quick, workers=workers, stages=tuple(stage) if stage else None,
                                  log_stage=lambda s, what: err.print(escape(f"{s}: {what}")))
     except SurrosimError as exc:

@@ -64,6 +64,8 @@ STRIDES = (1, 2, 5, 10, 20, 50)
 #: A map step may be at most this fraction of the fastest fed-back signal's time scale
 #: ``std(x) / std(dx/dt)`` (1 / (2 pi f) for a sine of frequency f: about 12 map steps a period).
 STRIDE_FRACTION = 0.5
+#: Most states a dynamic map feeds back; above, the state-carried outputs stand for them.
+MAX_FED_STATES = 16
 #: Lag-error runs of the analysis: the first runs of the campaign, at most this many seconds each.
 ANALYZE_RUNS, ANALYZE_SECONDS = 4, 20.0
 #: Coarser steps the bench runs the reference at, as multiples of its step.
@@ -103,10 +105,10 @@ class StudyModelFactory:
     """Picklable model factory for sampling workers: the study's System as a SystemModel."""
 
     study_file: str
-    quick: bool = False
+    params: str | None = None
 
     def __call__(self, dt: float | None = None) -> SystemModel:
-        study = Study.from_toml(self.study_file, check_system=False)
+        study = Study.from_toml(self.study_file, check_system=False, params=self.params)
         system = study.build_system()
         if dt is not None and dt != system.dt:
             system = System(list(system.subsystems), torn=sorted(system.torn), solver=system.solver, dt=dt,
@@ -116,7 +118,12 @@ class StudyModelFactory:
 
 def reference_model(study: Study, dt: float | None = None) -> SystemModel:
     """The study's reference at its step (or ``dt``), inputs in the study's order."""
-    return StudyModelFactory(str(study.path))(dt)
+    return _factory(study)(dt)
+
+
+def _factory(study: Study) -> StudyModelFactory:
+    p = study.system.params
+    return StudyModelFactory(str(study.path), str(p) if p is not None else None)
 
 
 def campaign(study: Study, quick: bool) -> list[Scenario]:
@@ -158,7 +165,8 @@ def _columns(system: System) -> dict[str, tuple[str, ...]]:
 
 
 def submodel_roles(decomposition: dict[str, Any], system: System) -> dict[str, dict[str, list[str]]]:
-    """Recorded columns of every submodel by role: external, coupled, torn, outputs, states, members."""
+    """Recorded columns of every submodel by role: external, coupled, torn, outputs, states, members,
+    and ``carried``: the outputs its members compute from their states alone."""
     cols = _columns(system)
 
     def flat(ports: Sequence[str]) -> list[str]:
@@ -167,7 +175,9 @@ def submodel_roles(decomposition: dict[str, Any], system: System) -> dict[str, d
     out = {}
     for s in decomposition["submodels"]:
         states = [f"{m}.{x}" for m in s["members"] for x in system.subsystem(m).state_names()]
-        out[s["name"]] = {"members": list(s["members"]), "external": flat(s["external_inputs"]),
+        carried = [c for m in s["members"] for p in system.subsystem(m).outputs
+                   if not system.subsystem(m).direct_inputs(p.name) for c in cols[p.name]]
+        out[s["name"]] = {"members": list(s["members"]), "external": flat(s["external_inputs"]), "carried": carried,
                           "coupled": flat([p for _, p in s["coupled_inputs"] if p is not None]),
                           "torn": flat([t["port"] for t in s["torn_inputs"]]), "outputs": flat(s["outputs"]),
                           "states": states}
@@ -182,7 +192,7 @@ def sample(study: Study, root: Path, quick: bool = False, workers: int | None = 
     config = {"study": study.name, "system": study.system.factory, "params": _file_sha(study.system.params),
               "dt": study.system.dt, "inputs": [i.__dict__ for i in study.inputs], "quick": quick}
     t0 = time.perf_counter()
-    run = sample_runs(StudyModelFactory(str(study.path), quick), scenarios, out_dir=root / "dataset", config=config,
+    run = sample_runs(_factory(study), scenarios, out_dir=root / "dataset", config=config,
                       workers=workers, progress=progress)
     doc = {"format": 1, "runs": [s.id for s in scenarios], "seconds": sum(s.inputs.shape[0] for s in scenarios) * study.system.dt,
            "parts_written": len(run.written), "parts_skipped": len(run.skipped), "wall_s": time.perf_counter() - t0,
@@ -280,6 +290,9 @@ def configure_submodel(name: str, roles: dict[str, list[str]], runs: dict[str, d
       an output equal to it on every row (fed back once, never twice: docs/step-maps.md,
       "Resting states"), less states no one reads that only ever grow or only ever fall (an
       integrated position: feeding it back makes the map extrapolate in it).
+    - **Reduced order**: more than :data:`MAX_FED_STATES` such states (a detailed reference:
+      a pack of 96 cells), the outputs its members compute from their states alone are fed
+      back instead, a NARX map of the signals the rest of the system sees.
     - **Stride**: :func:`choose_stride` of the fed-back signals' time scales (integer-valued
       signals switch: their jumps are not counted).
     - **Static map**: the outputs others read or the study judges that are not fed back, as a
@@ -304,6 +317,14 @@ def configure_submodel(name: str, roles: dict[str, list[str]], runs: dict[str, d
             evidence["left_out"][c] = "only ever grows or only ever falls in training, and no one reads it (an integrator)"
             continue
         fed.append(c)
+    if len(fed) > MAX_FED_STATES:
+        carried = [c for c in roles.get("carried", ()) if c in outputs]
+        if carried:
+            evidence["reduced"] = (f"{len(fed)} states vary, more than {MAX_FED_STATES}: the outputs computed from "
+                                   f"states alone are fed back instead (a reduced-order NARX map): {carried}")
+            for c in fed:
+                evidence["left_out"].setdefault(c, "reduced order: the state-carried outputs stand for the states")
+            fed = carried
     override_text = None
     if override is not None and override.feed_back is not None:
         fed = list(override.feed_back)
@@ -609,6 +630,7 @@ class BuildResult:
 def _record_study(root: Path, study: Study, quick: bool) -> dict[str, Any]:
     text = study.path.read_text(encoding="utf-8")
     doc = {"format": 1, "study_file": str(study.path), "study_sha256": hashlib.sha256(text.encode()).hexdigest(),
+           "params": str(study.system.params) if study.system.params is not None else None,
            "params_sha256": _file_sha(study.system.params), "quick": quick, "name": study.name}
     path = root / "study.json"
     if path.is_file():
@@ -629,7 +651,7 @@ def load_built_study(root: str | Path) -> Study:
     rec = read_json(root / "study.json", "study record", error=ModelFileError)
     if not isinstance(rec, dict) or not isinstance(rec.get("study_file"), str):
         raise ModelFileError(f"{str(root / 'study.json')!r} is not a study record written by surrosim build.")
-    return Study.from_toml(rec["study_file"], check_system=False)
+    return Study.from_toml(rec["study_file"], check_system=False, params=rec.get("params"))
 
 
 def build_study(study: Study, root: str | Path | None = None, *, quick: bool = False, workers: int | None = None,

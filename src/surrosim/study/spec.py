@@ -14,6 +14,7 @@ Below this edge everything is a frozen dataclass; no stage reads the TOML again.
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import importlib
 import math
@@ -227,9 +228,12 @@ class Study:
         return next(i for i in self.inputs if i.name == name)
 
     @classmethod
-    def from_toml(cls, path: str | Path, *, check_system: bool = True) -> Study:
-        """Read and check a study file; every problem in one :class:`StudyError`."""
-        return _parse(Path(path), check_system=check_system)
+    def from_toml(cls, path: str | Path, *, check_system: bool = True, params: str | Path | None = None) -> Study:
+        """Read and check a study file; every problem in one :class:`StudyError`.
+
+        ``params`` replaces the file's ``system.params`` (``surrosim build --params``).
+        """
+        return _parse(Path(path), check_system=check_system, params=params)
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -336,7 +340,7 @@ _TOP = ("format", "version", "name", "description", "system", "decomposition", "
         "fit", "validation", "realtime", "overrides")
 
 
-def _parse(path: Path, *, check_system: bool) -> Study:
+def _parse(path: Path, *, check_system: bool, params: str | Path | None = None) -> Study:
     where = str(path)
     try:
         st = path.stat()
@@ -366,6 +370,11 @@ def _parse(path: Path, *, check_system: bool) -> Study:
     description = r.string(doc, "", "description", "") or ""
 
     system = _system(r, doc, base)
+    if params is not None and system is not None:
+        p = Path(params).resolve()
+        if not p.is_file():
+            r.bad("system.params", f"--params {str(params)!r} is not a file")
+        system = dataclasses.replace(system, params=p)
     dec_t = r.table(doc, "decomposition", ("tear", "threshold"))
     decomposition = DecompositionSpec(tear=r.string(dec_t, "decomposition", "tear", "measured", choices=TEAR_MODES) or "measured",
                                       threshold=r.number(dec_t, "decomposition", "threshold", 1.0, lo=0.0, hi=100.0,

@@ -203,3 +203,29 @@ def test_a_fifo_as_the_scenario_file_is_refused_at_once(tmp_path):
     make_fifo(f)
     _one_error(runner.invoke(app, ["scenarios", "--check", str(f)]), "pipe.json", "is a FIFO")
     _one_error(runner.invoke(app, ["analyze", "--dsm", str(tmp_path)]), "is a directory")
+
+
+def test_simulate_takes_a_vehicle_parameter_file(tmp_path):
+    from importlib import resources
+
+    scen = tmp_path / "s.json"
+    scen.write_text(json.dumps({"format": "surrosim-scenario", "version": 1, "name": "ramp", "duration": 1.0,
+                                "driver": {"time": [0.0, 1.0], "throttle": [50.0, 50.0]}}))
+    doc = json.loads(resources.files("surrosim.vehicle").joinpath("params.json").read_text("utf-8"))
+    doc["sections"]["chassis"]["mass"]["value"] = 3000.0
+    heavy = tmp_path / "heavy.json"
+    heavy.write_text(json.dumps(doc))
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert runner.invoke(app, ["simulate", str(scen), "--out", str(a)]).exit_code == 0
+    r = runner.invoke(app, ["simulate", str(scen), "--out", str(b), "--params", str(heavy)])
+    assert r.exit_code == 0, r.output
+    va, vb = pd.read_csv(a)["longitudinal_velocity"].iloc[-1], pd.read_csv(b)["longitudinal_velocity"].iloc[-1]
+    assert 0.3 < vb < 0.8 * va                       # twice the mass: clearly slower after 1 s
+    doc["sections"]["chassis"]["mass"]["value"] = float("nan")
+    heavy.write_text(json.dumps(doc).replace("NaN", '"x"'))
+    bad = runner.invoke(app, ["simulate", str(scen), "--out", str(tmp_path / "c.csv"), "--params", str(heavy)])
+    assert bad.exit_code == 2 and "chassis.mass" in " ".join(bad.output.split())
+    assert not (tmp_path / "c.csv").exists()
+    study = runner.invoke(app, ["simulate", str(scen), "--out", str(tmp_path / "d.csv"), "--params", str(heavy),
+                                "--model", str(tmp_path)])
+    assert study.exit_code == 2 and "--params applies to --model reference" in " ".join(study.output.split())

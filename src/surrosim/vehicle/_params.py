@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .._checks import did_you_mean, is_version
+from .._checks import did_you_mean, is_number, is_version
 from .._jsonio import parse_json, read_text
 from ..errors import ValidationError
 
@@ -51,6 +51,9 @@ def load_param_file(path: str | Path | None = None) -> dict[str, dict[str, Any]]
                 problems.append(f"{sec}.{name}: expected {{'value', 'unit', 'source'}}")
                 continue
             v = e["value"]
+            if not _numbers(v):
+                problems.append(f"{sec}.{name} = {v!r} is not a number or a list of numbers")
+                continue
             arr = np.asarray(v, dtype=float)
             if not np.all(np.isfinite(arr)):
                 problems.append(f"{sec}.{name} = {v!r} is not finite")
@@ -60,6 +63,13 @@ def load_param_file(path: str | Path | None = None) -> dict[str, dict[str, Any]]
     if problems:
         raise ValidationError(f"vehicle parameters ({where}): " + "; ".join(problems) + ".")
     return out
+
+
+def _numbers(v: Any) -> bool:
+    """A number, or a non-empty (nested) list of numbers."""
+    if isinstance(v, list):
+        return bool(v) and all(_numbers(x) for x in v)
+    return is_number(v)
 
 
 def section(raw: dict[str, dict[str, Any]], name: str, cls: type) -> Any:

@@ -162,3 +162,21 @@ def test_validation_holds_the_resting_check_and_acceptance_needs_it(toy_build):
     assert all(o["tolerance"] > 0 for o in rest["outputs"])
     scen_ok = all(s["accepted"] for s in val["scenarios"].values())
     assert val["accepted"] == (scen_ok and rest["passed"])
+
+
+def test_many_states_are_reduced_to_the_state_carried_outputs():
+    rng = np.random.default_rng(1)
+    T = 2000
+    runs = {}
+    for k in range(2):
+        u = np.cumsum(rng.normal(size=T)) * 1e-2
+        cells = {f"pack.soc_{j}": 0.8 - 1e-3 * np.sin(0.01 * np.arange(T) + j + k) for j in range(20)}
+        runs[f"r{k}"] = {"u": u, **cells, "soc": np.mean(list(cells.values()), axis=0),
+                         "voltage": 350 + 10 * np.mean(list(cells.values()), axis=0) + u}
+    roles = _roles(external=["u"], outputs=["soc", "voltage"], states=[f"pack.soc_{j}" for j in range(20)],
+                   carried=["soc"])
+    plan = configure_submodel("pack", roles, runs, needed={"voltage"}, dt=1e-3, realtime_dt=1e-3,
+                              families=("Polynomial",))
+    assert plan.maps[0].outputs == ("soc",)
+    assert "more than 16" in plan.evidence["reduced"]
+    assert plan.maps[1].outputs == ("voltage",) and plan.maps[1].inputs == ("u", "soc")

@@ -134,3 +134,15 @@ def test_params_file_reaches_the_factory(tmp_path):
     assert s.system.params == (tmp_path / "p.json").resolve()
     cart = next(x for x in s.build_system().subsystems if x.name == "cart")
     assert cart.params.mass == 7.5
+
+
+def test_params_argument_replaces_the_files_params(tmp_path):
+    p = _write(tmp_path, _toy_text())
+    (tmp_path / "heavy.json").write_text('{"mass": 9.0}', encoding="utf-8")
+    s = Study.from_toml(p, params=tmp_path / "heavy.json")
+    assert next(x for x in s.build_system().subsystems if x.name == "cart").params.mass == 9.0
+    from surrosim.study.engine import reference_model
+
+    assert reference_model(s).system.subsystem("cart").params.mass == 9.0   # what sampling workers build too
+    with pytest.raises(StudyError, match="--params 'nope.json' is not a file"):
+        Study.from_toml(p, params="nope.json")

@@ -1,4 +1,4 @@
-"""Subsystem base: declarations as class-level data and a pure, compiled step kernel.
+"""Subsystem base: declarations as class-level data and a pure step kernel.
 
 A subsystem is advanced over a macro step in two phases (Drake's output/update split):
 
@@ -9,14 +9,20 @@ A subsystem is advanced over a macro step in two phases (Drake's output/update s
     writes the state at ``t + dt`` into ``xn``, the inputs held over the step (sub-stepping
     or implicit integration of stiff parts happens here, inside the subsystem).
 
-Both are Numba ``njit`` functions over one instance: ``u``, ``x``, ``y``, ``xn`` are 1-D float64
-views laid out as the declarations (see :func:`layout`), ``p`` is the subsystem's kernel
-parameters (a NamedTuple), ``i`` the instance index (for per-instance parameter tables).
-Kernels must not write to ``u`` or ``x``.
+Both are functions over one instance: ``u``, ``x``, ``y``, ``xn`` are 1-D float64 views laid
+out as the declarations (see :func:`layout`), ``p`` is the subsystem's kernel parameters (a
+NamedTuple), ``i`` the instance index (for per-instance parameter tables). Kernels must not
+write to ``u`` or ``x``. They are Numba ``njit`` functions.
+
+Port names are the wires. Several instances of one class are told apart by renaming their
+ports per instance (``ports={"torque": "torque_left"}``); the kernels index by layout
+position, which renaming leaves unchanged.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import keyword
 import re
 from collections.abc import Mapping
 from typing import Any, ClassVar
@@ -57,7 +63,7 @@ class Subsystem:
     """Base class of a co-simulated subsystem: declared ports, states, feedthrough, tearable.
 
     Subclasses set the class attributes and the two kernels; they do not override ``__init__``
-    beyond calling it.
+    beyond calling it (forwarding ``ports`` if they take it).
 
     Attributes (class level)
     ------------------------
@@ -70,7 +76,7 @@ class Subsystem:
     tearable : dict of str to str
         Inputs that may be taken from the previous step, each with a one-line reason; the
         decomposition verifies every one by measuring the error the lag causes.
-    output_kernel, update_kernel : numba dispatchers
+    output_kernel, update_kernel : numba dispatchers or plain Python functions
         The step kernels (signatures in the module docstring).
     Params : type or None
         The kernel parameter type (a NamedTuple); ``Params()`` must give the defaults.
@@ -81,31 +87,57 @@ class Subsystem:
         Kernel parameters; ``None`` uses ``Params()``.
     name : str or None, default=None
         Instance name, unique within a System; defaults to the snake_case class name.
+    ports : mapping of str to str or None, default=None
+        This instance's signal names: class port name -> instance port name, e.g.
+        ``{"torque": "torque_left"}``. A renamed port keeps its unit, range, size, labels and
+        doc. Ports left out keep the class's name.
+
+    Notes
+    -----
+    After construction ``inputs``, ``outputs``, ``feedthrough`` and ``tearable`` are instance
+    attributes in the *instance's* port names (the class attributes keep the class's names);
+    everything that wires, packs, steps or records a subsystem reads these.
     """
 
-    inputs: ClassVar[tuple[Port, ...]] = ()
-    outputs: ClassVar[tuple[Port, ...]] = ()
+    inputs: tuple[Port, ...] = ()
+    outputs: tuple[Port, ...] = ()
     states: ClassVar[tuple[State, ...]] = ()
-    feedthrough: ClassVar[Mapping[str, tuple[str, ...]]] = {}
-    tearable: ClassVar[Mapping[str, str]] = {}
+    feedthrough: Mapping[str, tuple[str, ...]] = {}
+    tearable: Mapping[str, str] = {}
     Params: ClassVar[Any] = None
     output_kernel: ClassVar[Any] = None
     update_kernel: ClassVar[Any] = None
 
-    def __init__(self, params: Any = None, *, name: str | None = None):
+    def __init__(self, params: Any = None, *, name: str | None = None,
+                 ports: Mapping[str, str] | None = None):
         cls = type(self)
         self.name = check_name(cls.__name__, "name", name if name is not None else _snake(cls.__name__))
         if params is None:
             params = cls.Params() if cls.Params is not None else ()
         self.params = params
-        self._check_declarations()
+        inputs, outputs = tuple(self.inputs), tuple(self.outputs)
+        feedthrough, tearable = dict(self.feedthrough), dict(self.tearable)
+        self._check_declarations(inputs, outputs, feedthrough, tearable)
+        ren = self._check_ports(ports, inputs, outputs)
+        #: the renaming given (class port name -> instance port name), identities left out
+        self.port_renames: dict[str, str] = {k: v for k, v in ren.items() if k != v}
+        self._class_port = {v: k for k, v in ren.items()}
+
+        def new(n: str) -> str:
+            return ren.get(n, n)
+
+        self.inputs = tuple(dataclasses.replace(p, name=new(p.name)) if p.name in ren else p for p in inputs)
+        self.outputs = tuple(dataclasses.replace(p, name=new(p.name)) if p.name in ren else p for p in outputs)
+        self.feedthrough = {new(o): tuple(new(d) for d in deps) for o, deps in feedthrough.items()}
+        self.tearable = {new(i): reason for i, reason in tearable.items()}
 
     # ---------------------------------------------------------------- declarations
-    def _check_declarations(self) -> None:
+    def _check_declarations(self, inputs: tuple[Port, ...], outputs: tuple[Port, ...],
+                            feedthrough: Mapping[str, tuple[str, ...]], tearable: Mapping[str, str]) -> None:
         who = f"{type(self).__name__} {self.name!r}"
         problems: list[str] = []
-        in_names = [p.name for p in self.inputs]
-        out_names = [p.name for p in self.outputs]
+        in_names = [p.name for p in inputs]
+        out_names = [p.name for p in outputs]
         st_names = [s.name for s in self.states]
         for kind, names in (("input", in_names), ("output", out_names), ("state", st_names)):
             dup = {n for n in names if names.count(n) > 1}
@@ -114,21 +146,65 @@ class Subsystem:
         both = set(in_names) & set(out_names)
         if both:
             problems.append(f"ports {sorted(both)} are both input and output (keep own values in a State)")
-        for out, deps in self.feedthrough.items():
+        for out, deps in feedthrough.items():
             if out not in out_names:
                 problems.append(f"feedthrough names unknown output {out!r}{did_you_mean(out, out_names)}")
             for d in deps:
                 if d not in in_names:
                     problems.append(f"feedthrough of {out!r} names unknown input {d!r}{did_you_mean(d, in_names)}")
-        for inp, reason in self.tearable.items():
+        for inp, reason in tearable.items():
             if inp not in in_names:
                 problems.append(f"tearable names unknown input {inp!r}{did_you_mean(inp, in_names)}")
             if not isinstance(reason, str) or not reason.strip():
                 problems.append(f"tearable input {inp!r} needs a one-line reason")
         if self.output_kernel is None or self.update_kernel is None:
             problems.append("output_kernel and update_kernel must both be set")
+        else:
+            for kind in ("output_kernel", "update_kernel"):
+                if not callable(getattr(type(self), kind)):
+                    problems.append(f"{kind} must be a function (Numba or plain Python)")
         if problems:
             raise ValidationError(f"{who}: " + "; ".join(problems) + ".")
+
+    def _check_ports(self, ports: Mapping[str, str] | None, inputs: tuple[Port, ...],
+                     outputs: tuple[Port, ...]) -> dict[str, str]:
+        """Validate the instance renaming; return it complete (class name -> instance name)."""
+        if ports is None:
+            return {}
+        who = f"{type(self).__name__} {self.name!r}"
+        if not isinstance(ports, Mapping):
+            raise ValidationError(f"{who}: ports = {ports!r} must be a mapping of class port name to instance port name.")
+        kind = {p.name: "input" for p in inputs} | {p.name: "output" for p in outputs}
+        problems: list[str] = []
+        for k, v in ports.items():
+            if k not in kind:
+                problems.append(f"ports names unknown port {k!r}{did_you_mean(str(k), kind)} "
+                                f"(ports of {type(self).__name__}: {list(kind)})")
+            elif not isinstance(v, str) or not v.isidentifier() or keyword.iskeyword(v):
+                problems.append(f"ports[{k!r}] = {v!r} is not a valid identifier (expected snake_case, e.g. '{k}_left')")
+        if problems:
+            raise ValidationError(f"{who}: " + "; ".join(problems) + ".")
+        ren = dict(ports)
+        taken: dict[str, list[str]] = {}
+        for n in kind:
+            taken.setdefault(ren.get(n, n), []).append(n)
+        for new_name, olds in taken.items():
+            if len(olds) < 2:
+                continue
+            kept = [o for o in olds if ren.get(o, o) == o]
+            moved = [o for o in olds if o not in kept]
+            if kept:
+                problems.append(f"ports renames {', '.join(repr(o) for o in moved)} to {new_name!r}, which is the name of "
+                                f"its own {kind[kept[0]]} {kept[0]!r}; pick a name no other port of this instance uses")
+            else:
+                problems.append(f"ports renames {', '.join(repr(o) for o in moved)} all to {new_name!r}; each port needs its own name")
+        if problems:
+            raise ValidationError(f"{who}: " + "; ".join(problems) + ".")
+        return ren
+
+    def class_port_name(self, name: str) -> str:
+        """The class's name of this instance's port ``name`` (itself if not renamed)."""
+        return getattr(self, "_class_port", {}).get(name, name)
 
     @property
     def n_inputs(self) -> int:
@@ -151,7 +227,10 @@ class Subsystem:
             if p.name == name:
                 return p
         names = [p.name for p in self.inputs + self.outputs]
-        raise ValidationError(f"{type(self).__name__} {self.name!r}: no port {name!r}{did_you_mean(name, names)}.")
+        renames = getattr(self, "port_renames", {})
+        hint = f"; this instance calls the class's port {name!r} {renames[name]!r}" if name in renames \
+            else did_you_mean(name, names)
+        raise ValidationError(f"{type(self).__name__} {self.name!r}: no port {name!r}{hint}.")
 
     def direct_inputs(self, output: str) -> tuple[str, ...]:
         """Inputs that ``output`` depends on directly within a step (all, if undeclared)."""

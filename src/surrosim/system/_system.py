@@ -89,7 +89,8 @@ class System:
         names = [s.name for s in subs]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
-            raise WiringError(who, [f"subsystem names {dup} are used more than once"])
+            raise WiringError(who, [f"subsystem names {dup} are used more than once; give each instance its own "
+                                    f"name= (and its own signal names with ports=)"])
         by_name = {s.name: s for s in subs}
 
         # who produces each port
@@ -97,7 +98,12 @@ class System:
         for s in subs:
             for p in s.outputs:
                 if p.name in producer:
-                    problems.append(f"port {p.name!r} is produced twice: by {producer[p.name][0]!r} and by {s.name!r}")
+                    first = by_name[producer[p.name][0]]
+                    key = s.class_port_name(p.name)
+                    same = " (two instances of one class)" if type(first) is type(s) else ""
+                    problems.append(f"port {p.name!r} is produced twice: by {first.name!r} and by {s.name!r}{same}; "
+                                    f"give an instance its own signal name with ports=, e.g. "
+                                    f"{type(s).__name__}(..., name={s.name!r}, ports={{{key!r}: '{p.name}_{s.name}'}})")
                 else:
                     producer[p.name] = (s.name, p)
         # consumers, externals, unit and size agreement

@@ -4,7 +4,8 @@
 two subsystems that exchange the coupling force and the end-of-step motion of mass 1. Each
 subsystem integrates its own mass by implicit Euler given the other's signal, so the
 converged fixed point of the loop is the monolithic implicit-Euler step of the whole
-system, and the exact solution is a matrix exponential.
+system, and the exact solution is a matrix exponential. ``PlainMassOne``/``PlainMassTwo`` are
+the same subsystems with plain Python kernels (the interpreted path of ``surrosim.system``).
 """
 
 from __future__ import annotations
@@ -25,10 +26,10 @@ import numpy as np
 import scipy.linalg
 
 from ._safeio import load_arrays, save_arrays
-from .errors import SurrosimError
+from .errors import SurrosimError, ValidationError
 from .system import Port, State, Subsystem, System, layout
 
-__all__ = ["TwoMassParams", "MassOne", "MassTwo", "two_mass_system", "two_mass_exact",
+__all__ = ["TwoMassParams", "MassOne", "MassTwo", "PlainMassOne", "PlainMassTwo", "two_mass_system", "two_mass_exact",
            "two_mass_implicit_euler", "check_subsystem", "make_fifo", "rehash_model_file", "hold_lock"]
 
 
@@ -124,10 +125,71 @@ class MassTwo(Subsystem):
     update_kernel = _m2_upd
 
 
-def two_mass_system(p: TwoMassParams | None = None, *, dt: float = 1e-3, **system_kw) -> System:
-    """The two-mass oscillator as a two-subsystem System with an algebraic loop."""
+# ------------------------------------------------- the same, as plain Python kernels
+def _plain_m1_solve(p, dt, x, v, f):
+    vn = (p.m1 * v + dt * (f - p.k1 * x)) / (p.m1 + dt * p.c1 + dt * dt * p.k1)
+    return x + dt * vn, vn
+
+
+def _plain_m1_out(p, i, t, dt, u, x, y):
+    xn, vn = _plain_m1_solve(p, dt, x[_X1.x1], x[_X1.v1], u[_U1.coupling_force])
+    y[_Y1.x1_next] = xn
+    y[_Y1.v1_next] = vn
+
+
+def _plain_m1_upd(p, i, t, dt, u, x, y, xn):
+    a, b = _plain_m1_solve(p, dt, x[_X1.x1], x[_X1.v1], u[_U1.coupling_force])
+    xn[_X1.x1] = a
+    xn[_X1.v1] = b
+
+
+def _plain_m2_solve(p, dt, x2, v2, x1n, v1n):
+    vn = (p.m2 * v2 - dt * (p.k * (x2 - x1n) - p.c * v1n)) / (p.m2 + dt * p.c + dt * dt * p.k)
+    xn = x2 + dt * vn
+    return xn, vn, p.k * (xn - x1n) + p.c * (vn - v1n)
+
+
+def _plain_m2_out(p, i, t, dt, u, x, y):
+    x2n, _, f = _plain_m2_solve(p, dt, x[_X2.x2], x[_X2.v2], u[_U2.x1_next], u[_U2.v1_next])
+    y[_Y2.coupling_force] = f
+    y[_Y2.x2_next] = x2n
+
+
+def _plain_m2_upd(p, i, t, dt, u, x, y, xn):
+    a, b, _ = _plain_m2_solve(p, dt, x[_X2.x2], x[_X2.v2], u[_U2.x1_next], u[_U2.v1_next])
+    xn[_X2.x2] = a
+    xn[_X2.v2] = b
+
+
+class PlainMassOne(MassOne):
+    """:class:`MassOne` with plain Python kernels (same equations)."""
+
+    output_kernel = staticmethod(_plain_m1_out)
+    update_kernel = staticmethod(_plain_m1_upd)
+
+
+class PlainMassTwo(MassTwo):
+    """:class:`MassTwo` with plain Python kernels (same equations)."""
+
+    output_kernel = staticmethod(_plain_m2_out)
+    update_kernel = staticmethod(_plain_m2_upd)
+
+
+_KERNELS = {"numba": (MassOne, MassTwo), "python": (PlainMassOne, PlainMassTwo), "mixed": (PlainMassOne, MassTwo)}
+
+
+def two_mass_system(p: TwoMassParams | None = None, *, dt: float = 1e-3, kernels: str = "numba",
+                    **system_kw) -> System:
+    """The two-mass oscillator as a two-subsystem System with an algebraic loop.
+
+    ``kernels``: ``"numba"`` (compiled), ``"python"`` (both subsystems plain Python) or
+    ``"mixed"`` (mass one plain Python, mass two compiled).
+    """
+    if kernels not in _KERNELS:
+        raise ValidationError(f"two_mass_system: kernels = {kernels!r}, expected one of {list(_KERNELS)}.")
     p = p if p is not None else TwoMassParams()
-    return System([MassOne(p, name="mass_one"), MassTwo(p, name="mass_two")], dt=dt,
+    one, two = _KERNELS[kernels]
+    return System([one(p, name="mass_one"), two(p, name="mass_two")], dt=dt,
                   name="two_mass", **system_kw)
 
 

@@ -172,6 +172,11 @@ class SystemModel:
         return y
 
     @property
+    def compiled(self) -> bool:
+        """True if the step runs compiled (every kernel Numba-jitted), False if interpreted."""
+        return bool(self._c["compiled"])
+
+    @property
     def iterations(self) -> np.ndarray:
         """Fixed-point passes of the last step, per instance."""
         return self._ITER.copy()

@@ -3,6 +3,8 @@
 The step of a System is one Numba function generated from its wiring: gathers and scatters
 are unrolled with literal column indices, loops are iterated per instance until every output
 of the group changes by less than ``atol + rtol * |y|``, and nothing is allocated per call.
+When any kernel is plain Python, the very same generated source is executed by the
+interpreter instead (no ``njit``), so both paths share one definition of the step.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numba
 
 from .._safeio import atomic_write_text
 from ..errors import ValidationError
+from ._subsystem import guarded, is_compiled
 
 if TYPE_CHECKING:
     from ._system import System
@@ -75,7 +78,8 @@ class Environment:
     because it is part of the scenario, shared by the reference and every surrogate.
 
     Class attributes: ``inputs`` (signals read, previous step's values), ``outputs``
-    (external inputs written), ``kernel(p, i, t, u, y)`` (Numba), ``Params``.
+    (external inputs written), ``kernel(p, i, t, u, y)`` (Numba, or plain Python, which makes
+    the step run interpreted), ``Params``.
     """
 
     inputs: tuple = ()
@@ -111,8 +115,13 @@ def compile_system(system: System, environment: Any = None) -> dict[str, Any]:
     previous step's signals, first thing in every step (e.g. the road under each wheel at the
     distance travelled); its kernel parameters are the last entry of ``P``.
 
+    When every kernel (the environment's included) is Numba-jitted, the functions are
+    compiled; when any is plain Python, the same source runs interpreted, every kernel call
+    wrapped so that an exception names its subsystem, the time and the instance.
+
     Returns a dict with the layout (``col``: first signal column of each port, ``nv``,
-    ``xoff``, ``nx``, ``work``: work-buffer length) and the compiled functions:
+    ``xoff``, ``nx``, ``work``: work-buffer length), ``compiled`` (bool), ``plain`` (names of
+    the subsystems, and ``environment``, with plain Python kernels) and the functions:
 
     ``outputs(P, t, dt, V, VP, X, W, ITER, FAIL, RES, rtol, atol, relax, maxit)``
         solve every output at ``t`` for every instance (externals already in ``V``).
@@ -124,17 +133,27 @@ def compile_system(system: System, environment: Any = None) -> dict[str, Any]:
     """
     lay = _layout(system)
     col, xoff = lay["col"], lay["xoff"]
+    plain = [s.name for s in system.subsystems if not s.compiled]
+    if environment is not None and not is_compiled(type(environment).kernel):
+        plain.append("environment")
+    compiled = not plain
     g: dict[str, Any] = {}
     woff, w = {}, 0
     for k, s in enumerate(system.subsystems):
         g[f"_out{k}"] = type(s).output_kernel  # class attribute: instance access would bind it
         g[f"_upd{k}"] = type(s).update_kernel
+        if not compiled:
+            who = f"System {system.name!r}: subsystem {s.name!r} ({type(s).__name__})"
+            g[f"_out{k}"] = guarded(g[f"_out{k}"], who, "output_kernel")
+            g[f"_upd{k}"] = guarded(g[f"_upd{k}"], who, "update_kernel")
         woff[s.name] = (w, w + s.n_inputs, w + s.n_inputs + s.n_outputs)
         w += s.n_inputs + s.n_outputs
     env_lines: list[str] = []
     if environment is not None:
         ke = len(system.subsystems)
         g["_env"] = type(environment).kernel
+        if not compiled:
+            g["_env"] = guarded(g["_env"], f"System {system.name!r}: environment {type(environment).__name__}", "kernel")
         ni = sum(p.size for p in environment.inputs)
         no = sum(p.size for p in environment.outputs)
         env_lines = [f"ue = W[n, {w}:{w + ni}]", f"ye = W[n, {w + ni}:{w + ni + no}]"]
@@ -242,8 +261,8 @@ def compile_system(system: System, environment: Any = None) -> dict[str, Any]:
     src += upd_lines("        ") or ["        pass"]
     body = "\n".join(src) + "\n" + _DRIVERS
     kernels = {name: g[name] for name in g}
-    mod = _generated_module(system.name, body, kernels)
-    return {**lay, "outputs": mod["_outputs"], "updates": mod["_updates"], "step": mod["step"],
+    mod = _generated_module(system.name, body, kernels) if compiled else _interpreted_module(system.name, body, kernels)
+    return {**lay, "compiled": compiled, "plain": tuple(plain), "outputs": mod["_outputs"], "updates": mod["_updates"], "step": mod["step"],
             "run": mod["run"], "source": mod["__source__"]}
 
 
@@ -299,6 +318,19 @@ def _importable(fn: Any) -> tuple[str, str] | None:
     if mod is None or "." in qual or "<" in qual or getattr(mod, qual, None) is not fn:
         return None
     return modname, qual
+
+
+def _no_jit(**_options: Any) -> Any:
+    """Stands in for ``njit(...)`` in the generated source when it runs interpreted."""
+    return lambda fn: fn
+
+
+def _interpreted_module(name: str, body: str, kernels: dict[str, Any]) -> dict[str, Any]:
+    """Execute the generated step source as plain Python, ``kernels`` as its globals."""
+    ns: dict[str, Any] = {"njit": _no_jit, "CACHE": False, **kernels}
+    exec(compile(body, f"<surrosim System {name!r}, interpreted>", "exec"), ns)  # generated above, never from a file
+    ns["__source__"] = body
+    return ns
 
 
 def _generated_module(name: str, body: str, kernels: dict[str, Any]) -> dict[str, Any]:

@@ -12,7 +12,9 @@ A subsystem is advanced over a macro step in two phases (Drake's output/update s
 Both are functions over one instance: ``u``, ``x``, ``y``, ``xn`` are 1-D float64 views laid
 out as the declarations (see :func:`layout`), ``p`` is the subsystem's kernel parameters (a
 NamedTuple), ``i`` the instance index (for per-instance parameter tables). Kernels must not
-write to ``u`` or ``x``. They are Numba ``njit`` functions.
+write to ``u`` or ``x``. They are normally Numba ``njit`` functions; plain Python (NumPy)
+functions with the same signatures are accepted too, and make every System that holds the
+subsystem run interpreted (the same step, far slower; see ``docs/system.md``).
 
 Port names are the wires. Several instances of one class are told apart by renaming their
 ports per instance (``ports={"torque": "torque_left"}``); the kernels index by layout
@@ -22,16 +24,18 @@ position, which renaming leaves unchanged.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import keyword
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 import numba
+import numba.extending
 import numpy as np
 
 from .._checks import check_name, did_you_mean
-from ..errors import ValidationError
+from ..errors import SurrosimError, ValidationError
 from ._ports import Port, State, flat_names
 
 __all__ = ["Subsystem"]
@@ -42,6 +46,29 @@ def _snake(name: str) -> str:
 
 
 _BATCH_CACHE: dict[tuple[int, int], Any] = {}
+
+
+def is_compiled(kernel: Any) -> bool:
+    """True if ``kernel`` is a Numba-jitted function (else it runs as plain Python)."""
+    return bool(numba.extending.is_jitted(kernel))
+
+
+def guarded(kernel: Callable[..., Any], who: str, which: str) -> Callable[..., Any]:
+    """Wrap a kernel called from Python so that an exception it raises names its owner.
+
+    ``kernel(p, i, t, ...)`` raising becomes a SurrosimError "``who``: ``which`` raised
+    <type>: <message> at t = ... s, instance i", chained to the original exception.
+    """
+
+    @functools.wraps(kernel)
+    def call(p, i, t, *args):
+        try:
+            return kernel(p, i, t, *args)
+        except Exception as exc:
+            raise SurrosimError(f"{who}: {which} raised {type(exc).__name__}: {exc} "
+                                f"at t = {float(t):.6g} s, instance {i}.") from exc
+
+    return call
 
 
 def _batch_runner(output_kernel, update_kernel):
@@ -77,7 +104,8 @@ class Subsystem:
         Inputs that may be taken from the previous step, each with a one-line reason; the
         decomposition verifies every one by measuring the error the lag causes.
     output_kernel, update_kernel : numba dispatchers or plain Python functions
-        The step kernels (signatures in the module docstring).
+        The step kernels (signatures in the module docstring). Plain Python kernels make
+        every System holding the subsystem run interpreted (see :attr:`compiled`).
     Params : type or None
         The kernel parameter type (a NamedTuple); ``Params()`` must give the defaults.
 
@@ -202,6 +230,11 @@ class Subsystem:
             raise ValidationError(f"{who}: " + "; ".join(problems) + ".")
         return ren
 
+    @property
+    def compiled(self) -> bool:
+        """True if both kernels are Numba-jitted; False if either is plain Python."""
+        return is_compiled(type(self).output_kernel) and is_compiled(type(self).update_kernel)
+
     def class_port_name(self, name: str) -> str:
         """The class's name of this instance's port ``name`` (itself if not renamed)."""
         return getattr(self, "_class_port", {}).get(name, name)
@@ -322,7 +355,16 @@ class Subsystem:
             raise ValidationError(f"{type(self).__name__} {self.name!r}: {U.shape[0]} input rows for {X.shape[0]} states.")
         Y = np.zeros((U.shape[0], self.n_outputs))
         XN = np.zeros_like(X)
-        _batch_runner(type(self).output_kernel, type(self).update_kernel)(self.kernel_params(), float(t), float(dt), U, X.copy(), Y, XN)
+        if self.compiled:
+            _batch_runner(type(self).output_kernel, type(self).update_kernel)(self.kernel_params(), float(t), float(dt), U, X.copy(), Y, XN)
+        else:
+            who = f"subsystem {self.name!r} ({type(self).__name__})"
+            out = guarded(type(self).output_kernel, who, "output_kernel")
+            upd = guarded(type(self).update_kernel, who, "update_kernel")
+            p, t, dt, X = self.kernel_params(), float(t), float(dt), X.copy()
+            for n in range(U.shape[0]):
+                out(p, n, t, dt, U[n], X[n], Y[n])
+                upd(p, n, t, dt, U[n], X[n], Y[n], XN[n])
         return self.unpack_outputs(Y), XN
 
     def __repr__(self) -> str:

@@ -146,3 +146,11 @@ def test_params_argument_replaces_the_files_params(tmp_path):
     assert reference_model(s).system.subsystem("cart").params.mass == 9.0   # what sampling workers build too
     with pytest.raises(StudyError, match="--params 'nope.json' is not a file"):
         Study.from_toml(p, params="nope.json")
+
+
+def test_the_toy_reference_mixes_compiled_and_plain_python_subsystems(toy_file):
+    from surrosim.study.engine import reference_model
+
+    m = reference_model(Study.from_toml(toy_file))
+    assert not m.compiled                                   # the plain-Python sensor: interpreted step
+    assert {s.name: s.compiled for s in m.system.subsystems} == {"cart": True, "spring": True, "sensor": False}

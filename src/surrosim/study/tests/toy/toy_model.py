@@ -2,7 +2,7 @@
 
 Three subsystems, as a user would write them: ``cart`` (mass, states position and velocity),
 ``spring`` (a stiffening spring-damper whose force saturates: algebraic in the cart's motion)
-and ``sensor`` (a first-order lag of the position). External input: ``force`` (N).
+and ``sensor`` (a first-order lag of the position, in plain Python). External input: ``force`` (N).
 """
 
 from __future__ import annotations
@@ -85,12 +85,12 @@ _SE_X = (State("y", unit="m"),)
 _UE, _YE, _XE = layout(_SE_IN), layout(_SE_OUT), layout(_SE_X)
 
 
-@numba.njit(cache=True)
+# the sensor is plain Python, as a user might first write a subsystem: the reference then runs
+# the interpreted step (slower, same semantics)
 def _sensor_out(p, i, t, dt, u, x, y):
     y[_YE.measured] = x[_XE.y]
 
 
-@numba.njit(cache=True)
 def _sensor_upd(p, i, t, dt, u, x, y, xn):
     xn[_XE.y] = x[_XE.y] + dt / p.tau * (u[_UE.position] - x[_XE.y])
 

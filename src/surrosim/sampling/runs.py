@@ -125,21 +125,33 @@ def simulate_scenario(model: Any, scenario: Scenario) -> Any:
     return model.simulate(scenario.inputs)
 
 
-def _record_columns(record: Any, scenario: Scenario, dt: float, states: bool) -> dict[str, np.ndarray]:
+def _kept_states(record: Any, states: bool | tuple[str, ...]) -> list[str]:
+    if states is True:
+        return list(record.state_columns)
+    if states is False:
+        return []
+    unknown = [c for c in states if c not in record.state_columns]
+    if unknown:
+        raise ValidationError(f"sample_runs: states {unknown} are not state columns of the model "
+                              f"({list(record.state_columns)[:8]}...).")
+    return [c for c in record.state_columns if c in states]
+
+
+def _record_columns(record: Any, scenario: Scenario, dt: float, states: bool | tuple[str, ...]) -> dict[str, np.ndarray]:
     if record.signals.ndim != 3 or record.signals.shape[1] != 1:
         raise ValidationError(f"sample_runs: scenario {scenario.id!r}: the record holds {record.signals.shape[1]} instances; sampling needs models of one instance.")
     T = record.time.shape[0]
     cols: dict[str, np.ndarray] = {"scenario": np.full(T, scenario.id, dtype=object),
                                    "dt": np.full(T, dt), "time": np.asarray(record.time, dtype=np.float64)}
-    names = list(record.signal_columns) + (list(record.state_columns) if states else [])
+    kept = _kept_states(record, states)
+    names = list(record.signal_columns) + kept
     clash = sorted(set(names) & (set(ID_COLUMNS) | set(SOLVER_COLUMNS)))
     if clash or len(set(names)) != len(names):
         raise ValidationError(f"sample_runs: model columns {clash or names} clash with each other or with {ID_COLUMNS + SOLVER_COLUMNS}.")
     for j, c in enumerate(record.signal_columns):
         cols[c] = np.ascontiguousarray(record.signals[:, 0, j])
-    if states:
-        for j, c in enumerate(record.state_columns):
-            cols[c] = np.ascontiguousarray(record.states[:, 0, j])
+    for c in kept:
+        cols[c] = np.ascontiguousarray(record.states[:, 0, record.state_columns.index(c)])
     cols["solver_iterations"] = np.asarray(record.iterations[:, 0], dtype=np.int64)
     cols["solver_failed"] = np.asarray(record.failed[:, 0], dtype=np.int64)
     return cols
@@ -151,7 +163,7 @@ class _Task:
     simulate: Callable[[Any, Scenario], Any]
     folder: str
     config_sha256: str
-    states: bool
+    states: bool | tuple[str, ...]
     write: bool
     jobs: tuple[tuple[Scenario, float | None, str], ...]
 
@@ -202,7 +214,7 @@ def _run_task(task: _Task) -> list[tuple[str, bool, float, float]]:
                     "seed": scenario.seed, "dt": step, "n_steps": int(record.time.shape[0]),
                     "input_names": list(getattr(model, "input_names", ())),
                     "signal_columns": list(record.signal_columns),
-                    "state_columns": list(record.state_columns) if task.states else [],
+                    "state_columns": _kept_states(record, task.states),
                     "scenario_meta": dict(scenario.meta), "simulate_wall_s": wall}
             write_part(path, _record_columns(record, scenario, step, task.states), meta)
         out.append((part, True, wall, record.time.shape[0] * step))
@@ -212,7 +224,7 @@ def _run_task(task: _Task) -> list[tuple[str, bool, float, float]]:
 def sample_runs(make_model: Callable[..., Any], scenarios: Sequence[Scenario], *,
                 out_dir: Any, config: Mapping[str, Any], workers: int | None = None,
                 scheduler: Any = None, dt_list: Sequence[float] | None = None,
-                record: bool = True, states: bool = True,
+                record: bool = True, states: bool | Sequence[str] = True,
                 simulate: Callable[[Any, Scenario], Any] = simulate_scenario,
                 n_batches: int | None = None, on_mismatch: str = "raise",
                 progress: Progress | None = None) -> SampleRun:
@@ -242,8 +254,9 @@ def sample_runs(make_model: Callable[..., Any], scenarios: Sequence[Scenario], *
         ``None`` runs at the model's own step.
     record : bool, default=True
         Write the parts. ``False`` only simulates (no dataset, no resume): for timing.
-    states : bool, default=True
-        Also keep the state columns (``Record.state_columns``).
+    states : bool or sequence of str, default=True
+        Also keep the state columns (``Record.state_columns``), or only those named (a
+        detailed model's hundreds of internal states need not all be stored).
     simulate : callable, default=simulate_scenario
         ``simulate(model, scenario) -> Record``; module-level.
     n_batches : int or None, default=None
@@ -286,7 +299,7 @@ def sample_runs(make_model: Callable[..., Any], scenarios: Sequence[Scenario], *
         if no_dt:
             raise ValidationError(f"sample_runs: dt_list given, so every Scenario needs dt (the interval of its inputs); scenarios {no_dt[:5]} have none.")
     full = {"config": dict(config), "scenarios": [s.fingerprint() for s in scenarios],
-            "dt_list": dts if dt_list is not None else None, "states": bool(states)}
+            "dt_list": dts if dt_list is not None else None, "states": states if isinstance(states, bool) else sorted(states)}
     t_start = _time.perf_counter()
     dataset = StudyDataset(out_dir, full, on_mismatch=on_mismatch) if record else None
     jobs = []
@@ -307,7 +320,8 @@ def sample_runs(make_model: Callable[..., Any], scenarios: Sequence[Scenario], *
     nb = n_batches if n_batches is not None else 4 * (workers or default_workers())
     folder = str(dataset.path) if dataset is not None else ""
     sha = dataset.config_sha256 if dataset is not None else ""
-    tasks = [_Task(make_model, simulate, folder, sha, bool(states), bool(record), tuple(b))
+    keep = states if isinstance(states, bool) else tuple(states)
+    tasks = [_Task(make_model, simulate, folder, sha, keep, bool(record), tuple(b))
              for b in batch(pending, nb)]
     log.info("sample_runs: %d parts to run, %d already finished, %d tasks.", len(pending), len(skipped), len(tasks))
     results = run_tasks(_run_task, tasks, workers=workers, scheduler=scheduler, progress=progress)

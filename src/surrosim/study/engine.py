@@ -166,7 +166,10 @@ def _columns(system: System) -> dict[str, tuple[str, ...]]:
 
 def submodel_roles(decomposition: dict[str, Any], system: System) -> dict[str, dict[str, list[str]]]:
     """Recorded columns of every submodel by role: external, coupled, torn, outputs, states, members,
-    and ``carried``: the outputs its members compute from their states alone."""
+    ``carried`` (the outputs its members compute from their states alone) and ``n_states``.
+
+    A submodel with more than :data:`MAX_FED_STATES` states lists none: they are not stored in
+    the dataset, and its maps feed back its state-carried outputs instead."""
     cols = _columns(system)
 
     def flat(ports: Sequence[str]) -> list[str]:
@@ -177,7 +180,11 @@ def submodel_roles(decomposition: dict[str, Any], system: System) -> dict[str, d
         states = [f"{m}.{x}" for m in s["members"] for x in system.subsystem(m).state_names()]
         carried = [c for m in s["members"] for p in system.subsystem(m).outputs
                    if not system.subsystem(m).direct_inputs(p.name) for c in cols[p.name]]
+        n_states = len(states)
+        if n_states > MAX_FED_STATES:   # a detailed model: its states are neither stored nor fed back
+            states = []
         out[s["name"]] = {"members": list(s["members"]), "external": flat(s["external_inputs"]), "carried": carried,
+                          "n_states": n_states,
                           "coupled": flat([p for _, p in s["coupled_inputs"] if p is not None]),
                           "torn": flat([t["port"] for t in s["torn_inputs"]]), "outputs": flat(s["outputs"]),
                           "states": states}
@@ -189,11 +196,13 @@ def sample(study: Study, root: Path, quick: bool = False, workers: int | None = 
            progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Run the training campaign on the reference into ``dataset/`` (resumable parts)."""
     scenarios = campaign(study, quick)
+    dec = read_json(root / "decomposition.json", "decomposition", error=ModelFileError)
+    keep = sorted(c for r in submodel_roles(dec, study.build_system()).values() for c in r["states"])
     config = {"study": study.name, "system": study.system.factory, "params": _file_sha(study.system.params),
               "dt": study.system.dt, "inputs": [i.__dict__ for i in study.inputs], "quick": quick}
     t0 = time.perf_counter()
     run = sample_runs(_factory(study), scenarios, out_dir=root / "dataset", config=config,
-                      workers=workers, progress=progress)
+                      workers=workers, progress=progress, states=keep)
     doc = {"format": 1, "runs": [s.id for s in scenarios], "seconds": sum(s.inputs.shape[0] for s in scenarios) * study.system.dt,
            "parts_written": len(run.written), "parts_skipped": len(run.skipped), "wall_s": time.perf_counter() - t0,
            "simulate_s": run.simulate_s}
@@ -317,11 +326,13 @@ def configure_submodel(name: str, roles: dict[str, list[str]], runs: dict[str, d
             evidence["left_out"][c] = "only ever grows or only ever falls in training, and no one reads it (an integrator)"
             continue
         fed.append(c)
-    if len(fed) > MAX_FED_STATES:
+    n_states = int(roles.get("n_states", len(roles["states"])))
+    if len(fed) > MAX_FED_STATES or n_states > MAX_FED_STATES:
         carried = [c for c in roles.get("carried", ()) if c in outputs]
         if carried:
-            evidence["reduced"] = (f"{len(fed)} states vary, more than {MAX_FED_STATES}: the outputs computed from "
-                                   f"states alone are fed back instead (a reduced-order NARX map): {carried}")
+            evidence["reduced"] = (f"{max(len(fed), n_states)} states, more than {MAX_FED_STATES}: the outputs "
+                                   f"computed from states alone are fed back instead (a reduced-order NARX map): "
+                                   f"{carried}")
             for c in fed:
                 evidence["left_out"].setdefault(c, "reduced order: the state-carried outputs stand for the states")
             fed = carried

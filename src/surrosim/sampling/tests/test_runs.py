@@ -173,3 +173,14 @@ def test_training_lags_stay_inside_each_scenario(reference):
         training_set(df, inputs=["comand"], outputs=["position"])
     with pytest.raises(ValidationError, match="twice"):
         training_set(df, inputs=["position"], outputs=["position"])
+
+
+def test_only_the_named_states_are_kept(tmp_path):
+    model = make_model()
+    keep = (model.state_columns[-1],)
+    run = sample_runs(make_model, scenarios(2), out_dir=tmp_path / "d", config=CONFIG, workers=1, states=keep)
+    df = read_dataset(run.dataset.path)
+    assert [c for c in df.columns if c in model.state_columns] == list(keep)
+    assert all(c in df.columns for c in model.signal_columns)
+    with pytest.raises(ValidationError, match="are not state columns of the model"):
+        sample_runs(make_model, scenarios(2), out_dir=tmp_path / "e", config=CONFIG, workers=1, states=("nope.x",))

@@ -612,8 +612,8 @@ class Driveline(Subsystem):
     Notes
     -----
     ``J_m w_m' = T_e - k theta - c (w_m - G w_w)``, ``theta' = w_m - G w_w``, the wheel side
-    prescribed by the vehicle (its inertia is three orders of magnitude above the rotor's,
-    referred through the gear). Mode ``omega_n = sqrt(k / J_m)`` (913 rad/s, 145 Hz, with the
+    prescribed by the vehicle (its inertia referred to the rotor through the gear is about 80
+    times the rotor's). Mode ``omega_n = sqrt(k / J_m)`` (913 rad/s, 145 Hz, with the
     defaults), ``c = 2 zeta sqrt(k J_m)``. Classical RK4 sub-steps of at most
     ``h_max = substep_fraction / omega_n``, so the integration is stable and accurate at any
     macro step; over the step the gear-input speed is extrapolated linearly from the last two

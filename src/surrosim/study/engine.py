@@ -15,7 +15,7 @@
    validation scenarios, PRE and acceptance (``validation.json``);
 6. **bench** (:func:`bench`): per-step time of the GSBM, the reference and the reference at
    coarser steps, in one run (``bench.json``);
-7. **report**: ``metrics.json``.
+7. **report**: ``metrics.json`` and the self-contained ``report.html`` (:mod:`surrosim.study.report`).
 
 The engine knows no particular model; the study file says everything (docs/study-format.md).
 """
@@ -49,6 +49,7 @@ from ..surrogates import ANN, Kriging, Polynomial, select_step_map
 from ..surrogates.files import FAMILIES
 from ..surrogates.step_map import StepMap, load_step_map
 from ..system import System, SystemModel
+from .report import FIGURES, _file_name, plot_run, write_report
 from .scenario import load_input_scenario
 from .spec import Study
 
@@ -504,6 +505,14 @@ def _judge(study: Study, frame: dict[str, np.ndarray], y: np.ndarray, gsbm: GSBM
     return {"outputs": {r.output: r.to_dict() for r in rows}, "accepted": all(r.accepted for r in rows)}
 
 
+def _figure(root: Path, name: str, study: Study, frame: dict[str, np.ndarray], y: np.ndarray, gsbm: GSBM,
+            judged: dict[str, Any]) -> None:
+    outs = list(study.output_names)
+    t = np.arange(y.shape[0]) * study.system.dt
+    plot_run(root / FIGURES / f"{_file_name(name)}.png", f"{study.name}: {name}", t, frame,
+             y[:, [gsbm.output_names.index(c) for c in outs]], outs, judged["outputs"])
+
+
 def held_out_run(study: Study) -> tuple[np.ndarray, dict[str, Any]]:
     """The long free run's inputs: a generated run of another recipe and seed than training.
 
@@ -564,14 +573,16 @@ def validate(study: Study, root: Path) -> dict[str, Any]:
         U = sc.inputs(study.inputs, study.system.dt)
         frame, y = run_pair(study, gsbm, U, ref)
         exc = gsbm.envelope.excursions(U) if gsbm.envelope is not None else []
-        result["scenarios"][sc.name] = {"file": str(path), "duration_s": U.shape[0] * study.system.dt,
-                                        **_judge(study, frame, y, gsbm),
+        judged = _judge(study, frame, y, gsbm)
+        result["scenarios"][sc.name] = {"file": str(path), "duration_s": U.shape[0] * study.system.dt, **judged,
                                         "outside_envelope": [dataclasses.asdict(e) for e in exc]}
+        _figure(root, sc.name, study, frame, y, gsbm, judged)
     parts = [s["accepted"] for s in result["scenarios"].values()]
     if acc.free_run_duration > 0:
         U, recipe = held_out_run(study)
         frame, y = run_pair(study, gsbm, U, ref)
         result["free_run"] = {"recipe": recipe, **_judge(study, frame, y, gsbm)}
+        _figure(root, "long free run", study, frame, y, gsbm, result["free_run"])
         parts.append(result["free_run"]["accepted"])
     result["resting"] = resting(study, gsbm, ref)
     if "passed" in result["resting"]:
@@ -703,6 +714,7 @@ def build_study(study: Study, root: str | Path | None = None, *, quick: bool = F
                 bench(study, root, quick)
             else:
                 metrics = _metrics(study, root)
+                write_report(root)
             done[s] = {"wall_s": time.perf_counter() - t0}
             _write_json(state_path, {"format": 1, "done": done})
             ran.append(s)

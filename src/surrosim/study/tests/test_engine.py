@@ -85,8 +85,10 @@ def test_quick_build_runs_every_stage_and_writes_a_validated_gsbm(toy_build, toy
     assert res.ran == STAGES
     root = res.root
     for f in ("study.json", "study.toml", "decomposition.json", "fit.json", "gsbm.npz", "validation.json",
-              "bench.json", "metrics.json"):
+              "bench.json", "metrics.json", "report.html", "validation/ramps.png"):
         assert (root / f).is_file(), f
+    page = (root / "report.html").read_text()
+    assert "<h3>ramps</h3>" in page and "data:image/png;base64," in page and "resting check" in page
     val = json.loads((root / "validation.json").read_text())
     rows = val["scenarios"]["ramps"]["outputs"]
     assert set(rows) == {"position", "measured", "spring_force"}

@@ -430,18 +430,26 @@ def _system(r: _Reader, doc: Mapping[str, Any], base: Path) -> SystemSpec | None
     return SystemSpec(factory=factory, path=tuple(folders), params=params, dt=dt or 1e-3)
 
 
-def _inputs(r: _Reader, doc: Mapping[str, Any]) -> tuple[InputSpec, ...]:
-    t = doc.get("inputs")
+def _named_tables(r: _Reader, doc: Mapping[str, Any], table: str, what: str,
+                  allowed: Sequence[str]) -> Iterator[tuple[str, str, dict[str, Any]]]:
+    """``(name, key, table)`` of every ``[<table>.<name>]``, its keys checked; a missing one is a problem."""
+    t = doc.get(table)
     if not isinstance(t, dict) or not t:
-        r.bad("inputs", "missing or empty: one [inputs.<name>] table per external input of the system")
-        return ()
-    out = []
+        r.bad(table, f"missing or empty: one [{table}.<name>] table per {what}")
+        return
     for name, spec in t.items():
-        key = f"inputs.{name}"
+        key = f"{table}.{name}"
         if not isinstance(spec, dict):
             r.bad(key, f"must be a table, got {type(spec).__name__}")
             continue
-        r.keys(spec, key, ("unit", "range", "rate_limit", "rest", "excite"))
+        r.keys(spec, key, allowed)
+        yield name, key, spec
+
+
+def _inputs(r: _Reader, doc: Mapping[str, Any]) -> tuple[InputSpec, ...]:
+    out = []
+    for name, key, spec in _named_tables(r, doc, "inputs", "external input of the system",
+                                         ("unit", "range", "rate_limit", "rest", "excite")):
         unit = r.string(spec, key, "unit", None, required=True)
         lo_hi = _pair(r, spec, key, "range")
         rate = r.number(spec, key, "rate_limit", None, lo=0.0, open_lo=True)
@@ -474,17 +482,8 @@ def _pair(r: _Reader, doc: Mapping[str, Any], where: str, key: str) -> tuple[flo
 
 
 def _outputs(r: _Reader, doc: Mapping[str, Any]) -> tuple[OutputSpec, ...]:
-    t = doc.get("outputs")
-    if not isinstance(t, dict) or not t:
-        r.bad("outputs", "missing or empty: one [outputs.<name>] table per judged output, with its PRE floor")
-        return ()
     out = []
-    for name, spec in t.items():
-        key = f"outputs.{name}"
-        if not isinstance(spec, dict):
-            r.bad(key, f"must be a table, got {type(spec).__name__}")
-            continue
-        r.keys(spec, key, ("floor",))
+    for name, key, spec in _named_tables(r, doc, "outputs", "judged output, with its PRE floor", ("floor",)):
         floor = r.number(spec, key, "floor", None, lo=0.0, open_lo=True, required=True)
         if floor is not None:
             out.append(OutputSpec(name, floor))

@@ -15,6 +15,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from .._pre import pre as _pre
 from ..errors import ConvergenceError, ValidationError
 from ..system import System, SystemModel
 from .dsm import DSM
@@ -65,10 +66,12 @@ def pre(y: np.ndarray, y_hat: np.ndarray, *, floor: float = PRE_FLOOR) -> np.nda
     floor : float, default=1e-9
         Lower bound on ``max|y|`` (in the output's unit), so an output that stays at zero
         gives a finite PRE.
+
+    Notes
+    -----
+    The formula is :func:`surrosim._pre.pre`, shared with ``surrosim.evaluate.pre_series``.
     """
-    y = np.asarray(y, dtype=float)
-    den = np.maximum(np.max(np.abs(y), axis=0), floor)
-    return (y - np.asarray(y_hat, dtype=float)) / den * 100.0
+    return _pre(np.asarray(y, dtype=float), np.asarray(y_hat, dtype=float), floor)
 
 
 def _runs(inputs: Any) -> list[np.ndarray]:

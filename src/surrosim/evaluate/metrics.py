@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._pre import pre
 from ..errors import ValidationError
 
 __all__ = ["pre_series", "pre_summary", "PreSummary", "DEFAULT_FLOORS"]
@@ -35,14 +36,19 @@ def pre_series(y: np.ndarray, y_hat: np.ndarray, floor: float | np.ndarray = 0.0
     y, y_hat : ndarray of shape (T,) or (T, n_outputs)
         Reference and predicted series.
     floor : float or ndarray of shape (n_outputs,), default=0.0
-        Lower bound on the denominator, in the output's unit.
+        Lower bound on the denominator, in the output's unit; floors below 1e-300 count as
+        1e-300, so an output that stays at 0 gives a finite PRE.
+
+    Notes
+    -----
+    The formula is :func:`surrosim._pre.pre`, shared with ``surrosim.decompose.tearing.pre``
+    and ``surrosim.surrogates.percentage_relative_error``.
     """
     y = np.asarray(y, dtype=float)
     yh = np.asarray(y_hat, dtype=float)
     if y.shape != yh.shape:
         raise ValidationError(f"pre_series: y has shape {y.shape} but y_hat has {yh.shape}.")
-    den = np.maximum(np.max(np.abs(y), axis=0), np.maximum(floor, 1e-300))
-    return (y - yh) / den * 100.0
+    return pre(y, yh, np.maximum(floor, 1e-300))
 
 
 @dataclass(frozen=True)

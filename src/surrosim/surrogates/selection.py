@@ -22,6 +22,7 @@ from sklearn.base import clone
 from sklearn.model_selection import GroupKFold
 
 from .._checks import as_2d, check_finite
+from .._pre import pre
 from ..errors import ValidationError
 from ._base import Surrogate
 from .polynomial import Polynomial
@@ -45,8 +46,12 @@ def percentage_relative_error(y: np.ndarray, y_hat: np.ndarray, floor: float = 1
     floor : float, default=1e-9
         Smallest denominator, in the output's units: an output that stays at 0 gives
         ``(y - ŷ) / floor`` instead of a division by zero.
+
+    Notes
+    -----
+    The formula is :func:`surrosim._pre.pre`, shared with ``surrosim.evaluate.pre_series``.
     """
-    return (y - y_hat) / np.maximum(np.max(np.abs(y), axis=0), floor) * 100.0
+    return pre(y, y_hat, floor)
 
 
 def grouped_folds(groups: Any, cv: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -1,4 +1,4 @@
-"""Safe reading of user-supplied text and JSON files: one clear error for every hostile input.
+"""Safe reading of user-supplied text and JSON files, and the one writer of JSON documents.
 
 Refuses, before or while reading: a path that is not a regular file (a directory, a FIFO,
 a device; checked with ``os.stat`` so a FIFO is never opened), a file above a size limit,
@@ -6,18 +6,27 @@ UTF-16/UTF-32 (by byte-order mark), binary content (NUL bytes) and invalid UTF-8
 it also refuses duplicate keys, integers with more than :data:`MAX_INT_DIGITS` digits and
 nesting deeper than :data:`MAX_DEPTH`. A UTF-8 byte-order mark is accepted and dropped.
 NaN and Infinity literals parse (the callers' finiteness checks name the field).
+
+Writing: :func:`to_json_data` turns results into plain JSON data (NaN and infinity become
+null, since strict JSON has neither), :func:`to_json_text` gives its strict text and
+:func:`write_json` writes it atomically.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import stat
+from collections.abc import Mapping
+from pathlib import Path, PurePath
 from typing import Any
 
+from ._atomic import atomic_write_text
 from .errors import SurrosimError, ValidationError
 
-__all__ = ["read_text", "read_json", "parse_json", "MAX_BYTES", "MAX_DEPTH", "MAX_INT_DIGITS"]
+__all__ = ["read_text", "read_json", "parse_json", "to_json_data", "to_json_text", "write_json",
+           "MAX_BYTES", "MAX_DEPTH", "MAX_INT_DIGITS"]
 
 #: Largest file read (bytes): 64 MiB.
 MAX_BYTES = 64 * 1024 * 1024
@@ -162,3 +171,48 @@ def read_json(path: str | os.PathLike, what: str = "file", *, error: type[Surros
     """
     text = read_text(path, what, error=error, max_bytes=max_bytes)
     return parse_json(text, f"{what} {os.fspath(path)!r}", error=error)
+
+
+def to_json_data(x: Any) -> Any:
+    """Plain JSON data of ``x``: what :func:`json.dumps` writes with ``allow_nan=False``.
+
+    Mappings become dicts with ``str`` keys, lists and tuples become lists, NumPy scalars and
+    0-d arrays their Python value, arrays (anything with ``tolist``) nested lists, and
+    non-finite floats (NaN, ±inf) None: strict JSON has no infinity, so None stands for
+    "diverged" or "not measured".  Paths and any other object become their ``str``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> to_json_data({"err": np.float64("inf"), "sizes": (np.int64(2), 3.5), 1: np.arange(2)})
+    {'err': None, 'sizes': [2, 3.5], '1': [0, 1]}
+    """
+    if isinstance(x, Mapping):
+        return {str(k): to_json_data(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [to_json_data(v) for v in x]
+    if hasattr(x, "item") and callable(x.item) and getattr(x, "ndim", 1) == 0:
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if x is None or isinstance(x, bool | int | float | str):
+        return x
+    if isinstance(x, PurePath):
+        return str(x)
+    if hasattr(x, "tolist"):
+        return to_json_data(x.tolist())
+    return str(x)
+
+
+def to_json_text(doc: Any, *, indent: int | None = 1) -> str:
+    """Strict JSON text of :func:`to_json_data` of ``doc`` (no NaN or Infinity literals), without a newline."""
+    return json.dumps(to_json_data(doc), indent=indent, allow_nan=False)
+
+
+def write_json(path: str | os.PathLike, doc: Any) -> Path:
+    """Write ``doc`` as strict JSON (:func:`to_json_text`, indent 1, a final newline), atomically; return the path.
+
+    The file is written to a temporary name beside ``path`` and renamed over it
+    (``surrosim._safeio.atomic_write_text``), so a reader sees the old file or the new one.
+    """
+    return atomic_write_text(path, to_json_text(doc) + "\n")

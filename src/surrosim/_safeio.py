@@ -7,6 +7,10 @@ all of it, so a corrupt, truncated or foreign file is refused before any value i
 bounds every member's size before reading it.  The hashes carry no key (anyone can re-hash an
 edited file), so the loaders also check each array's content; with ``SURROSIM_MODEL_KEY`` set,
 files are signed (HMAC-SHA256 over the header) and only files signed with that key load.
+
+The atomic writes (:func:`atomic_write`, :func:`atomic_write_text`, :func:`remove_stale_parts`,
+:func:`current_umask`, :data:`PART_PATTERN`) live in ``surrosim._atomic`` and are re-exported
+here.
 """
 
 from __future__ import annotations
@@ -16,20 +20,23 @@ import hmac
 import io
 import json
 import os
-import re
-import stat
-import tempfile
-import threading
 import zipfile
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ._atomic import (
+    PART_PATTERN,
+    atomic_write,
+    atomic_write_text,
+    current_umask,
+    remove_stale_parts,
+)
 from ._checks import is_version
 from ._jsonio import parse_json
-from .errors import ModelFileError, NotWritableError
+from .errors import ModelFileError
 
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "remove_stale_parts", "current_umask",
            "PART_PATTERN", "save_arrays", "load_arrays", "FORMAT_NAME", "FORMAT_VERSION", "digest",
@@ -39,98 +46,7 @@ FORMAT_NAME = "surrosim-arrays"
 #: Environment variable holding the key that signs saved files and that loading insists on.
 KEY_VARIABLE = "SURROSIM_MODEL_KEY"
 FORMAT_VERSION = 1
-_UMASK_GUARD = threading.Lock()
-#: Name of a temporary file of :func:`atomic_write`: ``.<target name>.<8 tempfile characters>.part``.
-PART_PATTERN = re.compile(r"^\..+\.[a-z0-9_]{8}\.part$")
 _ALLOWED_DTYPES = {"float64", "float32", "int64", "int32", "int8", "uint8", "bool"}
-
-
-def current_umask() -> int:
-    """The process's umask, read without changing it where the system allows.
-
-    Linux (4.7+) reports it in ``/proc/self/status``, which is thread-safe to read.  Elsewhere
-    it is read by setting and restoring it under a lock, with 0o077 in between, so a file
-    another thread creates in that instant is too private rather than too open.
-    """
-    try:
-        with open("/proc/self/status", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError, IndexError):
-        pass
-    with _UMASK_GUARD:
-        old = os.umask(0o077)
-        os.umask(old)
-    return old
-
-
-def atomic_write(path: str | os.PathLike, write: Callable[[io.BufferedWriter], None]) -> Path:
-    """Write a file through ``write(fh)`` to a temporary name, fsync, then rename over ``path``.
-
-    A crash at any point leaves either the old file or the complete new one, never a half
-    (the temporary ``.<name>.<random>.part`` may stay; :func:`remove_stale_parts` clears it).
-    A new file gets mode ``0o666 & ~umask``, as ``open()`` would give it; a replaced file keeps
-    its mode.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        st = os.stat(path)
-    except (FileNotFoundError, NotADirectoryError):
-        mode = 0o666 & ~current_umask()
-    else:
-        if not stat.S_ISREG(st.st_mode):
-            raise NotWritableError(f"atomic_write: {str(path)!r} exists and is not a regular file (a directory?); "
-                                   "expected a file name to write.")
-        mode = stat.S_IMODE(st.st_mode)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        os.fchmod(fd, mode)
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
-
-
-def remove_stale_parts(root: str | os.PathLike, *, depth: int = 2) -> list[Path]:
-    """Delete the temporaries of :func:`atomic_write` (:data:`PART_PATTERN`) in ``root`` and ``depth`` levels below.
-
-    Only safe while no process writes there: call it under the study's lock (``surrosim._lock``).
-    Returns what was deleted.
-    """
-    gone: list[Path] = []
-    level = [Path(root)]
-    for _ in range(depth + 1):
-        below = []
-        for d in level:
-            try:
-                entries = sorted(d.iterdir())
-            except OSError:
-                continue
-            for p in entries:
-                if p.is_symlink():
-                    continue
-                if p.is_dir():
-                    below.append(p)
-                elif PART_PATTERN.match(p.name) and p.is_file():
-                    p.unlink(missing_ok=True)
-                    gone.append(p)
-        level = below
-    return gone
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Atomically write UTF-8 text."""
-    return atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
 
 
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:

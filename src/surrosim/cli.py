@@ -15,6 +15,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from . import __version__
+from ._jsonio import to_json_text
 from .errors import SurrosimError
 
 app = typer.Typer(
@@ -240,9 +241,7 @@ def bench(
                 res = bench_study(target, scenarios=tuple(scenario) if scenario else _validation_names(), runs=runs,
                                   samples=samples or None, batch=batch, progress=progress)
             if as_json:
-                from .pipeline.report import jsonable
-
-                console.print_json(json.dumps(jsonable(res), allow_nan=False))   # inf -> null: strict JSON
+                console.print_json(to_json_text(res))   # inf -> null: strict JSON
             else:
                 typer.echo(format_bench(res))
             return
@@ -253,7 +252,7 @@ def bench(
     except SurrosimError as exc:
         _fail(exc)
     if as_json:
-        console.print_json(json.dumps(res))
+        console.print_json(to_json_text(res))
         return
     t = Table(title="reference model: single-vehicle step (µs)")
     for c in ("scenario", "median", "p99", "max", "iterations/step", "< 1 ms p99"):
@@ -297,9 +296,7 @@ def validate(
     except SurrosimError as exc:
         _fail(exc)
     if as_json:
-        from .pipeline.report import jsonable
-
-        console.print_json(json.dumps(jsonable(res), allow_nan=False))   # inf -> null: strict JSON
+        console.print_json(to_json_text(res))   # inf -> null: strict JSON
     else:
         typer.echo(format_validation(res))
     if res["diverged"]:
@@ -472,7 +469,7 @@ def realtime(
                 result.write(out)
     except SurrosimError as exc:
         _fail(exc)
-    console.print_json(json.dumps(result.report.to_dict()))
+    console.print_json(to_json_text(result.report.to_dict()))
     bad = result.report.non_finite
     if bad and bad["steps"]:
         _fail(SurrosimError(f"realtime: the model's outputs went non-finite on {bad['steps']} steps, first "

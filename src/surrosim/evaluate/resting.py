@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from .._jsonio import to_json_data
 from ..errors import ValidationError
 from ..gsbm import GSBM
 
@@ -56,8 +57,7 @@ class RestingCheck:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able copy (an infinite deviation is stored as None)."""
-        outs = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in o.items()}
-                for o in self.outputs]
+        outs = [to_json_data(o) for o in self.outputs]
         return {"passed": self.passed, "starts": self.starts, "seconds": self.seconds, "amplitude": self.amplitude,
                 "seed": self.seed, "perturbed": list(self.perturbed), "outputs": outs}
 

@@ -19,8 +19,7 @@ from typing import Any
 import numpy as np
 
 from .._checks import is_version
-from .._jsonio import read_json
-from .._safeio import atomic_write_json
+from .._jsonio import read_json, to_json_data, write_json
 from ..decompose import (
     CONVENTION,
     DSM,
@@ -141,16 +140,6 @@ def _measure(params: Any, scenarios: Sequence[str | Scenario], seconds: float | 
             "scenarios": [s.name for s in built]}
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, float | np.floating):
-        return float(x) if np.isfinite(x) else None  # JSON has no infinity: None = diverged or not measured
-    return x
-
-
 def _load_cache(path: Path, key: str) -> dict[str, Any] | None:
     if not os.path.lexists(path):
         return None
@@ -163,7 +152,7 @@ def _load_cache(path: Path, key: str) -> dict[str, Any] | None:
             and doc.get("key") == key):
         log.warning("analyze_vehicle: ignoring strength cache %s (other format, version or key)", path)
         return None
-    for e in doc["lag_errors"]:  # None stands for an infinite error (see _jsonable)
+    for e in doc["lag_errors"]:  # None stands for an infinite error (see to_json_data)
         for kind in ("mean", "max"):
             e[kind] = {c: np.inf if v is None else v for c, v in e[kind].items()}
     return doc
@@ -224,7 +213,7 @@ class VehicleAnalysis:
             "state_ranges": {k: {s: list(r) for s, r in v.items()} for k, v in self.state_ranges.items()},
             "from_cache": self.from_cache,
         }
-        return _jsonable(d)
+        return to_json_data(d)
 
     def to_text(self) -> str:
         """Plain-text report: both DSMs, blocks, couplings with strengths, tears, submodels."""
@@ -397,7 +386,7 @@ def analyze_vehicle(*, tear: str | float = "declared", threshold: float | None =
         sens = {(e["consumer"], e["port"]): {"sobol_total": e["sobol_total"], "morris_mu_star": e["morris_mu_star"]}
                 for e in stored}
     if not from_cache:
-        atomic_write_json(path, _jsonable({**doc, "format": _CACHE_FORMAT, "version": _CACHE_VERSION, "key": key}))
+        write_json(path, {**doc, "format": _CACHE_FORMAT, "version": _CACHE_VERSION, "key": key})
     lag = {(e["consumer"], e["port"]): LagError((e["consumer"], e["port"]), e["mean"], e["max"])
            for e in doc["lag_errors"]}
     by_scn = {(e["consumer"], e["port"]): e["by_scenario"] for e in doc["lag_errors"]}

@@ -22,9 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from .._checks import is_number, is_version
-from .._jsonio import read_json
+from .._jsonio import read_json, write_json
 from .._lock import STUDY_LOCK, study_lock
-from .._safeio import PART_PATTERN, atomic_write_text, remove_stale_parts
+from .._safeio import PART_PATTERN, remove_stale_parts
 from ..errors import ModelFileError, ValidationError
 from .report import write_metrics_section, write_report
 
@@ -69,7 +69,7 @@ def _run_stage(name: str, root: Path, quick: bool, seed: int, workers: int | Non
         figures = res.write_figures(root / "figures")
         doc = res.to_dict()
         write_metrics_section(root, "analysis", doc)
-        atomic_write_text(root / "analysis.json", json.dumps(doc, indent=1, default=str) + "\n")
+        write_json(root / "analysis.json", doc)
         return {"submodels": [s.get("members", s) if isinstance(s, dict) else s for s in doc.get("submodels", [])],
                 "figures": sorted(str(p) for p in figures.values())}
     if name == "sample":
@@ -217,7 +217,7 @@ def _check_study(root: Path, opts: dict[str, Any], *, write: bool = True) -> dic
                               f"--out.")
     state = {"format": _FORMAT, "options": opts, "options_sha256": sha, "stages": {}}
     if write:
-        atomic_write_text(state_path, json.dumps(state, indent=1, default=str) + "\n")   # from now on: resumable
+        write_json(state_path, state)   # from now on: resumable
     return state
 
 
@@ -250,6 +250,6 @@ def _build(root: Path, state: dict[str, Any], wanted: tuple[str, ...], explicit:
         if wall > budgets[name]:
             log.warning("build: stage %s took %.0f s, over its %d s budget.", name, wall, budgets[name])
         state["stages"][name] = info
-        atomic_write_text(state_path, json.dumps(state, indent=1, default=str) + "\n")
+        write_json(state_path, state)
         stage_progress(1, 1, f"done in {wall:.0f} s")
     return BuildResult(root, state["stages"], root / "report.html", root / "metrics.json")

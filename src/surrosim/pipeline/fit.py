@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from .._jsonio import read_json
+from .._jsonio import read_json, to_json_data, write_json
 from .._lock import writes_study
-from .._safeio import atomic_write_text, load_arrays, save_arrays
+from .._safeio import load_arrays, save_arrays
 from ..errors import ModelFileError, ValidationError
 from ..surrogates.ann import ANN
 from ..surrogates.kriging import Kriging
@@ -412,29 +412,10 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
             report["submodels"][data.name] = _fit_submodel(data, config, sha, paths, fams, families is not None or quick,
                                                            trials, folds, timeout, latency_budget_us, int(seed),
                                                            set(excluded), base=base, prev=prev, quick=bool(quick))
-        atomic_write_text(old_path, json.dumps(report, indent=1, default=_json_default) + "\n")
+        write_json(old_path, report)
         if progress is not None:
             progress(i + 1, len(datas), data.name)
     return FitResult(root, models, report, tuple(skipped))
-
-
-def _json_default(v: Any) -> Any:
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, float) and not np.isfinite(v):
-        return None
-    return str(v)
-
-
-def _finite(x: Any) -> Any:
-    """JSON has no inf/NaN: replace them by None, recursively."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
 
 
 def map_file(submodel: str, k: int) -> str:
@@ -542,7 +523,7 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
                        "dt": data.dt, "config": spec}
         out.parent.mkdir(parents=True, exist_ok=True)
         save_arrays(out, _KIND, meta, arrays)
-        sel = _finite(rep.to_dict())
+        sel = to_json_data(rep.to_dict())
         log.info("fit_vehicle: %s map %d (%s) -> %s (score %.3g, %.1f s).", data.name, k, meta["fit"]["kind"],
                  rep.chosen[0].family, rep.chosen[0].score, wall)
         entries.append({"kind": meta["fit"]["kind"], "map_sha256": msha, "config": spec, "inputs": inputs, "outputs": outputs,

@@ -16,9 +16,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from .._jsonio import read_json
+from .._jsonio import read_json, write_json
+from .._jsonio import to_json_data as jsonable
 from .._lock import writes_study
-from .._safeio import atomic_write_json, atomic_write_text
+from .._safeio import atomic_write_text
 from ..errors import ValidationError
 from ..vehicle.model import PAPER_OUTPUTS
 
@@ -31,23 +32,6 @@ REPORT_FILE = "report.html"
 #: Sections the report knows, in its order.
 SECTIONS = ("analysis", "refinement", "validation", "bench")
 _TIMING_FIGURE = "timing.png"
-
-
-def jsonable(x: Any) -> Any:
-    """Plain JSON types; non-finite floats become None (JSON has no infinity)."""
-    if isinstance(x, Mapping):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [jsonable(v) for v in x]
-    if hasattr(x, "item") and callable(x.item) and getattr(x, "ndim", 1) == 0:
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if x is None or isinstance(x, bool | int | float | str):
-        return x
-    if hasattr(x, "tolist"):
-        return jsonable(x.tolist())
-    return str(x)
 
 
 def read_metrics(study_dir: str | Path) -> dict[str, Any]:
@@ -78,7 +62,7 @@ def write_metrics_section(study_dir: str | Path, section: str, data: Any) -> Pat
     root = Path(study_dir)
     doc = read_metrics(root)
     doc[section] = jsonable(data)
-    return atomic_write_json(root / METRICS_FILE, doc)
+    return write_json(root / METRICS_FILE, doc)
 
 
 # ------------------------------------------------------------------------------ pieces

@@ -19,9 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from .._jsonio import read_json
+from .._jsonio import read_json, write_json
 from .._lock import writes_study
-from .._safeio import atomic_write_text
 from ..decompose import Decomposition, decompose
 from ..errors import ModelFileError, ValidationError
 from ..sampling import SampleRun, config_hash, read_dataset, sample_runs, training_set, write_part
@@ -237,7 +236,7 @@ def _campaign(root: Path, seed: int, quick: bool, campaign: Sequence[Scenario] |
         raise ValidationError(f"sample_vehicle: scenario names {dup} are used more than once (each becomes a file).")
     files = [save_scenario(s, folder / f"{s.name}.json") for s in scenarios]
     if campaign is None:
-        atomic_write_text(index, json.dumps({"key": key, "files": [f.name for f in files]}, indent=1) + "\n")
+        write_json(index, {"key": key, "files": [f.name for f in files]})
     return scenarios, files
 
 
@@ -322,5 +321,5 @@ def sample_vehicle(out_dir: str | Path, *, decomposition: Decomposition | None =
                "dt_list": list(dt_list), "parts_written": len(run.written), "parts_skipped": len(run.skipped),
                "wall_s": run.wall_s, "rows_per_submodel": rows, "coverage": coverage,
                "dataset_config_sha256": sha, "seed": int(seed)}
-    atomic_write_text(root / "summary.json", json.dumps(summary, indent=1) + "\n")
+    write_json(root / "summary.json", summary)
     return SampleResult(root, run.dataset.path, tuple(files), training, summary, run, hist)

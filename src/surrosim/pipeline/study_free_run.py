@@ -11,7 +11,6 @@ whole scenario, as JSON and a figure in ``out_dir``.
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from collections.abc import Sequence
@@ -20,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .._safeio import atomic_write_text
+from .._jsonio import write_json
 from ..errors import ValidationError
 from ..evaluate import DEFAULT_FLOORS, pre_series
 from ..surrogates.polynomial import Polynomial
@@ -138,8 +137,7 @@ def free_run_study(out_dir: str | Path, *, sample_dir: str | Path, submodel: Seq
         log.info("free_run_study: %s: whole-run mean |PRE| %s (fit %.1f s)", label,
                  result["configs"][label]["summary"].get("mean_whole"), result["configs"][label]["fit_s"])
     out.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(result, indent=1, default=lambda v: None if isinstance(v, float) else str(v))
-    atomic_write_text(out / "free_run_study.json", text.replace("Infinity", "null").replace("NaN", "null") + "\n")
+    write_json(out / "free_run_study.json", result)
     _figure(result, horizons, out / "free_run_study.png")
     return result
 

@@ -17,7 +17,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from .._checks import as_2d, check_finite, check_positive
-from .._safeio import atomic_write_json
+from .._jsonio import write_json
 from ..errors import ValidationError
 from ..system import Model
 from .guard import GuardedModel
@@ -191,7 +191,7 @@ class RunResult:
         if fmt not in ("csv", "npz"):
             raise ValidationError(f"RunResult.write: fmt = {fmt!r}; expected 'csv' or 'npz'.")
         d = Path(directory)
-        rep = atomic_write_json(d / "report.json", self.report.to_dict())
+        rep = write_json(d / "report.json", self.report.to_dict())
         return rep, self.recording.write(d / f"recording.{fmt}")
 
 

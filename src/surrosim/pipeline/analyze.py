@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from .._cache import cache_dir as _cache_dir
 from .._checks import is_version
 from .._jsonio import read_json, to_json_data, write_json
 from ..decompose import (
@@ -75,10 +76,6 @@ def _scenario_key(s: str | Scenario, dt: float) -> Any:
     for a in arrays:
         h.update(np.ascontiguousarray(a, dtype=float).tobytes())
     return {"name": s.name, "inputs": h.hexdigest()}
-
-
-def _default_cache_dir() -> Path:
-    return Path(os.environ.get("SURROSIM_CACHE", Path.home() / ".cache" / "surrosim")) / "analyze"
 
 
 def _run(system: System, scenarios: Sequence[Scenario], seconds: float | None,
@@ -366,7 +363,7 @@ def analyze_vehicle(*, tear: str | float = "declared", threshold: float | None =
                "scenarios": [_scenario_key(s, system.dt) for s in scen], "seconds": seconds, "outputs": cols,
                "floors": [DEFAULT_FLOORS.get(c) for c in cols], "couplings": couplings}
     key = hashlib.sha256(json.dumps(key_doc, sort_keys=True).encode()).hexdigest()
-    path = Path(cache_dir) if cache_dir is not None else _default_cache_dir()
+    path = Path(cache_dir) if cache_dir is not None else _cache_dir("analyze")
     path = path / f"vehicle_strengths_{key[:24]}.json"
     doc = _load_cache(path, key)
     from_cache = doc is not None

@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import logging
-import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numba
 
+from .._cache import cache_dir as _cache_dir
 from .._safeio import atomic_write_text
 from ..errors import ValidationError
 
@@ -286,8 +286,11 @@ def run(P, t0, dt, EXT, ext_cols, V, VP, X, XN, W, ITER, FAIL, RES, RV, RX, RITE
 
 
 def cache_dir() -> Path:
-    """Folder of generated step modules and their Numba caches (``SURROSIM_CACHE`` overrides)."""
-    return Path(os.environ.get("SURROSIM_CACHE", Path.home() / ".cache" / "surrosim")) / "systems"
+    """Folder of generated step modules and their Numba caches (``SURROSIM_CACHE`` overrides).
+
+    It is ``surrosim._cache.cache_dir("systems")``.
+    """
+    return _cache_dir("systems")
 
 
 def _importable(fn: Any) -> tuple[str, str] | None:

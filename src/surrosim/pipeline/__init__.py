@@ -10,9 +10,8 @@ __all__ = ["VehicleAnalysis", "analyze_vehicle", "VEHICLE_THRESHOLD", "LAG_OUTPU
            "SampleResult", "sample_vehicle", "submodel_columns"]
 
 from .fit import FitResult, bench_fit_latency, fit_vehicle, load_fitted  # noqa: E402
-from .study_free_run import free_run_study  # noqa: E402
 
-__all__ += ["FitResult", "fit_vehicle", "load_fitted", "bench_fit_latency", "free_run_study"]
+__all__ += ["FitResult", "fit_vehicle", "load_fitted", "bench_fit_latency"]
 
 from .assemble import VehicleGSBM, assemble_vehicle, compare_to_reference, simulate_gsbm  # noqa: E402
 

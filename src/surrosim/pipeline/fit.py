@@ -33,11 +33,13 @@ from ..surrogates.selection import measure_latency, select_step_map
 from ..surrogates.step_map import StepMap, load_step_map
 from ..surrogates.symmetric import Symmetric
 from ..surrogates.tree import Tree
+from ..vehicle import VehicleModel, build_reference, get_scenario
 from ..vehicle.model import PAPER_OUTPUTS
+from ..vehicle.scenarios import VALIDATION_SCENARIOS
 from .mirror import mirror_maps, stack_maps
 
 __all__ = ["fit_vehicle", "FitResult", "STEP_CONFIGS", "SubmodelData", "load_training", "submodel_signals",
-           "trajectories", "free_run", "bench_fit_latency", "restride", "load_fitted", "map_columns", "map_file",
+           "trajectories", "free_run", "validation_runs", "bench_fit_latency", "restride", "load_fitted", "map_columns", "map_file",
            "submodel_maps", "spin_outs", "MAX_BODY_SLIP"]
 
 log = logging.getLogger(__name__)
@@ -292,6 +294,27 @@ def free_run(model: StepMap, runs: dict[str, dict[str, np.ndarray]], inputs: Seq
     """Free run of ``model`` over every scenario of ``runs`` (first ``n_initial_`` rows from the data)."""
     trajs = trajectories(runs, inputs, outputs)
     return model.simulate([u for u, _ in trajs], [y[:model.n_initial_] for _, y in trajs])
+
+
+def validation_runs(data: SubmodelData, names: Sequence[str] = VALIDATION_SCENARIOS) -> dict[str, dict[str, np.ndarray]]:
+    """Reference runs of bundled validation scenarios, as ``load_training`` trajectories of the submodel's columns."""
+    ref = build_reference(dt=data.dt)
+    roles = data.layout["feature_roles"]
+    runs = {}
+    for name in names:
+        sc = get_scenario(name, system=ref)
+        m = VehicleModel(sc.road, system=ref, initial_speed=sc.initial_speed)
+        frame = m.simulate(sc.driver_inputs(m.dt)).to_frame(states=True)
+        cols = {}
+        for c in roles["external"] + roles["coupled"] + roles["outputs"]:
+            cols[c] = frame[c].to_numpy(dtype=float)
+        for c in roles["states"]:
+            cols[c] = frame[f"state.{c}"].to_numpy(dtype=float)
+        for c in roles["torn"]:
+            v = frame[c].to_numpy(dtype=float)
+            cols[c] = np.concatenate([v[:1], v[:-1]])
+        runs[name] = cols
+    return runs
 
 
 @dataclass(frozen=True)

@@ -15,10 +15,10 @@ from surrosim.pipeline.fit import (
     load_fitted,
     load_training,
     trajectories,
+    validation_runs,
 )
 from surrosim.pipeline.mirror import mirror_groups, mirror_maps, mirror_run
 from surrosim.pipeline.sample import sample_vehicle
-from surrosim.pipeline.study_free_run import free_run_study, validation_runs
 from surrosim.surrogates import Polynomial, Symmetric
 
 pytestmark = pytest.mark.slow
@@ -114,19 +114,6 @@ def test_mirror_run_negates_lateral_columns_and_swaps_sides():
     assert m["tire.relaxed_slip_angle_rl"][0] == -0.02
     back = mirror_run(m)
     assert all(np.array_equal(back[c], run[c]) for c in run)
-
-
-def test_mirrored_lateral_study_keeps_a_straight_run_straight(study, tmp_path):
-    root, _, _ = study
-    outs = ["longitudinal_velocity", "lateral_velocity", "yaw_rate"]
-    cfg = {"state": "outputs", "input_lags": 1, "output_lags": 1, "stride": 10, "target": "increment", "noise": 0.0,
-           "outputs": outs, "static": ["lateral_acceleration"], "mirror": True}
-    res = free_run_study(tmp_path, sample_dir=root, configs={"mirror": cfg, "plain": {**cfg, "mirror": False}},
-                         estimator=Polynomial(degree=1, alpha=1e-6), scenarios=("bump",))
-    mirrored = res["configs"]["mirror"]["summary"]["max_whole"]
-    assert mirrored[1] < 1.0 and mirrored[2] < 1.0   # lateral acceleration and yaw rate stay ~0 (|PRE| %)
-    assert res["configs"]["mirror"]["static"] == ["lateral_acceleration"]
-    assert (tmp_path / "free_run_study.json").is_file()
 
 
 def test_mirror_symmetric_map_is_exactly_equivariant_and_zero_on_symmetric_rows():

@@ -1,4 +1,10 @@
+#!/usr/bin/env python3
 """The free-run feasibility study (docs/free-run-study.md): one submodel's step map, fed back, against horizon.
+
+A finished research study, kept as a script beside its results; it is not part of the
+library.  Rerun it on a sampled study (``surrosim sample --out runs/vehicle``)::
+
+    python docs/scripts/study_free_run.py --sample-dir runs/vehicle --out /tmp/free-run
 
 :func:`free_run_study` fits a :class:`~surrosim.surrogates.step_map.StepMap` for one
 submodel (by default the {handling, vertical load, tire} block) in several configurations
@@ -6,31 +12,39 @@ submodel (by default the {handling, vertical load, tire} block) in several confi
 runs each in free run over the bundled validation scenarios (the block's external and
 coupled inputs from the reference run, its own outputs fed back), and reports |PRE| of
 longitudinal velocity, lateral acceleration and yaw rate over the first 1 s, 5 s and the
-whole scenario, as JSON and a figure in ``out_dir``.
+whole scenario, as JSON and a figure in ``out_dir``.  ``--configs FILE`` reads other
+configurations (the second study's) from a JSON object, label -> configuration, whose
+``estimator`` and ``static_estimator`` are names of :data:`ESTIMATORS`.
 """
 
 from __future__ import annotations
 
+import argparse
 import logging
+import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sklearn.base import clone
 
-from .._jsonio import write_json
-from ..errors import ValidationError
-from ..evaluate import DEFAULT_FLOORS, pre_series
-from ..surrogates.polynomial import Polynomial
-from ..surrogates.step_map import StepMap
-from ..surrogates.symmetric import Symmetric
-from ..vehicle import VehicleModel, build_reference, get_scenario
-from ..vehicle.scenarios import VALIDATION_SCENARIOS
-from .fit import SubmodelData, free_run, load_training, restride, submodel_signals, trajectories
-from .mirror import mirror_maps, mirror_run, stack_maps
-
-__all__ = ["free_run_study", "validation_runs", "STUDY_CONFIGS", "STUDY_OUTPUTS", "horizon_errors"]
+from surrosim._jsonio import read_json, write_json
+from surrosim.errors import SurrosimError, ValidationError
+from surrosim.evaluate import DEFAULT_FLOORS, pre_series
+from surrosim.pipeline.fit import (
+    SubmodelData,
+    free_run,
+    load_training,
+    restride,
+    submodel_signals,
+    trajectories,
+    validation_runs,
+)
+from surrosim.pipeline.mirror import mirror_maps, mirror_run, stack_maps
+from surrosim.surrogates import ANN, Kriging, Polynomial, StepMap, Symmetric
+from surrosim.vehicle.scenarios import VALIDATION_SCENARIOS
 
 log = logging.getLogger(__name__)
 #: Outputs whose |PRE| the study reports.
@@ -47,27 +61,6 @@ STUDY_CONFIGS: dict[str, dict[str, Any]] = {
     "stride 20": {**_BASE, "stride": 20},
     "noise 0.01 std": {**_BASE, "noise": 0.01},
 }
-
-
-def validation_runs(data: SubmodelData, names: Sequence[str] = VALIDATION_SCENARIOS) -> dict[str, dict[str, np.ndarray]]:
-    """Reference runs of bundled validation scenarios, as ``load_training`` trajectories of the submodel's columns."""
-    ref = build_reference(dt=data.dt)
-    roles = data.layout["feature_roles"]
-    runs = {}
-    for name in names:
-        sc = get_scenario(name, system=ref)
-        m = VehicleModel(sc.road, system=ref, initial_speed=sc.initial_speed)
-        frame = m.simulate(sc.driver_inputs(m.dt)).to_frame(states=True)
-        cols = {}
-        for c in roles["external"] + roles["coupled"] + roles["outputs"]:
-            cols[c] = frame[c].to_numpy(dtype=float)
-        for c in roles["states"]:
-            cols[c] = frame[f"state.{c}"].to_numpy(dtype=float)
-        for c in roles["torn"]:
-            v = frame[c].to_numpy(dtype=float)
-            cols[c] = np.concatenate([v[:1], v[:-1]])
-        runs[name] = cols
-    return runs
 
 
 def horizon_errors(truth: np.ndarray, sim: np.ndarray, dt: float, n0: int, horizons: Sequence[float | None],
@@ -169,8 +162,6 @@ def _study_one(data: SubmodelData, val: dict[str, dict[str, np.ndarray]], cfg: d
     default the configuration's estimator).  A reported output neither fed back nor static
     scores NaN.
     """
-    from sklearn.base import clone
-
     inputs, outputs = _columns(data, cfg)
     static = list(cfg.get("static", ()))
     runs = {n: r for n, r in data.runs.items() if n not in set(cfg.get("train_exclude", ()))}
@@ -246,3 +237,68 @@ def _figure(result: dict[str, Any], horizons: Sequence[float | None], path: Path
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
     tmp.replace(path)
+
+
+#: Inner families the command line and ``--configs`` name (those of docs/free-run-study.md).
+ESTIMATORS: dict[str, Callable[[], Any]] = {
+    "quadratic": lambda: Polynomial(degree=2),
+    "linear": lambda: Polynomial(degree=1, alpha=1e-6),
+    "ann": lambda: ANN(hidden_layer_sizes=(32, 32), max_iter=200),
+    "kriging": lambda: Kriging(max_points=300, kernel="rbf"),
+}
+
+
+def _estimator(name: Any, where: str) -> Any:
+    if not isinstance(name, str) or name not in ESTIMATORS:
+        raise ValidationError(f"{where} = {name!r}, expected one of {sorted(ESTIMATORS)}.")
+    return ESTIMATORS[name]()
+
+
+def read_configs(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Configurations from a JSON object ``{label: configuration}``; estimators by :data:`ESTIMATORS` name."""
+    doc = read_json(path, "configurations file")
+    if not isinstance(doc, dict) or not doc or not all(isinstance(v, dict) for v in doc.values()):
+        raise ValidationError(f"configurations file {str(path)!r}: expected a non-empty JSON object of "
+                              "label -> configuration object.")
+    out = {}
+    for label, cfg in doc.items():
+        cfg = dict(cfg)
+        for key in ("estimator", "static_estimator"):
+            if key in cfg:
+                cfg[key] = _estimator(cfg[key], f"configurations file {str(path)!r}: {label!r}.{key}")
+        out[label] = cfg
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: run the study and print where its JSON and figure went."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sample-dir", required=True, type=Path,
+                    help="a sampled study (surrosim sample --out DIR): reads DIR/training/*.parquet")
+    ap.add_argument("--out", required=True, type=Path, help="folder for free_run_study.json and .png")
+    ap.add_argument("--submodel", nargs="+", default=["handling", "tire", "vertical_load"],
+                    help="members of the submodel studied (default: handling tire vertical_load)")
+    ap.add_argument("--estimator", default="quadratic", choices=sorted(ESTIMATORS),
+                    help="inner family of every configuration (default: quadratic)")
+    ap.add_argument("--configs", type=Path, default=None,
+                    help="JSON object label -> configuration (default: the first study's STUDY_CONFIGS)")
+    ap.add_argument("--scenario", action="append", default=None,
+                    help=f"bundled validation scenario, repeatable (default: all of {list(VALIDATION_SCENARIOS)})")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:
+        configs = read_configs(args.configs) if args.configs is not None else None
+        free_run_study(args.out, sample_dir=args.sample_dir, submodel=args.submodel, configs=configs,
+                       estimator=_estimator(args.estimator, "--estimator"),
+                       scenarios=tuple(args.scenario or VALIDATION_SCENARIOS), seed=args.seed)
+    except SurrosimError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out / 'free_run_study.json'} and {args.out / 'free_run_study.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

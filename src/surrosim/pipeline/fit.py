@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from .._jsonio import read_json
+from .._jsonio import read_json, to_json_data, write_json
 from .._lock import writes_study
-from .._safeio import atomic_write_text, load_arrays, save_arrays
+from .._safeio import load_arrays, save_arrays
 from ..errors import ModelFileError, ValidationError
 from ..surrogates.ann import ANN
 from ..surrogates.kriging import Kriging
@@ -33,11 +33,13 @@ from ..surrogates.selection import measure_latency, select_step_map
 from ..surrogates.step_map import StepMap, load_step_map
 from ..surrogates.symmetric import Symmetric
 from ..surrogates.tree import Tree
+from ..vehicle import VehicleModel, build_reference, get_scenario
 from ..vehicle.model import PAPER_OUTPUTS
+from ..vehicle.scenarios import VALIDATION_SCENARIOS
 from .mirror import mirror_maps, stack_maps
 
 __all__ = ["fit_vehicle", "FitResult", "STEP_CONFIGS", "SubmodelData", "load_training", "submodel_signals",
-           "trajectories", "free_run", "bench_fit_latency", "restride", "load_fitted", "map_columns", "map_file",
+           "trajectories", "free_run", "validation_runs", "bench_fit_latency", "restride", "load_fitted", "map_columns", "map_file",
            "submodel_maps", "spin_outs", "MAX_BODY_SLIP"]
 
 log = logging.getLogger(__name__)
@@ -294,6 +296,27 @@ def free_run(model: StepMap, runs: dict[str, dict[str, np.ndarray]], inputs: Seq
     return model.simulate([u for u, _ in trajs], [y[:model.n_initial_] for _, y in trajs])
 
 
+def validation_runs(data: SubmodelData, names: Sequence[str] = VALIDATION_SCENARIOS) -> dict[str, dict[str, np.ndarray]]:
+    """Reference runs of bundled validation scenarios, as ``load_training`` trajectories of the submodel's columns."""
+    ref = build_reference(dt=data.dt)
+    roles = data.layout["feature_roles"]
+    runs = {}
+    for name in names:
+        sc = get_scenario(name, system=ref)
+        m = VehicleModel(sc.road, system=ref, initial_speed=sc.initial_speed)
+        frame = m.simulate(sc.driver_inputs(m.dt)).to_frame(states=True)
+        cols = {}
+        for c in roles["external"] + roles["coupled"] + roles["outputs"]:
+            cols[c] = frame[c].to_numpy(dtype=float)
+        for c in roles["states"]:
+            cols[c] = frame[f"state.{c}"].to_numpy(dtype=float)
+        for c in roles["torn"]:
+            v = frame[c].to_numpy(dtype=float)
+            cols[c] = np.concatenate([v[:1], v[:-1]])
+        runs[name] = cols
+    return runs
+
+
 @dataclass(frozen=True)
 class FitResult:
     """What :func:`fit_vehicle` wrote: ``models`` (submodel -> file), ``report`` (as ``fit.json``), ``skipped``."""
@@ -412,29 +435,10 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
             report["submodels"][data.name] = _fit_submodel(data, config, sha, paths, fams, families is not None or quick,
                                                            trials, folds, timeout, latency_budget_us, int(seed),
                                                            set(excluded), base=base, prev=prev, quick=bool(quick))
-        atomic_write_text(old_path, json.dumps(report, indent=1, default=_json_default) + "\n")
+        write_json(old_path, report)
         if progress is not None:
             progress(i + 1, len(datas), data.name)
     return FitResult(root, models, report, tuple(skipped))
-
-
-def _json_default(v: Any) -> Any:
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, float) and not np.isfinite(v):
-        return None
-    return str(v)
-
-
-def _finite(x: Any) -> Any:
-    """JSON has no inf/NaN: replace them by None, recursively."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
 
 
 def map_file(submodel: str, k: int) -> str:
@@ -542,7 +546,7 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
                        "dt": data.dt, "config": spec}
         out.parent.mkdir(parents=True, exist_ok=True)
         save_arrays(out, _KIND, meta, arrays)
-        sel = _finite(rep.to_dict())
+        sel = to_json_data(rep.to_dict())
         log.info("fit_vehicle: %s map %d (%s) -> %s (score %.3g, %.1f s).", data.name, k, meta["fit"]["kind"],
                  rep.chosen[0].family, rep.chosen[0].score, wall)
         entries.append({"kind": meta["fit"]["kind"], "map_sha256": msha, "config": spec, "inputs": inputs, "outputs": outputs,

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from .._jsonio import read_json
+from .._jsonio import read_json, to_json_data, write_json
 from .._lock import study_lock
 from .._safeio import atomic_write_text, load_arrays, save_arrays
 from ..decompose import decompose, tear_candidates
@@ -83,21 +83,11 @@ def _sha(obj: Any) -> str:
 
 
 def _write_json(path: Path, doc: Any) -> Path:
-    return atomic_write_text(path, json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
+    return write_json(path, doc)
 
 
 def _finite(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, Path):
-        return str(x)
-    return x
+    return to_json_data(x)
 
 
 # ------------------------------------------------------------------------ the reference

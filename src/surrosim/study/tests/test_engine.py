@@ -123,21 +123,6 @@ def test_a_finished_build_resumes_without_rerunning_and_refuses_another_study(to
         build_study(Study.from_toml(toy_file), root, quick=False, workers=1)
 
 
-@pytest.mark.slow
-def test_cli_build_of_a_study_file_reports_and_exits_by_the_acceptance(toy_build, toy_file):
-    from typer.testing import CliRunner
-
-    from surrosim.cli import app
-
-    root = toy_build.root
-    r = CliRunner().invoke(app, ["build", str(toy_file), "--out", str(root), "--quick"])
-    metrics = json.loads((root / "metrics.json").read_text())
-    assert r.exit_code == (0 if metrics["accepted"] else 2), r.output
-    assert "ramps: worst" in r.output and "already done: analyze" in r.output
-    bad = CliRunner().invoke(app, ["build", str(toy_file.parent / "missing.toml"), "--out", str(root)])
-    assert bad.exit_code == 2 and "cannot read the study file" in bad.output
-
-
 def test_the_long_free_run_uses_other_generators_and_seed_than_training(toy_file):
     import dataclasses
 

@@ -1,0 +1,32 @@
+"""surrosim build STUDY.toml as a user meets it: the summary, the exit status, a bad file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from surrosim.study import Study, build_study
+
+TOY = Path(__file__).resolve().parents[1] / "study" / "tests" / "toy" / "study.toml"
+
+
+@pytest.fixture(scope="module")
+def toy_build(tmp_path_factory):
+    return build_study(Study.from_toml(TOY), tmp_path_factory.mktemp("toy-cli"), quick=True, workers=1)
+
+
+@pytest.mark.slow
+def test_cli_build_of_a_study_file_reports_and_exits_by_the_acceptance(toy_build):
+    from typer.testing import CliRunner
+
+    from surrosim.cli import app
+
+    root = toy_build.root
+    r = CliRunner().invoke(app, ["build", str(TOY), "--out", str(root), "--quick"])
+    metrics = json.loads((root / "metrics.json").read_text())
+    assert r.exit_code == (0 if metrics["accepted"] else 2), r.output
+    assert "ramps: worst" in r.output and "already done: analyze" in r.output
+    bad = CliRunner().invoke(app, ["build", str(TOY.parent / "missing.toml"), "--out", str(root)])
+    assert bad.exit_code == 2 and "cannot read the study file" in bad.output

@@ -65,6 +65,8 @@ STRIDES = (1, 2, 5, 10, 20, 50)
 #: A map step may be at most this fraction of the fastest fed-back signal's time scale
 #: ``std(x) / std(dx/dt)`` (1 / (2 pi f) for a sine of frequency f: about 12 map steps a period).
 STRIDE_FRACTION = 0.5
+#: Every this-many-th training run excites every input (the others a random subset).
+ALL_EVERY = 3
 #: Most states a dynamic map feeds back; above, the state-carried outputs stand for them.
 MAX_FED_STATES = 16
 #: Lag-error runs of the analysis: the first runs of the campaign, at most this many seconds each.
@@ -117,15 +119,45 @@ def _factory(study: Study) -> StudyModelFactory:
     return StudyModelFactory(str(study.path), str(p) if p is not None else None)
 
 
+def excited_subsets(names: Sequence[str], n_runs: int, seed: int) -> list[tuple[str, ...]]:
+    """Which inputs each training run excites; the others are held at rest.
+
+    Every :data:`ALL_EVERY`-th run excites every input; the others a seeded random subset
+    (each input with probability 1/2, never none). Inputs whose effects oppose each other (an
+    accelerator and a brake pedal, excited together, mostly cancel: the car stands still) then
+    also act alone, so the campaign reaches the states each one drives the system to.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5E7]))
+    out: list[tuple[str, ...]] = []
+    for r in range(n_runs):
+        if len(names) == 1 or r % ALL_EVERY == 0:
+            out.append(tuple(names))
+            continue
+        pick = rng.random(len(names)) < 0.5
+        if not pick.any():
+            pick[rng.integers(len(names))] = True
+        out.append(tuple(n for n, p in zip(names, pick, strict=True) if p))
+    return out
+
+
 def campaign(study: Study, quick: bool) -> list[Scenario]:
-    """The training runs: generated signals per input, a design over their parameters, seeded."""
+    """The training runs: generated signals per input, a design over their parameters, seeded;
+    each run excites the subset of inputs :func:`excited_subsets` gives it."""
     c = study.campaign
     n, duration = (c.quick_runs, c.quick_duration) if quick else (c.runs, c.duration)
     runs = campaign_signals([i.channel() for i in study.inputs], n, duration, study.system.dt, seed=c.seed,
                             design_method=c.design)
+    subsets = excited_subsets(study.input_names, n, c.seed) if c.subsets else [study.input_names] * n
     T = max(int(round(duration / study.system.dt)), 1)
-    return [Scenario(r.id, np.ascontiguousarray(r.inputs[:T]), seed=r.seed,
-                     meta={"kinds": r.kinds, "params": r.params}) for r in runs]
+    out = []
+    for r, sub in zip(runs, subsets, strict=True):
+        U = np.array(r.inputs[:T], dtype=np.float64)
+        for j, i in enumerate(study.inputs):
+            if i.name not in sub:
+                U[:, j] = i.rest
+        out.append(Scenario(r.id, np.ascontiguousarray(U), seed=r.seed,
+                            meta={"kinds": r.kinds, "params": r.params, "excited": list(sub)}))
+    return out
 
 
 # --------------------------------------------------------------------------- 1. analyze
@@ -194,11 +226,36 @@ def sample(study: Study, root: Path, quick: bool = False, workers: int | None = 
     t0 = time.perf_counter()
     run = sample_runs(_factory(study), scenarios, out_dir=root / "dataset", config=config,
                       workers=workers, progress=progress, states=keep)
-    doc = {"format": 1, "runs": [s.id for s in scenarios], "seconds": sum(s.inputs.shape[0] for s in scenarios) * study.system.dt,
+    doc = {"format": 1, "runs": [s.id for s in scenarios], "excited": {s.id: s.meta["excited"] for s in scenarios},
+           "coverage": coverage(root, study.output_names),
+           "seconds": sum(s.inputs.shape[0] for s in scenarios) * study.system.dt,
            "parts_written": len(run.written), "parts_skipped": len(run.skipped), "wall_s": time.perf_counter() - t0,
            "simulate_s": run.simulate_s}
     _write_json(root / "sample.json", doc)
     return doc
+
+
+#: Bins of the coverage diagnostic, and the share of rows in one bin above which it warns.
+COVERAGE_BINS, COVERAGE_WARN = 20, 0.5
+
+
+def coverage(root: Path, columns: Sequence[str]) -> dict[str, Any]:
+    """Per column of the dataset: its range and the share of rows in its fullest of 20 bins.
+
+    A judged output that sits in one bin for most of the campaign (a car that stands still
+    while both pedals are pressed) is sampled where it matters least; ``warn`` says so.
+    """
+    import pyarrow.parquet as pq
+
+    out = {}
+    files = sorted((root / "dataset").glob("*.parquet"))
+    values = {c: np.concatenate([pq.read_table(f, columns=[c]).column(0).to_numpy() for f in files]) for c in columns}
+    for c, v in values.items():
+        lo, hi = float(v.min()), float(v.max())
+        counts = np.histogram(v, bins=COVERAGE_BINS, range=(lo, hi if hi > lo else lo + 1.0))[0]
+        share = float(counts.max() / max(v.size, 1))
+        out[c] = {"min": lo, "max": hi, "fullest_bin_share": share, "warn": share > COVERAGE_WARN}
+    return out
 
 
 def _file_sha(path: Path | None) -> str | None:

@@ -127,7 +127,8 @@ class OutputSpec:
 @dataclass(frozen=True)
 class CampaignSpec:
     """The training campaign: ``runs`` generated runs of ``duration`` s (the quick budget's
-    ``quick_runs`` x ``quick_duration``), their generator parameters from a ``design``, ``seed``."""
+    ``quick_runs`` x ``quick_duration``), their generator parameters from a ``design``, ``seed``;
+    ``subsets``: most runs excite a random subset of the inputs, the others held at rest."""
 
     seed: int = 0
     runs: int = 32
@@ -135,6 +136,7 @@ class CampaignSpec:
     design: str = "lhs"
     quick_runs: int = 6
     quick_duration: float = 10.0
+    subsets: bool = True
 
 
 @dataclass(frozen=True)
@@ -290,6 +292,15 @@ class _Reader:
         v = doc[key]
         if type(v) is not int or not lo <= v <= hi:
             self.bad(k, f"{v!r} must be an integer in [{lo}, {hi}]")
+            return default
+        return v
+
+    def boolean(self, doc: Mapping[str, Any], where: str, key: str, default: bool) -> bool:
+        if key not in doc:
+            return default
+        v = doc[key]
+        if not isinstance(v, bool):
+            self.bad(f"{where}.{key}", f"{v!r} must be true or false")
             return default
         return v
 
@@ -491,7 +502,7 @@ def _outputs(r: _Reader, doc: Mapping[str, Any]) -> tuple[OutputSpec, ...]:
 
 
 def _campaign(r: _Reader, doc: Mapping[str, Any]) -> CampaignSpec:
-    t = r.table(doc, "campaign", ("seed", "runs", "duration", "design", "quick_runs", "quick_duration"))
+    t = r.table(doc, "campaign", ("seed", "runs", "duration", "design", "quick_runs", "quick_duration", "subsets"))
     d = CampaignSpec()
     runs = r.integer(t, "campaign", "runs", d.runs, lo=2, hi=MAX_RUNS)
     quick_runs = r.integer(t, "campaign", "quick_runs", min(d.quick_runs, runs), lo=2, hi=MAX_RUNS)
@@ -502,7 +513,8 @@ def _campaign(r: _Reader, doc: Mapping[str, Any]) -> CampaignSpec:
                         design=r.string(t, "campaign", "design", d.design, choices=DESIGNS) or d.design,
                         quick_runs=quick_runs,
                         quick_duration=r.number(t, "campaign", "quick_duration", d.quick_duration, lo=0.0,
-                                                hi=MAX_DURATION, open_lo=True) or d.quick_duration)
+                                                hi=MAX_DURATION, open_lo=True) or d.quick_duration,
+                        subsets=r.boolean(t, "campaign", "subsets", d.subsets))
 
 
 def _fit(r: _Reader, doc: Mapping[str, Any]) -> FitSpec:

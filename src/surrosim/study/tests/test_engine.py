@@ -167,3 +167,35 @@ def test_many_states_are_reduced_to_the_state_carried_outputs():
     assert plan.maps[0].outputs == ("soc",)
     assert "more than 16" in plan.evidence["reduced"]
     assert plan.maps[1].outputs == ("voltage",) and plan.maps[1].inputs == ("u", "soc")
+
+
+def test_most_runs_excite_a_subset_of_the_inputs_the_rest_held_at_rest(toy_file):
+    import dataclasses
+
+    from surrosim.study.engine import ALL_EVERY, campaign, excited_subsets
+
+    names = ("a", "b", "c")
+    subs = excited_subsets(names, 30, seed=4)
+    assert subs == excited_subsets(names, 30, seed=4) and subs != excited_subsets(names, 30, seed=5)
+    assert all(s == names for s in subs[::ALL_EVERY]) and all(len(s) >= 1 for s in subs)
+    assert {n: sum(n in s for s in subs) for n in names} != {n: 30 for n in names}
+    assert any(s == ("a",) or s == ("a", "c") for s in subs)           # 'a' also acts without 'b'
+    assert excited_subsets(("only",), 5, seed=0) == [("only",)] * 5
+    study = Study.from_toml(toy_file)
+    two = dataclasses.replace(study, inputs=study.inputs + (dataclasses.replace(study.inputs[0], name="f2", rest=3.0),))
+    runs = campaign(two, quick=True)
+    for r in runs:
+        for j, i in enumerate(two.inputs):
+            if i.name not in r.meta["excited"]:
+                assert np.all(r.inputs[:, j] == i.rest)
+    off = dataclasses.replace(two, campaign=dataclasses.replace(two.campaign, subsets=False))
+    assert all(r.meta["excited"] == ["force", "f2"] for r in campaign(off, quick=True))
+
+
+@pytest.mark.slow
+def test_sampling_reports_coverage_of_the_judged_outputs(toy_build):
+    doc = json.loads((toy_build.root / "sample.json").read_text())
+    cov = doc["coverage"]
+    assert set(cov) == {"position", "measured", "spring_force"}
+    for c in cov.values():
+        assert c["min"] < c["max"] and 0 < c["fullest_bin_share"] <= 1 and c["warn"] == (c["fullest_bin_share"] > 0.5)

@@ -805,6 +805,14 @@ def format_metrics(res: BuildResult) -> str:
                         if m.get("speedup_vs_coarse") else ", no coarsened reference met the acceptance"))
         if m.get("overrides"):
             lines.append(f"overrides: {m['overrides']}")
+    samp = res.root / "sample.json"
+    if samp.is_file():
+        cov = (read_json(samp, "sample report", error=ModelFileError) or {}).get("coverage", {})
+        for c, v in cov.items():
+            if v.get("warn"):
+                lines.append(f"warning: {v['fullest_bin_share']:.0%} of the training rows put {c} in one of "
+                             f"{COVERAGE_BINS} bins of [{v['min']:.4g}, {v['max']:.4g}]: the campaign samples "
+                             f"one state most of its time")
     return "\n".join(lines)
 
 

@@ -118,6 +118,19 @@ def write_report(root: str | Path) -> Path:
                      + f" (tear = {_e(dec.get('tear'))}, threshold {_num(dec.get('threshold'))} % max |PRE|).</p>")
     else:
         parts.append("<p>not run.</p>")
+    samp = _read(root, "sample.json")
+    parts.append("<h2>Training campaign</h2>")
+    if samp:
+        subs = samp.get("excited", {})
+        parts.append(f"<p>{len(samp.get('runs', []))} runs, {_num(samp.get('seconds'))} s simulated; "
+                     f"{sum(len(v) == len(next(iter(subs.values()), [])) for v in subs.values()) if subs else 0} of them "
+                     f"excite every input, the others a subset.</p>")
+        cov = samp.get("coverage", {})
+        parts.append(_table(["judged output", "min", "max", "rows in the fullest of 20 bins"],
+                            [[c, _num(v["min"]), _num(v["max"]), f"{v['fullest_bin_share']:.0%}"] for c, v in cov.items()],
+                            [v["warn"] for v in cov.values()]))
+    else:
+        parts.append("<p>not run.</p>")
     parts.append("<h2>Maps (configuration chosen from training data)</h2>")
     if fit:
         rows = []

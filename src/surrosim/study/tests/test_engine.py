@@ -89,6 +89,7 @@ def test_quick_build_runs_every_stage_and_writes_a_validated_gsbm(toy_build, toy
         assert (root / f).is_file(), f
     page = (root / "report.html").read_text()
     assert "<h3>ramps</h3>" in page and "data:image/png;base64," in page and "resting check" in page
+    assert "Training campaign" in page and "rows in the fullest of 20 bins" in page
     val = json.loads((root / "validation.json").read_text())
     rows = val["scenarios"]["ramps"]["outputs"]
     assert set(rows) == {"position", "measured", "spring_force"}

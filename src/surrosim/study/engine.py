@@ -43,7 +43,7 @@ from ..decompose.dsm import DSM
 from ..errors import ModelFileError, StudyError, ValidationError
 from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary, resting_check
 from ..gsbm import GSBM, Envelope, Stage, load_gsbm, save_gsbm
-from ..sampling import Scenario, read_dataset, sample_runs
+from ..sampling import Scenario, sample_runs
 from ..sampling.signals import campaign_signals
 from ..surrogates import ANN, Kriging, Polynomial, select_step_map
 from ..surrogates.files import FAMILIES
@@ -67,6 +67,8 @@ STRIDES = (1, 2, 5, 10, 20, 50)
 STRIDE_FRACTION = 0.5
 #: Every this-many-th training run excites every input (the others a random subset).
 ALL_EVERY = 3
+#: Strides a dynamic map's fit compares (the rule's and the next smaller ones), by free-run score.
+STRIDE_CANDIDATES = 3
 #: Most states a dynamic map feeds back; above, the state-carried outputs stand for them.
 MAX_FED_STATES = 16
 #: Lag-error runs of the analysis: the first runs of the campaign, at most this many seconds each.
@@ -145,17 +147,23 @@ def campaign(study: Study, quick: bool) -> list[Scenario]:
     each run excites the subset of inputs :func:`excited_subsets` gives it."""
     c = study.campaign
     n, duration = (c.quick_runs, c.quick_duration) if quick else (c.runs, c.duration)
-    runs = campaign_signals([i.channel() for i in study.inputs], n, duration, study.system.dt, seed=c.seed,
-                            design_method=c.design)
     subsets = excited_subsets(study.input_names, n, c.seed) if c.subsets else [study.input_names] * n
+    return generate_runs(study, subsets, duration, c.seed)
+
+
+def generate_runs(study: Study, subsets: Sequence[Sequence[str]], duration: float, seed: int,
+                  prefix: str = "run") -> list[Scenario]:
+    """One generated run per entry of ``subsets``: those inputs excited, the others at rest."""
+    runs = campaign_signals([i.channel() for i in study.inputs], len(subsets), duration, study.system.dt, seed=seed,
+                            design_method=study.campaign.design)
     T = max(int(round(duration / study.system.dt)), 1)
     out = []
-    for r, sub in zip(runs, subsets, strict=True):
+    for k, (r, sub) in enumerate(zip(runs, subsets, strict=True)):
         U = np.array(r.inputs[:T], dtype=np.float64)
         for j, i in enumerate(study.inputs):
             if i.name not in sub:
                 U[:, j] = i.rest
-        out.append(Scenario(r.id, np.ascontiguousarray(U), seed=r.seed,
+        out.append(Scenario(f"{prefix}-{k:03d}", np.ascontiguousarray(U), seed=r.seed,
                             meta={"kinds": r.kinds, "params": r.params, "excited": list(sub)}))
     return out
 
@@ -215,24 +223,86 @@ def submodel_roles(decomposition: dict[str, Any], system: System) -> dict[str, d
 
 
 # ---------------------------------------------------------------------------- 2. sample
+#: Coverage rounds: at most this many, each adding half the campaign's runs.
+COVERAGE_ROUNDS = 2
+
+
 def sample(study: Study, root: Path, quick: bool = False, workers: int | None = None,
            progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Run the training campaign on the reference into ``dataset/`` (resumable parts)."""
+    """Run the training campaign on the reference into ``dataset/`` (resumable parts), then
+    coverage rounds (:func:`coverage_round`) into ``dataset+1/``, ``dataset+2/`` while a judged
+    output is sampled in one bin for most of the rows."""
     scenarios = campaign(study, quick)
     dec = read_json(root / "decomposition.json", "decomposition", error=ModelFileError)
     keep = sorted(c for r in submodel_roles(dec, study.build_system()).values() for c in r["states"])
     config = {"study": study.name, "system": study.system.factory, "params": _file_sha(study.system.params),
               "dt": study.system.dt, "inputs": [i.__dict__ for i in study.inputs], "quick": quick}
     t0 = time.perf_counter()
-    run = sample_runs(_factory(study), scenarios, out_dir=root / "dataset", config=config,
-                      workers=workers, progress=progress, states=keep)
-    doc = {"format": 1, "runs": [s.id for s in scenarios], "excited": {s.id: s.meta["excited"] for s in scenarios},
-           "coverage": coverage(root, study.output_names),
-           "seconds": sum(s.inputs.shape[0] for s in scenarios) * study.system.dt,
-           "parts_written": len(run.written), "parts_skipped": len(run.skipped), "wall_s": time.perf_counter() - t0,
-           "simulate_s": run.simulate_s}
+    written, skipped, sim_s = 0, 0, 0.0
+    rounds = []
+    duration = study.campaign.quick_duration if quick else study.campaign.duration
+    for k in range(COVERAGE_ROUNDS + 1):
+        folder = root / ("dataset" if k == 0 else f"dataset+{k}")
+        run = sample_runs(_factory(study), scenarios, out_dir=folder, config={**config, "round": k},
+                          workers=workers, progress=progress, states=keep)
+        written, skipped, sim_s = written + len(run.written), skipped + len(run.skipped), sim_s + run.simulate_s
+        cov = coverage(root, study.output_names)
+        rounds.append({"round": k, "runs": [s.id for s in scenarios],
+                       "excited": {s.id: s.meta["excited"] for s in scenarios}, "coverage": cov})
+        if k == COVERAGE_ROUNDS or not any(v["warn"] for v in cov.values()):
+            break
+        scenarios = coverage_round(study, root, cov, k + 1, max(2, len(campaign(study, quick)) // 2), duration)
+    doc = {"format": 1, "runs": [r for x in rounds for r in x["runs"]],
+           "excited": {k: v for x in rounds for k, v in x["excited"].items()}, "coverage": rounds[-1]["coverage"],
+           "rounds": rounds, "seconds": sum(len(x["runs"]) for x in rounds) * duration,
+           "parts_written": written, "parts_skipped": skipped, "wall_s": time.perf_counter() - t0, "simulate_s": sim_s}
     _write_json(root / "sample.json", doc)
     return doc
+
+
+def coverage_round(study: Study, root: Path, cov: dict[str, Any], k: int, n: int, duration: float) -> list[Scenario]:
+    """``n`` more runs like those that leave the crowded state most.
+
+    For each judged output that warns, every run so far is scored by the share of its rows
+    outside that output's fullest bin; the input subsets of the best third of the runs are
+    drawn again with new generator parameters (seed ``campaign.seed + k``).
+    """
+    warned = [c for c, v in cov.items() if v["warn"]]
+    runs = training_runs(root, columns=warned)
+    meta = _excited(root)
+    score = {}
+    for name, r in runs.items():
+        s = []
+        for c in warned:
+            lo, hi, share_bin = cov[c]["min"], cov[c]["max"], cov[c]["fullest_bin"]
+            edges = np.linspace(lo, hi if hi > lo else lo + 1.0, COVERAGE_BINS + 1)
+            b = np.clip(np.searchsorted(edges, r[c], side="right") - 1, 0, COVERAGE_BINS - 1)
+            s.append(float(np.mean(b != share_bin)))
+        score[name] = float(np.mean(s))
+    ranked = sorted(score, key=lambda x: (-score[x], x))
+    best = [b for b in ranked[: max(1, len(score) // 3)] if score[b] > 0] or ranked[:1]
+    pool = [tuple(meta[b]) for b in best if b in meta] or [study.input_names]
+    subsets = [pool[j % len(pool)] for j in range(n)]
+    return generate_runs(study, subsets, duration, study.campaign.seed + k, prefix=f"more{k}")
+
+
+def _excited(root: Path) -> dict[str, list[str]]:
+    """Which inputs each stored run excited (from the parts' metadata)."""
+    import pyarrow.parquet as pq
+
+    out = {}
+    for f in _parts(root):
+        md = json.loads((pq.read_schema(f).metadata or {}).get(b"surrosim", b"{}"))
+        sm = md.get("scenario_meta", {})
+        if "excited" in sm:
+            out[md.get("scenario", f.stem)] = list(sm["excited"])
+    return out
+
+
+def _parts(root: Path) -> list[Path]:
+    """Every finished part of the campaign and its coverage rounds."""
+    folders = [root / "dataset"] + sorted(root.glob("dataset+*"))
+    return [f for d in folders for f in sorted(d.glob("*.parquet")) if not f.name.startswith(".")]
 
 
 #: Bins of the coverage diagnostic, and the share of rows in one bin above which it warns.
@@ -248,13 +318,14 @@ def coverage(root: Path, columns: Sequence[str]) -> dict[str, Any]:
     import pyarrow.parquet as pq
 
     out = {}
-    files = sorted((root / "dataset").glob("*.parquet"))
+    files = _parts(root)
     values = {c: np.concatenate([pq.read_table(f, columns=[c]).column(0).to_numpy() for f in files]) for c in columns}
     for c, v in values.items():
         lo, hi = float(v.min()), float(v.max())
         counts = np.histogram(v, bins=COVERAGE_BINS, range=(lo, hi if hi > lo else lo + 1.0))[0]
         share = float(counts.max() / max(v.size, 1))
-        out[c] = {"min": lo, "max": hi, "fullest_bin_share": share, "warn": share > COVERAGE_WARN}
+        out[c] = {"min": lo, "max": hi, "fullest_bin": int(np.argmax(counts)), "fullest_bin_share": share,
+                  "warn": share > COVERAGE_WARN}
     return out
 
 
@@ -262,14 +333,16 @@ def _file_sha(path: Path | None) -> str | None:
     return hashlib.sha256(path.read_bytes()).hexdigest() if path is not None else None
 
 
-def training_runs(root: Path) -> dict[str, dict[str, np.ndarray]]:
-    """Every training run of the dataset: scenario -> column -> values at every step."""
-    df = read_dataset(root / "dataset")
+def training_runs(root: Path, columns: Sequence[str] | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """Every training run of the campaign and its coverage rounds: scenario -> column -> values at every step."""
+    import pyarrow.parquet as pq
+
     runs = {}
-    for name, g in df.groupby("scenario", sort=True):
-        g = g.sort_values("time")
-        runs[str(name)] = {c: g[c].to_numpy(dtype=float) for c in g.columns if c not in ("scenario", "dt")}
-    return runs
+    for f in _parts(root):
+        t = pq.read_table(f, columns=None if columns is None else ["scenario", "time", *columns]).to_pandas()
+        t = t.sort_values("time")
+        runs[str(t["scenario"].iloc[0])] = {c: t[c].to_numpy(dtype=float) for c in t.columns if c not in ("scenario", "dt")}
+    return dict(sorted(runs.items()))
 
 
 # ------------------------------------------------------------------------------- 3. fit
@@ -284,6 +357,8 @@ class MapSpec:
     stride: int
     families: tuple[str, ...]
     discrete: tuple[str, ...] = ()
+    #: Further strides the fit compares with ``stride`` by free-run score on training folds.
+    other_strides: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -397,6 +472,8 @@ def configure_submodel(name: str, roles: dict[str, list[str]], runs: dict[str, d
     # a switching (integer) signal jumps: its jumps are events, not a time scale of the dynamics
     scales = {c: time_scale(runs, c, dt) for c in fed if c not in discrete}
     stride = choose_stride(list(scales.values()), dt, realtime_dt)
+    k_rt = max(int(round(realtime_dt / dt)), 1)
+    others = tuple(x for x in sorted(STRIDES, reverse=True) if x < stride and x % k_rt == 0)[:STRIDE_CANDIDATES - 1]
     evidence["time_scales_s"] = scales
     evidence["stride_rule"] = f"largest of {STRIDES} with stride * dt <= {STRIDE_FRACTION} * min time scale"
     fams = tuple(families)
@@ -408,7 +485,9 @@ def configure_submodel(name: str, roles: dict[str, list[str]], runs: dict[str, d
             fams = override.families
             override_text = override.reason
     torn = tuple(c for c in inputs if c in roles["torn"])
-    maps = [MapSpec("dynamic", tuple(inputs), tuple(fed), torn, stride, fams, discrete)]
+    if override is not None and override.stride is not None:
+        others = ()
+    maps = [MapSpec("dynamic", tuple(inputs), tuple(fed), torn, stride, fams, discrete, others)]
     if want:
         maps.append(MapSpec("static", tuple(inputs + fed), tuple(want), torn, stride, fams))
     return SubmodelPlan(name, tuple(roles["members"]), tuple(maps), evidence, override_text)
@@ -460,8 +539,10 @@ def fit(study: Study, root: Path, quick: bool = False, progress: Callable[[int, 
     for i, (name, r) in enumerate(roles.items()):
         plan = configure_submodel(name, r, runs, needed=needed, dt=study.system.dt, realtime_dt=study.realtime.dt,
                                   families=fams, override=study.override_for(r["members"]))
-        entries = []
+        entries: list[dict[str, Any]] = []
         for k, m in enumerate(plan.maps):
+            if k > 0:   # a static map runs at its submodel's chosen rate
+                m = dataclasses.replace(m, stride=entries[0]["stride"])
             entries.append(_fit_map(root, name, k, m, runs, study, quick, budget))
         report["submodels"][name] = {"members": list(plan.members), "evidence": plan.evidence,
                                      "override": plan.override, "maps": entries}
@@ -477,16 +558,23 @@ def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str
     template = StepMap(Polynomial(), input_lags=[0] if static else 1, output_lags=0 if static else 1,
                        target="next" if static else "increment", discrete=[m.outputs.index(c) for c in m.discrete],
                        bounded="all", random_state=study.campaign.seed)
-    cands = [_family(f, quick) for f in m.families]
-    decimate = max(m.stride, 10) if static else m.stride
-    trajs = trajectories(runs, m.inputs, m.outputs, m.torn, decimate=decimate)
     t0 = time.perf_counter()
-    try:
-        rep = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=study.fit.cv,
-                              n_trials=study.fit.trials, latency_budget_us=budget, seed=study.campaign.seed)
-    except ValidationError:   # nothing under the per-map budget: the fastest candidate, reported as such
-        rep = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=study.fit.cv,
-                              n_trials=study.fit.trials, seed=study.campaign.seed)
+    tried: dict[int, Any] = {}
+    for stride in (m.stride, *(() if static else m.other_strides)):
+        cands = [_family(f, quick) for f in m.families]
+        decimate = max(stride, 10) if static else stride
+        trajs = trajectories(runs, m.inputs, m.outputs, m.torn, decimate=decimate)
+        try:
+            tried[stride] = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=study.fit.cv,
+                                            n_trials=study.fit.trials, latency_budget_us=budget,
+                                            seed=study.campaign.seed)
+        except ValidationError:   # nothing under the per-map budget: the best candidate, reported as such
+            tried[stride] = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=study.fit.cv,
+                                            n_trials=study.fit.trials, seed=study.campaign.seed)
+    scores = {st: float(r.chosen[0].score) for st, r in tried.items()}
+    best = min(scores, key=lambda st: (scores[st] if math.isfinite(scores[st]) else math.inf, -st))
+    rep = tried[best]
+    m = dataclasses.replace(m, stride=best)
     model = _restride(rep.models[0], m.stride)
     meta, arrays = model.to_arrays()
     meta["fit"] = {"submodel": name, "map": k, "kind": m.kind, "inputs": list(m.inputs), "outputs": list(m.outputs),
@@ -497,7 +585,8 @@ def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str
     sel = rep.to_dict()
     return {"kind": m.kind, "inputs": list(m.inputs), "outputs": list(m.outputs), "torn": list(m.torn),
             "stride": m.stride, "discrete": list(m.discrete), "families": list(m.families), "model": path.name,
-            "chosen": _finite(sel["chosen"][0]), "candidates": _finite(sel["candidates"]), "wall_s": time.perf_counter() - t0}
+            "chosen": _finite(sel["chosen"][0]), "candidates": _finite(sel["candidates"]),
+            "stride_scores": _finite({str(k): v for k, v in scores.items()}), "wall_s": time.perf_counter() - t0}
 
 
 # -------------------------------------------------------------------------- 4. assemble

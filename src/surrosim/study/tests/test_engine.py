@@ -64,7 +64,7 @@ def test_configuration_from_the_data_alone():
     assert "constant" in plan.evidence["left_out"]["a.const"]
     assert dyn.discrete == ("a.gear",)                           # integer-valued in training
     assert static.outputs == ("z",) and static.inputs == ("u", "y", "a.gear")
-    assert dyn.stride == 20 and plan.override is None
+    assert dyn.stride == 20 and dyn.other_strides == (10, 5) and plan.override is None
 
 
 def test_an_override_is_applied_and_reported():
@@ -75,7 +75,7 @@ def test_an_override_is_applied_and_reported():
     o = MapOverride(("a",), "tuned by hand on the bundled scenarios", stride=5, families=("ANN",))
     plan = configure_submodel("sub", roles, runs, needed=set(), dt=1e-3, realtime_dt=1e-3,
                               families=("Polynomial",), override=o)
-    assert plan.maps[0].stride == 5 and plan.maps[0].families == ("ANN",)
+    assert plan.maps[0].stride == 5 and plan.maps[0].other_strides == () and plan.maps[0].families == ("ANN",)
     assert plan.override == "tuned by hand on the bundled scenarios"
 
 
@@ -200,3 +200,29 @@ def test_sampling_reports_coverage_of_the_judged_outputs(toy_build):
     assert set(cov) == {"position", "measured", "spring_force"}
     for c in cov.values():
         assert c["min"] < c["max"] and 0 < c["fullest_bin_share"] <= 1 and c["warn"] == (c["fullest_bin_share"] > 0.5)
+
+
+@pytest.mark.slow
+def test_fit_compares_strides_by_free_run_score_and_static_maps_follow(toy_build):
+    fit = json.loads((toy_build.root / "fit.json").read_text())
+    for sub in fit["submodels"].values():
+        dyn = sub["maps"][0]
+        scores = {int(k): v for k, v in dyn["stride_scores"].items()}
+        assert len(scores) >= 2 and dyn["stride"] in scores
+        assert scores[dyn["stride"]] == min(v for v in scores.values() if v is not None)
+        assert all(m["stride"] == dyn["stride"] for m in sub["maps"])
+
+
+def test_a_coverage_round_repeats_the_subsets_of_the_runs_that_leave_the_crowded_state(tmp_path, toy_file):
+    from surrosim.sampling import sample_runs
+    from surrosim.study.engine import _factory, coverage, coverage_round, generate_runs
+
+    study = Study.from_toml(toy_file)
+    # the toy's runs, one excited, five held at rest
+    runs = generate_runs(study, [("force",), (), (), (), (), ()], 2.0, seed=3)
+    sample_runs(_factory(study), runs, out_dir=tmp_path / "dataset", config={"t": 1}, workers=1, states=[])
+    cov = coverage(tmp_path, ["position"])
+    assert cov["position"]["warn"]                       # five of six runs sit at rest
+    more = coverage_round(study, tmp_path, cov, 1, 4, 2.0)
+    assert [r.id for r in more] == ["more1-000", "more1-001", "more1-002", "more1-003"]
+    assert all(r.meta["excited"] == ["force"] for r in more)   # the subset of the one run that moved

@@ -378,6 +378,8 @@ def load(name: str) -> tuple[dict, object]:
 
 
 NAMES = ("ramp-accelerate-hold", "hill-climb", "stop-and-go", "regen-descent")
+#: Held-out scenarios added after automatic builds had been looked at (each before the next fit).
+LATER = ("merge-and-exit", "town-errands")
 
 
 @pytest.fixture(scope="module")
@@ -385,15 +387,15 @@ def validation():
     return {name: load(name) for name in NAMES}
 
 
-def test_there_are_exactly_the_four_validation_scenarios():
-    assert sorted(p.stem for p in SCENARIOS.glob("*.json")) == sorted(NAMES)
+def test_there_are_exactly_the_validation_scenarios():
+    assert sorted(p.stem for p in SCENARIOS.glob("*.json")) == sorted(NAMES + LATER)
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", NAMES + LATER)
 def test_each_validation_scenario_runs_within_every_range(validation, name):
-    scenario, rec = validation[name]
+    scenario, rec = validation[name] if name in validation else load(name)
     assert scenario["name"] == name
-    assert 30.0 <= scenario["duration"] <= 60.0
+    assert 30.0 <= scenario["duration"] <= 70.0
     assert len(rec.time) == int(round(scenario["duration"] / 1e-3))
     assert rec.failed.max() == 0
     assert range_violations(rec) == []

@@ -517,6 +517,35 @@ def trajectories(runs: dict[str, dict[str, np.ndarray]], inputs: Sequence[str], 
     return out
 
 
+#: Most training rows one map's selection fits on (per candidate stride); longer campaigns are
+#: cut into windows and a seeded subset of them is used.
+MAX_ROWS = 60_000
+#: Rows of a window (map steps): long enough for a free run to show drift.
+WINDOW_ROWS = 400
+
+
+def row_budget(trajs: list[tuple[np.ndarray, np.ndarray]], groups: Sequence[str], max_rows: int, *,
+               seed: int) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[str]]:
+    """At most ``max_rows`` rows: every run cut into windows of :data:`WINDOW_ROWS` map steps, a
+    seeded subset of the windows kept (each keeps its run as its group, so folds never split a run).
+
+    Returned unchanged when the runs fit the budget.
+    """
+    if sum(u.shape[0] for u, _ in trajs) <= max_rows:
+        return trajs, list(groups)
+    wins = [(u[a:a + WINDOW_ROWS], y[a:a + WINDOW_ROWS], g) for (u, y), g in zip(trajs, groups, strict=True)
+            for a in range(0, max(u.shape[0] - WINDOW_ROWS // 2, 1), WINDOW_ROWS)]
+    order = np.random.default_rng(np.random.SeedSequence([int(seed), 0xB0D6E7])).permutation(len(wins))
+    kept, rows = [], 0
+    for j in order:
+        if rows + wins[j][0].shape[0] > max_rows and kept:
+            break
+        kept.append(int(j))
+        rows += wins[j][0].shape[0]
+    kept.sort()
+    return [(wins[j][0], wins[j][1]) for j in kept], [wins[j][2] for j in kept]
+
+
 def _restride(model: StepMap, stride: int) -> StepMap:
     meta, arrays = model.to_arrays()
     meta["params"]["stride"] = int(stride)
@@ -563,13 +592,14 @@ def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str
     for stride in (m.stride, *(() if static else m.other_strides)):
         cands = [_family(f, quick) for f in m.families]
         decimate = max(stride, 10) if static else stride
-        trajs = trajectories(runs, m.inputs, m.outputs, m.torn, decimate=decimate)
+        trajs, groups = row_budget(trajectories(runs, m.inputs, m.outputs, m.torn, decimate=decimate), list(runs),
+                                   MAX_ROWS, seed=study.campaign.seed)
         try:
-            tried[stride] = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=study.fit.cv,
+            tried[stride] = select_step_map(trajs, groups, step_map=template, families=cands, cv=study.fit.cv,
                                             n_trials=study.fit.trials, latency_budget_us=budget,
                                             seed=study.campaign.seed)
         except ValidationError:   # nothing under the per-map budget: the best candidate, reported as such
-            tried[stride] = select_step_map(trajs, list(runs), step_map=template, families=cands, cv=study.fit.cv,
+            tried[stride] = select_step_map(trajs, groups, step_map=template, families=cands, cv=study.fit.cv,
                                             n_trials=study.fit.trials, seed=study.campaign.seed)
     scores = {st: float(r.chosen[0].score) for st, r in tried.items()}
     best = min(scores, key=lambda st: (scores[st] if math.isfinite(scores[st]) else math.inf, -st))

@@ -226,3 +226,19 @@ def test_a_coverage_round_repeats_the_subsets_of_the_runs_that_leave_the_crowded
     more = coverage_round(study, tmp_path, cov, 1, 4, 2.0)
     assert [r.id for r in more] == ["more1-000", "more1-001", "more1-002", "more1-003"]
     assert all(r.meta["excited"] == ["force"] for r in more)   # the subset of the one run that moved
+
+
+def test_the_row_budget_keeps_whole_windows_of_runs_and_their_groups():
+    from surrosim.study.engine import WINDOW_ROWS, row_budget
+
+    trajs = [(np.arange(3000.0)[:, None] + 10000 * k, np.arange(3000.0)[:, None]) for k in range(4)]
+    groups = ["a", "b", "c", "d"]
+    same, g = row_budget(trajs, groups, 20000, seed=0)
+    assert same is trajs and g == groups
+    cut, g = row_budget(trajs, groups, 5000, seed=0)
+    assert sum(u.shape[0] for u, _ in cut) <= 5000
+    assert all(u.shape[0] <= WINDOW_ROWS for u, _ in cut)
+    for (u, _), grp in zip(cut, g, strict=True):
+        assert np.all(np.diff(u[:, 0]) == 1.0)                     # contiguous rows of one run
+        assert grp == "abcd"[int(u[0, 0] // 10000)]                 # grouped by the run it came from
+    assert row_budget(trajs, groups, 5000, seed=0)[1] == g and row_budget(trajs, groups, 5000, seed=1)[1] != g

@@ -14,6 +14,7 @@ __all__ = [
     "NotWritableError",
     "DivergenceError",
     "StudyError",
+    "MissingDependencyError",
 ]
 
 
@@ -73,3 +74,7 @@ class StudyError(SurrosimError, ValueError):
         lines = "\n".join(f"  - {p}" for p in self.problems)
         n = len(self.problems)
         super().__init__(f"study file {path!r}: {n} problem{'s' if n != 1 else ''}:\n{lines}")
+
+
+class MissingDependencyError(SurrosimError, ImportError):
+    """An optional dependency (e.g. FMPy or pythonfmu, the ``fmu`` extra) is not installed; names the install command."""

@@ -32,7 +32,7 @@ import numpy as np
 import surrosim
 
 from .._safeio import atomic_write
-from ..errors import SurrosimError, ValidationError
+from ..errors import MissingDependencyError, SurrosimError, ValidationError
 from ..gsbm import GSBM, load_gsbm, model_hash
 
 __all__ = ["InitialTable", "export_fmu", "simulate_fmu", "MissingDependencyError", "FMU_GSBM_FILE", "SLAVE_MODULE"]
@@ -47,10 +47,6 @@ _SLAVE_SOURCE = Path(__file__).with_name("_fmu_slave.py")
 _CONFIG_FILE = "surrosim_fmu.json"
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _INSTALL = "pip install 'surrosim[fmu]'"
-
-
-class MissingDependencyError(SurrosimError, ImportError):
-    """An optional dependency (here pythonfmu or FMPy, the ``fmu`` extra) is not installed."""
 
 
 def _pythonfmu() -> Any:

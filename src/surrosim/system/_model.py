@@ -43,12 +43,18 @@ class Model(Protocol):
 
 @dataclass(frozen=True)
 class ModelState:
-    """A copy of everything a SystemModel needs to continue a run (Drake's Context)."""
+    """A copy of everything a SystemModel needs to continue a run (Drake's Context).
+
+    ``held`` holds, for each subsystem that keeps its own state (an FMU), ``(name, state)``
+    as its :meth:`HeldInstances.get_state` gave it (FMU states are handles valid only for the
+    model that took them); it is empty for native systems.
+    """
 
     t: float
     x: np.ndarray
     v: np.ndarray
     vp: np.ndarray
+    held: tuple[tuple[str, Any], ...] = ()
 
 
 _COMPILED: dict[tuple[int, int], tuple[Any, Any, dict[str, Any]]] = {}
@@ -92,9 +98,24 @@ class SystemModel:
         self.dt = system.dt
         self.environment = environment
         self._c = _compiled(system, environment)
-        self.P = tuple(params) if params is not None else tuple(s.kernel_params() for s in system.subsystems)
-        if len(self.P) != len(system.subsystems):
-            raise ValidationError(f"SystemModel: {len(self.P)} parameter sets for {len(system.subsystems)} subsystems.")
+        P = list(params) if params is not None else [None] * len(system.subsystems)
+        if len(P) != len(system.subsystems):
+            raise ValidationError(f"SystemModel: {len(P)} parameter sets for {len(system.subsystems)} subsystems.")
+        #: subsystems that keep their own state (FMUs): schedule index -> their HeldInstances
+        self._held: dict[int, Any] = {}
+        for k, s in enumerate(system.subsystems):
+            held = s.open_instances(n, self.dt)
+            if held is None:
+                if params is None:
+                    P[k] = s.kernel_params()
+                continue
+            if P[k] is not None:
+                raise ValidationError(f"SystemModel: params[{k}] is given for subsystem {s.name!r} ({type(s).__name__}), "
+                                      f"whose kernels get its own instances; set its parameters where it is built "
+                                      f"and pass None in that place.")
+            self._held[k] = held
+            P[k] = held.params
+        self.P = tuple(P)
         if environment is not None:
             self.P = self.P + (environment.kernel_params(),)
         self.signal_columns = flat_names(system.signals)
@@ -140,7 +161,9 @@ class SystemModel:
         """Initial states (each subsystem's ``initial_state``, or ``x0``) and consistent signals.
 
         Outputs are solved twice so that torn couplings start from their consistent value
-        rather than zero.
+        rather than zero. Subsystems that keep their own state are reset first (an FMU is
+        reset and initialized at ``t0`` with its parameters, from its own start values:
+        ``x0`` holds no FMU state).
         """
         if x0 is None:
             self._X[:] = np.hstack([s.initial_state(self.n) for s in self.system.subsystems]) \
@@ -148,6 +171,8 @@ class SystemModel:
         else:
             self._X[:] = np.asarray(x0, dtype=np.float64).reshape(self.n, -1)
         self.t = float(t0)
+        for held in self._held.values():
+            held.reset(self.t)
         self._V[:] = 0.0
         if u0 is not None:
             self._V[:, self._ext_cols] = self._ext(u0)
@@ -182,13 +207,25 @@ class SystemModel:
         return self._ITER.copy()
 
     def get_state(self) -> ModelState:
-        """A copy of time, states and signals; ``set_state`` continues exactly from it."""
-        return ModelState(self.t, self._X.copy(), self._V.copy(), self._VP.copy())
+        """A copy of time, states and signals; ``set_state`` continues exactly from it.
+
+        Subsystems that keep their own state add theirs (an FMU: ``fmi2GetFMUstate``, or a
+        SurrosimError saying that it cannot).
+        """
+        held = tuple((self.system.subsystems[k].name, h.get_state()) for k, h in self._held.items())
+        return ModelState(self.t, self._X.copy(), self._V.copy(), self._VP.copy(), held)
 
     def set_state(self, state: ModelState) -> None:
         """Continue from a state taken by ``get_state`` (of a model of the same system and size)."""
         if state.x.shape != self._X.shape or state.v.shape != self._V.shape:
             raise ValidationError(f"SystemModel.set_state: state shapes {state.x.shape}/{state.v.shape} do not match {self._X.shape}/{self._V.shape}.")
+        if self._held:
+            names = [self.system.subsystems[k].name for k in self._held]
+            if [n for n, _ in state.held] != names:
+                raise ValidationError(f"SystemModel.set_state: the state holds the own states of {[n for n, _ in state.held]}, "
+                                      f"this model needs those of {names}; take it with get_state of this model.")
+            for h, (_, st) in zip(self._held.values(), state.held, strict=True):
+                h.set_state(st)
         self.t = float(state.t)
         self._X[:] = state.x
         self._V[:] = state.v

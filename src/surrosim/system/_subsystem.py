@@ -19,6 +19,10 @@ subsystem run interpreted (the same step, far slower; see ``docs/system.md``).
 Port names are the wires. Several instances of one class are told apart by renaming their
 ports per instance (``ports={"torque": "torque_left"}``); the kernels index by layout
 position, which renaming leaves unchanged.
+
+A subsystem whose state lives outside the System's arrays (an FMU keeps its own, inside the
+FMU) returns a :class:`HeldInstances` from :meth:`Subsystem.open_instances`; native
+subsystems return None and are unaffected.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import functools
 import keyword
 import re
 from collections.abc import Callable, Mapping
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numba
 import numba.extending
@@ -38,7 +42,7 @@ from .._checks import check_name, did_you_mean
 from ..errors import SurrosimError, ValidationError
 from ._ports import Port, State, flat_names
 
-__all__ = ["Subsystem"]
+__all__ = ["Subsystem", "HeldInstances"]
 
 
 def _snake(name: str) -> str:
@@ -84,6 +88,25 @@ def _batch_runner(output_kernel, update_kernel):
 
         _BATCH_CACHE[key] = run
     return _BATCH_CACHE[key]
+
+
+@runtime_checkable
+class HeldInstances(Protocol):
+    """The per-model state of a subsystem that keeps its own (an FMU's instances).
+
+    A :class:`~surrosim.system.SystemModel` of ``n`` instances gets one from
+    :meth:`Subsystem.open_instances`, hands ``params`` to the subsystem's kernels as ``p``, calls
+    ``reset(t0)`` from its own ``reset`` (before the outputs at ``t0`` are solved), and keeps
+    ``get_state()`` in its :class:`~surrosim.system.ModelState` for ``set_state``.
+    """
+
+    params: Any
+
+    def reset(self, t0: float) -> None: ...
+
+    def get_state(self) -> Any: ...
+
+    def set_state(self, state: Any) -> None: ...
 
 
 class Subsystem:
@@ -283,6 +306,16 @@ class Subsystem:
     def kernel_params(self) -> Any:
         """The object handed to the kernels as ``p`` (default: ``self.params``)."""
         return self.params
+
+    def open_instances(self, n: int, dt: float) -> HeldInstances | None:
+        """Per-model state of ``n`` instances stepped by ``dt``, for subsystems that keep their own.
+
+        Native subsystems keep every state in the System's arrays and return None (this
+        default): their kernels get :meth:`kernel_params`. A subsystem whose state lives
+        elsewhere (:class:`~surrosim.system.FMUSubsystem`: inside its FMUs) returns a
+        :class:`HeldInstances`, one per :class:`~surrosim.system.SystemModel`.
+        """
+        return None
 
     def initial_state(self, n: int = 1) -> np.ndarray:
         """State after reset, shape ``(n, n_states)``; subclasses may derive it from params."""

@@ -1,0 +1,752 @@
+"""FMI 2.0 co-simulation FMUs as subsystems of a System, through FMPy (the ``fmu`` extra).
+
+An :class:`FMUSubsystem` reads an FMU's ``modelDescription.xml``: its inputs and outputs become
+ports (unit, range from ``min``/``max``, description), its parameters are settable by name,
+and its ``ModelStructure/Outputs`` dependencies give the feedthrough. Its kernels are plain
+Python (the interpreted path of :func:`~surrosim.system.compile_system`); ``p`` is the
+:class:`FMUInstances` of one :class:`~surrosim.system.SystemModel`, one FMU instance per System
+instance. The FMU's state lives inside the FMU. Semantics: docs/system.md, "FMUs as subsystems".
+
+FMPy is imported when an FMUSubsystem is built, so :mod:`surrosim.system` imports without it.
+"""
+
+from __future__ import annotations
+
+import collections
+import ctypes
+import itertools
+import keyword
+import logging
+import math
+import re
+import shutil
+import tempfile
+import weakref
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._checks import did_you_mean, is_finite_number
+from ..errors import MissingDependencyError, SurrosimError, ValidationError
+from ._ports import Port
+from ._subsystem import Subsystem, _snake
+
+__all__ = ["FMUSubsystem", "FMUVariable", "FMUInstances", "FMUState"]
+
+log = logging.getLogger(__name__)
+
+_INSTALL = "pip install 'surrosim[fmu]'"
+#: FMI types a port or parameter may have, and how its value travels as a float.
+_PORT_TYPES = ("Real", "Integer", "Enumeration", "Boolean")
+_STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+#: messages kept per FMU instance for error reports
+_LOG_KEPT = 64
+
+
+#: FMU instances' message logs by componentEnvironment id: (messages, label, file name, debug)
+_ROUTES: dict[int, tuple[collections.deque, str, str, bool]] = {}
+_ENV_IDS = itertools.count(1)
+_LOGGER: dict[str, Any] = {}
+
+
+def _route(env: Any, name: bytes, status: int, category: bytes, message: bytes) -> None:
+    """The one logger every FMU instance calls (through FMPy's formatting proxy): keep and log its message."""
+    entry = _ROUTES.get(int(env or 0))
+    if entry is None:
+        return
+    messages, label, file, debug = entry
+    text = message.decode("utf-8", "replace") if message else ""
+    messages.append((int(status), text))
+    if status >= 1:
+        log.log(logging.ERROR if status >= 3 else logging.WARNING, "FMU %s (%s): %s", label, file, text)
+    elif debug:
+        log.debug("FMU %s (%s): %s", label, file, text)
+
+
+def _claim_logger() -> None:
+    """Point FMPy's process-wide formatting proxy at :func:`_route` (another FMPy user may have taken it)."""
+    probe = _LOGGER["probe"]
+    probe.logger = _LOGGER["thunk"]
+    _LOGGER["add"](_LOGGER["ref"])
+
+
+def _callbacks(env: int) -> Any:
+    """FMI 2 callbacks whose logger is :func:`_route` (formatted by FMPy's proxy), for instance ``env``."""
+    fmpy, fmi2, fmpy_logging = _fmpy()
+    if not _LOGGER:
+        thunk = fmi2.fmi2CallbackLoggerTYPE(_route)  # module-lifetime: the proxy keeps pointing at it
+        probe = fmi2.fmi2CallbackFunctions()
+        _LOGGER.update(thunk=thunk, probe=probe, ref=ctypes.byref(probe), add=fmpy_logging.addLoggerProxy)
+    cb = fmi2.fmi2CallbackFunctions()
+    cb.logger = _LOGGER["thunk"]
+    cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+    cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmpy.free)
+    cb.componentEnvironment = env
+    fmpy_logging.addLoggerProxy(ctypes.byref(cb))  # formats the FMU's printf-style messages, then calls _route
+    return cb
+
+
+def _fmpy() -> tuple[Any, Any, Any]:
+    """FMPy, its fmi2 module and its logger proxy, or MissingDependencyError naming the extra."""
+    try:
+        import fmpy
+        from fmpy import fmi2
+        from fmpy import logging as fmpy_logging
+    except ImportError as exc:
+        raise MissingDependencyError(f"FMUSubsystem: FMPy is not installed ({exc}); install the FMU extra with "
+                                     f"`{_INSTALL}`.") from exc
+    return fmpy, fmi2, fmpy_logging
+
+
+@dataclass(frozen=True)
+class FMUVariable:
+    """One variable of an FMU's ``modelDescription.xml``, as an FMUSubsystem uses it.
+
+    Attributes
+    ----------
+    name : str
+        The FMU's name of the variable (e.g. ``"mass.m"``).
+    value_reference : int
+    type : str
+        ``"Real"``, ``"Integer"``, ``"Enumeration"`` or ``"Boolean"`` (carried as floats).
+    causality, variability : str
+    unit : str or None
+        Declared unit (or that of its declared type).
+    min, max : float or None
+        Declared bounds (or those of its declared type).
+    start : float or None
+    description : str
+    """
+
+    name: str
+    value_reference: int
+    type: str
+    causality: str
+    variability: str
+    unit: str | None
+    min: float | None
+    max: float | None
+    start: float | None
+    description: str
+
+
+def _number(text: Any) -> float | None:
+    if text is None:
+        return None
+    if isinstance(text, str) and text.strip().lower() in ("true", "false"):
+        return 1.0 if text.strip().lower() == "true" else 0.0
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return None
+
+
+def _variable(v: Any) -> FMUVariable:
+    dt = v.declaredType
+    unit = v.unit or (dt.unit if dt is not None else None)
+    lo = v.min if v.min is not None else (dt.min if dt is not None else None)
+    hi = v.max if v.max is not None else (dt.max if dt is not None else None)
+    return FMUVariable(name=v.name, value_reference=int(v.valueReference), type=v.type, causality=v.causality,
+                       variability=v.variability, unit=unit, min=_number(lo), max=_number(hi), start=_number(v.start),
+                       description=(v.description or "").strip())
+
+
+def _port_name(name: str) -> str:
+    """A snake_case identifier for an FMU variable name (``"body.x[1]"`` -> ``"body_x_1"``)."""
+    s = re.sub(r"\W+", "_", name).strip("_")
+    s = re.sub(r"_+", "_", s)
+    if not s or s[0].isdigit():
+        s = "v_" + s
+    if not s.isidentifier():
+        s = "v_" + s
+    return s + "_" if keyword.iskeyword(s) else s
+
+
+def _read(path: Path, fmpy: Any) -> Any:
+    """The FMU's model description, or a ValidationError saying why this file cannot be one."""
+    who = f"FMUSubsystem: {str(path)!r}"
+    if not path.is_file():
+        raise ValidationError(f"{who} does not exist or is not a file (expected an .fmu file).")
+    if not zipfile.is_zipfile(path):
+        raise ValidationError(f"{who} is not an FMU: an FMU is a zip archive holding modelDescription.xml, "
+                              f"and this file is not a zip archive.")
+    with zipfile.ZipFile(path) as z:
+        names = set(z.namelist())
+    if "modelDescription.xml" not in names:
+        raise ValidationError(f"{who} is not an FMU: the zip archive has no modelDescription.xml at its top level.")
+    try:
+        md = fmpy.read_model_description(str(path))
+    except Exception as exc:  # FMPy raises plain Exceptions (schema, XML syntax) with the details
+        raise ValidationError(f"{who}: its modelDescription.xml cannot be read ({type(exc).__name__}: {exc}).") from exc
+    version = str(md.fmiVersion)
+    if not version.startswith("2."):
+        raise ValidationError(f"{who} is an FMI {version} FMU; FMUSubsystem takes FMI 2.0 co-simulation FMUs "
+                              f"(FMI {version} is not supported yet): export the model as an FMI 2.0 co-simulation FMU.")
+    if md.coSimulation is None:
+        raise ValidationError(f"{who} is a Model Exchange FMU only (its modelDescription.xml has no <CoSimulation> "
+                              f"element): FMUSubsystem needs a co-simulation FMU, which brings its own solver and "
+                              f"steps itself. Export the model for co-simulation (FMI 2.0 CS, e.g. OpenModelica's "
+                              f"buildModelFMU(..., fmuType=\"cs\")).")
+    lib = f"binaries/{fmpy.platform}/{md.coSimulation.modelIdentifier}{fmpy.sharedLibraryExtension}"
+    if lib not in names:
+        have = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2 and n.split("/")[1]})
+        has = f"it has binaries for {', '.join(have)} only" if have else "it has no binaries at all"
+        raise ValidationError(f"{who} has no binary for this platform: it needs {lib}, but {has}. Export the FMU "
+                              f"on (or for) {fmpy.platform}.")
+    return md
+
+
+def _output_kernel(p: FMUInstances, i: int, t: float, dt: float, u: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
+    """Outputs at ``t``: set the direct inputs of FMU instance ``i`` and read its outputs."""
+    p.output(i, t, u, y)
+
+
+def _update_kernel(p: FMUInstances, i: int, t: float, dt: float, u: np.ndarray, x: np.ndarray, y: np.ndarray,
+                   xn: np.ndarray) -> None:
+    """State update: set every input of FMU instance ``i`` and ``fmi2DoStep(t, dt)`` (its state lives inside)."""
+    p.update(i, t, dt, u)
+
+
+
+class FMUSubsystem(Subsystem):
+    """An FMI 2.0 co-simulation FMU as a subsystem, stepped through FMPy.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.fmu`` file (FMI 2.0, with ``<CoSimulation>`` and a binary for this platform).
+    name : str or None, default=None
+        Instance name in the System; defaults to the snake_case model name
+        (``MassSpringSubSystem1`` -> ``mass_spring_sub_system1``).
+    parameters : mapping of str to float or None, default=None
+        Values of the FMU's parameters (causality ``parameter``, fixed or tunable), by the FMU's
+        names, set after every instantiation or reset, before initialization. Each is checked
+        against the parameter's declared ``min``/``max``.
+    ports : mapping of str to str or None, default=None
+        This instance's signal names (see :class:`Subsystem`); keys may be the FMU's variable
+        names or their port names.
+    tearable : mapping of str to str or None, default=None
+        Inputs that may be taken from the previous step, each with a one-line reason (FMI
+        cannot say so); keys as for ``ports``.
+    debug_logging : bool, default=False
+        Keep every message the FMU logs (and pass them to Python logging at DEBUG level).
+        Otherwise an FMU that logs routine messages while it is instantiated is asked, with
+        ``fmi2SetDebugLogging``, for its declared categories other than ``logAll`` and call
+        traces, which costs far less per step.
+
+    Notes
+    -----
+    Ports are the FMU's inputs and outputs of type Real (Integer, Enumeration and Boolean
+    ones are carried as floats: rounded, resp. nonzero, on the way in), named by their FMU
+    names made snake_case (``"body.x"`` -> ``body_x``); ``fmu_variables`` maps each port back.
+    A port's unit is the declared one (or ``"1"``), its range ``(min, max)`` where the FMU
+    declares both, its doc the description. An output whose ``ModelStructure/Outputs``
+    entry lists no ``dependencies`` attribute depends on every input (the conservative
+    default); a listed one depends on the inputs named there (states and time are not ports),
+    so an explicit empty list makes it state-carried.
+
+    The kernels run interpreted: ``output`` sets the inputs the outputs depend on directly and
+    reads the outputs at ``t``; ``update`` sets every input and calls ``fmi2DoStep(t, dt)``.
+    """
+
+    output_kernel = staticmethod(_output_kernel)
+    update_kernel = staticmethod(_update_kernel)
+
+    def __init__(self, path: str | Path, *, name: str | None = None, parameters: Mapping[str, Any] | None = None,
+                 ports: Mapping[str, str] | None = None, tearable: Mapping[str, str] | None = None,
+                 debug_logging: bool = False):
+        fmpy, _, _ = _fmpy()
+        self.path = Path(path)
+        md = _read(self.path, fmpy)
+        who = f"FMUSubsystem {str(self.path)!r}"
+        cs = md.coSimulation
+        self.model_name: str = md.modelName
+        self.fmi_version: str = str(md.fmiVersion)
+        self.guid: str = md.guid
+        self.model_identifier: str = cs.modelIdentifier
+        #: whether the FMU can save and restore its state (``canGetAndSetFMUstate``)
+        self.can_get_and_set_state: bool = bool(cs.canGetAndSetFMUstate)
+        self.can_be_instantiated_only_once: bool = bool(cs.canBeInstantiatedOnlyOncePerProcess)
+        exp = md.defaultExperiment
+        self.default_step: float | None = _number(exp.stepSize) if exp is not None else None
+        self.tolerance: float | None = _number(exp.tolerance) if exp is not None else None
+        self.log_categories: tuple[str, ...] = tuple(c.name for c in (md.logCategories or ()))
+        self.debug_logging = bool(debug_logging)
+        variables = [_variable(v) for v in md.modelVariables]
+        problems: list[str] = []
+        ins = [v for v in variables if v.causality == "input"]
+        outs = [v for v in variables if v.causality == "output"]
+        for v in ins + outs:
+            if v.type not in _PORT_TYPES:
+                problems.append(f"{v.causality} {v.name!r} is of type {v.type}; FMUSubsystem carries {', '.join(_PORT_TYPES)} "
+                                f"variables only")
+        port_of: dict[str, str] = {}
+        for v in ins + outs:
+            p = _port_name(v.name)
+            clash = [n for n, q in port_of.items() if q == p]
+            if clash:
+                problems.append(f"variables {clash[0]!r} and {v.name!r} both become port {p!r}")
+            port_of[v.name] = p
+        if problems:
+            raise ValidationError(f"{who}: " + "; ".join(problems) + ".")
+
+        def port(v: FMUVariable) -> Port:
+            rng = (v.min, v.max) if v.min is not None and v.max is not None and v.min <= v.max else None
+            return Port(port_of[v.name], unit=v.unit or "1", range=rng, doc=v.description)
+
+        self.inputs = tuple(port(v) for v in ins)
+        self.outputs = tuple(port(v) for v in outs)
+        feed: dict[str, tuple[str, ...]] = {}
+        for unknown in md.outputs:
+            if unknown.dependencies is None:  # none declared: every input (the default of Subsystem)
+                continue
+            named = {d.name for d in unknown.dependencies}
+            feed[port_of[unknown.variable.name]] = tuple(port_of[v.name] for v in ins if v.name in named)
+        self.feedthrough = feed
+        self._in_vars = tuple(ins)
+        self._out_vars = tuple(outs)
+        self.tearable = {port_of.get(k, k): r for k, r in (tearable or {}).items()}
+        renames = None if ports is None else (
+            {port_of.get(k, k): v for k, v in ports.items()} if isinstance(ports, Mapping) else ports)
+        default = re.sub(r"_+", "_", _port_name(_snake(md.modelName)))
+        super().__init__(None, name=name if name is not None else default, ports=renames)
+        #: this instance's port name -> the FMU's variable name
+        self.fmu_variables: dict[str, str] = {p.name: v.name for p, v in
+                                              zip(self.inputs + self.outputs, ins + outs, strict=True)}
+        #: the FMU's parameters (causality ``parameter``) by name
+        self.parameter_info: dict[str, FMUVariable] = {v.name: v for v in variables if v.causality == "parameter"}
+        self.parameters: dict[str, float] = self._check_parameters(parameters, variables)
+        self._tmp: str | None = None
+
+    # ------------------------------------------------------------------ declarations
+    def _check_parameters(self, parameters: Mapping[str, Any] | None, variables: list[FMUVariable]) -> dict[str, float]:
+        who = f"FMUSubsystem {self.name!r} ({str(self.path)!r})"
+        if parameters is None:
+            return {}
+        if not isinstance(parameters, Mapping):
+            raise ValidationError(f"{who}: parameters = {parameters!r} must be a mapping of the FMU's parameter names to values.")
+        by_name = {v.name: v for v in variables}
+        settable = [n for n, v in self.parameter_info.items() if v.variability in ("fixed", "tunable")]
+        problems: list[str] = []
+        out: dict[str, float] = {}
+        for key, value in parameters.items():
+            v = by_name.get(key)
+            if v is None:
+                problems.append(f"{key!r} is not a parameter of the FMU{did_you_mean(str(key), settable)} "
+                                f"(its parameters: {settable})")
+                continue
+            if v.causality != "parameter":
+                kind = "an input: it is a port, fed through the System" if v.causality == "input" else \
+                    f"a variable of causality {v.causality!r}, not a parameter"
+                problems.append(f"{key!r} is {kind}")
+                continue
+            if v.variability not in ("fixed", "tunable"):
+                problems.append(f"parameter {key!r} has variability {v.variability!r}; only fixed and tunable ones can be set")
+                continue
+            if v.type not in _PORT_TYPES:
+                problems.append(f"parameter {key!r} is of type {v.type}; only {', '.join(_PORT_TYPES)} can be set")
+                continue
+            if v.type == "Boolean":
+                ok = isinstance(value, bool) or (is_finite_number(value) and value in (0, 1))
+                if not ok:
+                    problems.append(f"parameter {key!r} = {value!r} must be a bool (Boolean parameter)")
+                    continue
+                out[key] = float(bool(value))
+                continue
+            if not is_finite_number(value):
+                problems.append(f"parameter {key!r} = {value!r} must be a finite number")
+                continue
+            if v.type in ("Integer", "Enumeration") and float(value) != int(value):
+                problems.append(f"parameter {key!r} = {value!r} must be an integer ({v.type} parameter)")
+                continue
+            x = float(value)
+            lo = -math.inf if v.min is None else v.min
+            hi = math.inf if v.max is None else v.max
+            if not lo <= x <= hi:
+                u = f" {v.unit}" if v.unit else ""
+                problems.append(f"parameter {key!r} = {x:g}{u} is outside its declared range [{lo:g}, {hi:g}]{u}")
+                continue
+            out[key] = x
+        if problems:
+            raise ValidationError(f"{who}: " + "; ".join(problems) + ".")
+        return out
+
+    def fmu_variable(self, port: str) -> FMUVariable:
+        """The FMU variable behind this instance's port ``port``."""
+        self.port(port)  # did-you-mean on an unknown name
+        name = self.fmu_variables[port]
+        return next(v for v in self._in_vars + self._out_vars if v.name == name)
+
+    # ------------------------------------------------------------------ numerics
+    def kernel_params(self) -> Any:
+        """Refused: the kernels of an FMU get the FMU instances of a SystemModel (see :meth:`open_instances`)."""
+        raise SurrosimError(f"FMUSubsystem {self.name!r}: its kernels need FMU instances, which a SystemModel opens "
+                            f"(open_instances); simulate the FMU in a SystemModel.")
+
+    def step(self, t: float, dt: float, u: Mapping[str, Any], x: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Refused: an FMU's state lives inside the FMU, so it cannot be stepped from a given ``x``."""
+        raise SurrosimError(f"FMUSubsystem {self.name!r}: an FMU cannot be stepped from a given state x (its state "
+                            f"lives inside the FMU, not in x); simulate it in a SystemModel.")
+
+    def open_instances(self, n: int, dt: float) -> FMUInstances:
+        """Instantiate ``n`` FMUs for one SystemModel stepped by ``dt`` (see :class:`FMUInstances`)."""
+        return FMUInstances(self, n, dt)
+
+    def _unzipped(self) -> str:
+        if self._tmp is None:
+            fmpy, _, _ = _fmpy()
+            tmp = tempfile.mkdtemp(prefix="surrosim-fmu-")
+            weakref.finalize(self, shutil.rmtree, tmp, True)
+            fmpy.extract(str(self.path), unzipdir=tmp)
+            self._tmp = tmp
+        return self._tmp
+
+    def __repr__(self) -> str:
+        return f"FMUSubsystem({str(self.path)!r}, name={self.name!r})"
+
+
+class _Slave:
+    """One FMU instance, its callbacks and the messages it logged."""
+
+    __slots__ = ("fmu", "label", "messages", "callbacks", "alive", "fresh", "failed", "generation", "env",
+                 "set_direct", "set_all", "get_out")
+
+    def __init__(self, fmu: Any, label: str, messages: collections.deque, callbacks: Any, generation: int, env: int):
+        self.fmu = fmu
+        self.env = env
+        self.label = label
+        self.messages = messages
+        self.callbacks = callbacks  # kept referenced: the FMU calls into it
+        self.alive = False
+        self.fresh = True
+        self.failed = 0
+        self.generation = generation
+
+
+class _Group:
+    """Values of one FMI type moved in one call: ctypes value references and a buffer with a NumPy view."""
+
+    __slots__ = ("kind", "vr", "n", "buf", "view", "pos")
+
+    def __init__(self, kind: str, vrs: list[int], pos: list[int], fmi2: Any):
+        self.kind = kind
+        self.n = len(vrs)
+        self.vr = (fmi2.fmi2ValueReference * self.n)(*vrs)
+        ctype, dtype = (fmi2.fmi2Real, np.float64) if kind == "Real" else (ctypes.c_int, np.int32)
+        self.buf = (ctype * self.n)()
+        self.view = np.frombuffer(self.buf, dtype=dtype)
+        contiguous = pos == list(range(pos[0], pos[0] + len(pos)))
+        self.pos: Any = slice(pos[0], pos[0] + len(pos)) if contiguous else np.array(pos, dtype=np.intp)
+
+
+def _groups(variables: tuple[FMUVariable, ...], positions: list[int], fmi2: Any) -> list[_Group]:
+    by: dict[str, tuple[list[int], list[int]]] = {}
+    for v, j in zip(variables, positions, strict=True):
+        kind = "Integer" if v.type == "Enumeration" else v.type
+        vrs, pos = by.setdefault(kind, ([], []))
+        vrs.append(v.value_reference)
+        pos.append(j)
+    return [_Group(kind, vrs, pos, fmi2) for kind, (vrs, pos) in by.items()]
+
+
+def _free_states(slaves: list[_Slave], handles: list[Any], generations: list[int]) -> None:
+    for s, h, g in zip(slaves, handles, generations, strict=True):
+        if s.alive and s.generation == g and s.failed < 4:
+            try:
+                s.fmu.freeFMUstate(h)
+            except Exception as exc:  # a finalizer must not raise; the FMU frees it with its instance
+                log.debug("FMU %s: fmi2FreeFMUstate failed (%s)", s.label, exc)
+
+
+def _close(slaves: list[_Slave | None], state_finalizers: list[Any]) -> None:
+    for fin in state_finalizers:
+        fin()
+    for s in slaves:
+        if s is not None:
+            _free_slave(s)
+
+
+def _free_slave(s: _Slave) -> None:
+    if not s.alive:
+        return
+    s.alive = False
+    try:
+        if s.failed < 3 and not s.fresh:
+            s.fmu.terminate()
+    except Exception as exc:
+        log.debug("FMU %s: fmi2Terminate failed (%s)", s.label, exc)
+    try:
+        s.fmu.freeInstance()
+    except Exception as exc:
+        log.debug("FMU %s: fmi2FreeInstance failed (%s)", s.label, exc)
+    _ROUTES.pop(s.env, None)
+
+
+class FMUState:
+    """The saved internal states (``fmi2GetFMUstate``) of one model's FMU instances.
+
+    Valid only for the :class:`FMUInstances` that took it; freed when no longer referenced
+    (``fmi2FreeFMUstate``) or when the instances are closed.
+    """
+
+    def __init__(self, owner: FMUInstances, handles: list[Any]):
+        self._owner = weakref.ref(owner)
+        self._slaves = list(owner._slaves)
+        self._handles = handles
+        self._generations = [s.generation for s in self._slaves]
+        fin = weakref.finalize(self, _free_states, self._slaves, handles, self._generations)
+        owner._state_finalizers.append(fin)
+
+
+class FMUInstances:
+    """The FMU instances of one SystemModel: the kernels' ``p`` (:class:`~surrosim.system.HeldInstances`).
+
+    One FMU instance per System instance, instantiated here, reset and initialized by
+    :meth:`reset`, freed by :meth:`close` or when no longer referenced.
+    """
+
+    def __init__(self, sub: FMUSubsystem, n: int, dt: float):
+        if sub.can_be_instantiated_only_once and n > 1:
+            raise ValidationError(f"FMUSubsystem {sub.name!r} ({str(sub.path)!r}): the FMU declares "
+                                  f"canBeInstantiatedOnlyOncePerProcess=\"true\", so a model of {n} instances cannot "
+                                  f"hold it; use n=1 (one FMU per process).")
+        _, fmi2, _ = _fmpy()
+        self.sub = sub
+        self.n = n
+        self.dt = float(dt)
+        self._fmi2 = fmi2
+        from fmpy.fmi1 import FMICallException
+
+        self._call_error = FMICallException
+        # fmi2DoStep's noSetFMUStatePriorToCurrentPoint: promise no rollback unless states can be restored
+        self._no_rollback = 0 if sub.can_get_and_set_state else 1
+        j = 0
+        in_pos = []
+        for p in sub.inputs:
+            in_pos.append(j)
+            j += p.size
+        direct = {d for o in sub.outputs for d in sub.direct_inputs(o.name)}
+        names = [p.name for p in sub.inputs]
+        self._in_all = _groups(sub._in_vars, in_pos, fmi2) if sub.inputs else []
+        dvars = tuple(v for v, nm in zip(sub._in_vars, names, strict=True) if nm in direct)
+        dpos = [k for k, nm in zip(in_pos, names, strict=True) if nm in direct]
+        self._in_direct = _groups(dvars, dpos, fmi2) if dvars else []
+        self._out = _groups(sub._out_vars, list(range(len(sub.outputs))), fmi2) if sub.outputs else []
+        self._params = []
+        for pname, value in sub.parameters.items():
+            v = sub.parameter_info[pname]
+            kind = "Integer" if v.type == "Enumeration" else v.type
+            self._params.append((kind, v.value_reference, value))
+        self._slaves: list[_Slave | None] = [None] * n
+        self._state_finalizers: list[Any] = []
+        self._finalizer = weakref.finalize(self, _close, self._slaves, self._state_finalizers)
+        for i in range(n):
+            self._slaves[i] = self._instantiate(i, 0)
+        self._bind_all()
+
+    @property
+    def params(self) -> FMUInstances:
+        """What the kernels get as ``p``: these instances."""
+        return self
+
+    # ------------------------------------------------------------------ lifecycle
+    def _who(self, i: int) -> str:
+        s = self.sub
+        return f"FMU {str(s.path)!r} (subsystem {s.name!r}, instance {i})"
+
+    def _log_text(self, s: _Slave) -> str:
+        kept = [(st, msg) for st, msg in s.messages if st >= 1]
+        if not kept:
+            return ("the FMU logged no warning or error (some FMUs, OpenModelica's among them, print their "
+                    "errors to the process's standard output instead; debug_logging=True keeps every message)")
+        seen = list(dict.fromkeys(f"[{_STATUS[st] if 0 <= st < len(_STATUS) else st}] {msg}" for st, msg in kept))
+        return "the FMU's log: " + " | ".join(seen[-5:])
+
+    def _instantiate(self, i: int, generation: int) -> _Slave:
+        _, fmi2, _ = _fmpy()
+        sub = self.sub
+        label = f"{sub.name}[{i}]"
+        messages: collections.deque = collections.deque(maxlen=_LOG_KEPT)
+        debug = sub.debug_logging
+        env = next(_ENV_IDS)
+        _ROUTES[env] = (messages, label, sub.path.name, debug)
+        callbacks = _callbacks(env)
+        try:
+            fmu = fmi2.FMU2Slave(guid=sub.guid, unzipDirectory=sub._unzipped(), modelIdentifier=sub.model_identifier,
+                                 instanceName=label)
+        except Exception as exc:  # FMPy: "Cannot find shared library" / "Failed to load shared library ..."
+            _ROUTES.pop(env, None)
+            raise SurrosimError(f"{self._who(i)}: cannot load its binary: {exc}") from exc
+        slave = _Slave(fmu, label, messages, callbacks, generation, env)
+        try:
+            _claim_logger()
+            fmu.instantiate(callbacks=callbacks, loggingOn=True)
+        except Exception as exc:
+            fmu.freeLibrary()
+            _ROUTES.pop(env, None)
+            raise SurrosimError(f"{self._who(i)}: fmi2Instantiate failed; {self._log_text(slave)}.") from exc
+        slave.alive = True
+        chatty = any(st == 0 for st, _ in messages)
+        if chatty and not debug and sub.log_categories:
+            keep = [c for c in sub.log_categories if c != "logAll" and "call" not in c.lower()]
+            try:
+                fmu.setDebugLogging(bool(keep), keep)
+            except Exception as exc:
+                log.debug("FMU %s: fmi2SetDebugLogging failed (%s); keeping every message", label, exc)
+        return slave
+
+    def _bind(self, s: _Slave) -> None:
+        """Precompute the bound FMI calls of one instance (its component pointer included)."""
+        fmu = s.fmu
+        setters = {"Real": fmu.fmi2SetReal, "Integer": fmu.fmi2SetInteger, "Boolean": fmu.fmi2SetBoolean}
+        getters = {"Real": fmu.fmi2GetReal, "Integer": fmu.fmi2GetInteger, "Boolean": fmu.fmi2GetBoolean}
+        s.set_direct = [(setters[g.kind], g) for g in self._in_direct]
+        s.set_all = [(setters[g.kind], g) for g in self._in_all]
+        s.get_out = [(getters[g.kind], g) for g in self._out]
+
+    def _bind_all(self) -> None:
+        for s in self._slaves:
+            self._bind(s)
+
+    def reset(self, t0: float) -> None:
+        """Reset every instance (``fmi2Reset``, or a new instance where that fails) and initialize it at ``t0``.
+
+        Initialization: ``fmi2SetupExperiment(t0)``, the parameters, ``fmi2EnterInitializationMode``,
+        ``fmi2ExitInitializationMode``; inputs keep their start values until the first step sets them.
+        """
+        t0 = float(t0)
+        _claim_logger()
+        for i in range(self.n):
+            s = self._slaves[i]
+            if not s.fresh:
+                ok = False
+                if s.failed < 4:
+                    try:
+                        s.fmu.reset()
+                        ok = True
+                    except self._call_error as exc:
+                        log.debug("FMU %s: fmi2Reset failed (%s); instantiating it again", s.label, exc)
+                if not ok:
+                    _free_slave(s)
+                    s = self._slaves[i] = self._instantiate(i, s.generation + 1)
+                    self._bind(s)
+            s.fresh = False
+            s.failed = 0
+            fmu = s.fmu
+            try:
+                fmu.setupExperiment(tolerance=self.sub.tolerance, startTime=t0)
+                for kind, vr, value in self._params:
+                    if kind == "Real":
+                        fmu.setReal([vr], [value])
+                    elif kind == "Integer":
+                        fmu.setInteger([vr], [int(value)])
+                    else:
+                        fmu.setBoolean([vr], [bool(value)])
+                fmu.enterInitializationMode()
+                fmu.exitInitializationMode()
+            except self._call_error as exc:
+                s.failed = exc.status
+                raise SurrosimError(f"{self._who(i)}: initialization at t = {t0:.6g} s failed ({exc.function} "
+                                    f"returned {_STATUS[exc.status] if 0 <= exc.status < 6 else exc.status}"
+                                    f"{self._param_note()}); {self._log_text(s)}.") from exc
+
+    def _param_note(self) -> str:
+        if not self.sub.parameters:
+            return ""
+        return ", with parameters " + ", ".join(f"{k} = {v:g}" for k, v in self.sub.parameters.items())
+
+    def close(self) -> None:
+        """Free every saved state and FMU instance now (``fmi2Terminate``, ``fmi2FreeInstance``)."""
+        self._finalizer()
+
+    # ------------------------------------------------------------------ kernels' calls
+    def _fail(self, i: int, t: float | None, exc: Any, what: str) -> SurrosimError:
+        s = self._slaves[i]
+        s.failed = max(s.failed, int(exc.status))
+        status = _STATUS[exc.status] if 0 <= exc.status < len(_STATUS) else str(exc.status)
+        hint = ""
+        if exc.function == "fmi2DoStep" and self.sub.default_step is not None and \
+                not math.isclose(self.sub.default_step, self.dt, rel_tol=1e-9):
+            hint = (f"; the FMU's DefaultExperiment stepSize is {self.sub.default_step:g} s and the System's dt "
+                    f"{self.dt:g} s")
+        when = f" at t = {float(t):.6g} s" if t is not None else ""
+        return SurrosimError(f"{self._who(i)}: {exc.function} returned {status}{when} ({what}"
+                             f"{hint}); {self._log_text(s)}.")
+
+    def output(self, i: int, t: float, u: np.ndarray, y: np.ndarray) -> None:
+        """Set the inputs the outputs depend on directly and read the outputs at ``t`` into ``y``."""
+        if i == 0:  # once per step: FMPy's message proxy is process-wide
+            _claim_logger()
+        s = self._slaves[i]
+        c = s.fmu.component
+        try:
+            for call, g in s.set_direct:
+                if g.kind == "Real":
+                    g.view[:] = u[g.pos]
+                elif g.kind == "Integer":
+                    g.view[:] = np.rint(u[g.pos])
+                else:
+                    g.view[:] = u[g.pos] != 0
+                call(c, g.vr, g.n, g.buf)
+            for call, g in s.get_out:
+                call(c, g.vr, g.n, g.buf)
+                y[g.pos] = g.view
+        except self._call_error as exc:
+            raise self._fail(i, t, exc, "reading the outputs") from exc
+
+    def update(self, i: int, t: float, dt: float, u: np.ndarray) -> None:
+        """Set every input and advance the FMU from ``t`` to ``t + dt`` (``fmi2DoStep``)."""
+        s = self._slaves[i]
+        c = s.fmu.component
+        try:
+            for call, g in s.set_all:
+                if g.kind == "Real":
+                    g.view[:] = u[g.pos]
+                elif g.kind == "Integer":
+                    g.view[:] = np.rint(u[g.pos])
+                else:
+                    g.view[:] = u[g.pos] != 0
+                call(c, g.vr, g.n, g.buf)
+            s.fmu.fmi2DoStep(c, t, dt, self._no_rollback)
+        except self._call_error as exc:
+            raise self._fail(i, t, exc, f"step of {float(dt):g} s") from exc
+
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> FMUState:
+        """Save every instance's state (``fmi2GetFMUstate``), or say that the FMU cannot."""
+        sub = self.sub
+        if not sub.can_get_and_set_state:
+            raise SurrosimError(f"FMUSubsystem {sub.name!r} ({str(sub.path)!r}): the FMU cannot save its state (it "
+                                f"declares canGetAndSetFMUstate=\"false\"), so get_state/set_state are not available; "
+                                f"to go back, reset the model and run again from the start (or from t0 with reset(t0=...)).")
+        _claim_logger()
+        handles = []
+        for i, s in enumerate(self._slaves):
+            try:
+                handles.append(s.fmu.getFMUstate())
+            except self._call_error as exc:
+                for s2, h in zip(self._slaves, handles, strict=False):
+                    s2.fmu.freeFMUstate(h)
+                raise self._fail(i, None, exc, "saving its state") from exc
+        return FMUState(self, handles)
+
+    def set_state(self, state: FMUState) -> None:
+        """Restore every instance's state from :meth:`get_state` of these instances."""
+        sub = self.sub
+        if not isinstance(state, FMUState) or state._owner() is not self:
+            raise ValidationError(f"FMUSubsystem {sub.name!r}: the state was not saved by this model's FMU instances "
+                                  f"(an FMU state is valid only for the instance that took it); take it with "
+                                  f"get_state of this model.")
+        for i, (s, h, g) in enumerate(zip(self._slaves, state._handles, state._generations, strict=True)):
+            if s.generation != g or s is not state._slaves[i]:
+                raise ValidationError(f"{self._who(i)}: the saved state belongs to an FMU instance that was replaced "
+                                      f"since (after a failure, reset instantiates it again); take a new state.")
+            try:
+                s.fmu.setFMUstate(h)
+            except self._call_error as exc:
+                raise self._fail(i, None, exc, "restoring its state") from exc
+            s.failed = 0

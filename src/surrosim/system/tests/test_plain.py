@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 from numba.core.dispatcher import Dispatcher
 
-from surrosim.errors import ConvergenceError, SurrosimError
+from surrosim.errors import ConvergenceError, SurrosimError, ValidationError
 from surrosim.system import (
     Environment,
     FixedPoint,
+    ModelState,
     Port,
     State,
     Subsystem,
@@ -179,3 +180,71 @@ def test_plain_environment_runs_interpreted_with_the_same_result():
         runs.append((m.compiled, m.simulate(np.zeros((100, 1)))))
     assert [c for c, _ in runs] == [True, False]
     np.testing.assert_allclose(runs[1][1].signals, runs[0][1].signals, rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------------ subsystems that keep their own state
+class _Tally:
+    """A counter per instance kept outside the System's arrays (as an FMU keeps its state)."""
+
+    def __init__(self, n: int, dt: float):
+        self.count = np.full(n, -1.0)
+        self.dt = dt
+        self.resets: list[float] = []
+
+    @property
+    def params(self):
+        return self
+
+    def reset(self, t0: float) -> None:
+        self.resets.append(t0)
+        self.count[:] = 0.0
+
+    def get_state(self):
+        return self.count.copy()
+
+    def set_state(self, state) -> None:
+        self.count[:] = state
+
+
+def _tally_out(p, i, t, dt, u, x, y):
+    y[0] = p.count[i] + u[0]
+
+
+def _tally_upd(p, i, t, dt, u, x, y, xn):
+    p.count[i] += 1.0
+
+
+class Tally(Subsystem):
+    inputs = (Port("offset"),)
+    outputs = (Port("tally"),)
+    feedthrough = {"tally": ("offset",)}
+    output_kernel = staticmethod(_tally_out)
+    update_kernel = staticmethod(_tally_upd)
+
+    def open_instances(self, n, dt):
+        return _Tally(n, dt)
+
+
+def test_a_subsystem_keeping_its_own_state_is_reset_and_saved_by_the_model():
+    m = SystemModel(System([Tally()], dt=0.5), n=2)
+    held = m._held[0]
+    assert held.resets == [0.0] and held.dt == 0.5 and m.P[0] is held
+    U = np.zeros((4, 2, 1))
+    U[:, 1, 0] = 10.0
+    r = m.simulate(U)
+    np.testing.assert_array_equal(r.signal("tally"), [[0, 10], [1, 11], [2, 12], [3, 13]])
+    st = m.get_state()
+    assert [name for name, _ in st.held] == ["tally"]
+    after = m.simulate(U)
+    m.set_state(st)
+    np.testing.assert_array_equal(m.simulate(U).signals, after.signals)
+    m.reset(t0=2.0)
+    assert held.resets[-1] == 2.0
+    np.testing.assert_array_equal(m.simulate(U).signals, r.signals)
+    # a native model's state holds nothing of the kind, and does not fit this one
+    native = SystemModel(two_mass_system(kernels="python"))
+    assert native.get_state().held == ()
+    with pytest.raises(ValidationError, match="holds the own states of \\[\\], this model needs those of \\['tally'\\]"):
+        m.set_state(ModelState(0.0, np.zeros((2, 0)), np.zeros((2, 2)), np.zeros((2, 2))))
+    with pytest.raises(ValidationError, match=r"params\[0\] is given for subsystem 'tally'"):
+        SystemModel(System([Tally()], dt=0.5), params=[()])

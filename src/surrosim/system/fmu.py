@@ -413,7 +413,7 @@ class _Slave:
     """One FMU instance, its callbacks and the messages it logged."""
 
     __slots__ = ("fmu", "label", "messages", "callbacks", "alive", "fresh", "failed", "generation", "env",
-                 "set_direct", "set_all", "get_out")
+                 "set_direct", "set_all", "get_out", "do_step")
 
     def __init__(self, fmu: Any, label: str, messages: collections.deque, callbacks: Any, generation: int, env: int):
         self.fmu = fmu
@@ -441,6 +441,16 @@ class _Group:
         self.view = np.frombuffer(self.buf, dtype=dtype)
         contiguous = pos == list(range(pos[0], pos[0] + len(pos)))
         self.pos: Any = slice(pos[0], pos[0] + len(pos)) if contiguous else np.array(pos, dtype=np.intp)
+
+
+def _put(g: _Group, u: np.ndarray) -> None:
+    """Copy the group's inputs from ``u`` into its buffer (Integer rounded, Boolean nonzero)."""
+    if g.kind == "Real":
+        g.view[:] = u[g.pos]
+    elif g.kind == "Integer":
+        g.view[:] = np.rint(u[g.pos])
+    else:
+        g.view[:] = u[g.pos] != 0
 
 
 def _groups(variables: tuple[FMUVariable, ...], positions: list[int], fmi2: Any) -> list[_Group]:
@@ -600,13 +610,12 @@ class FMUInstances:
         return slave
 
     def _bind(self, s: _Slave) -> None:
-        """Precompute the bound FMI calls of one instance (its component pointer included)."""
-        fmu = s.fmu
-        setters = {"Real": fmu.fmi2SetReal, "Integer": fmu.fmi2SetInteger, "Boolean": fmu.fmi2SetBoolean}
-        getters = {"Real": fmu.fmi2GetReal, "Integer": fmu.fmi2GetInteger, "Boolean": fmu.fmi2GetBoolean}
-        s.set_direct = [(setters[g.kind], g) for g in self._in_direct]
-        s.set_all = [(setters[g.kind], g) for g in self._in_all]
-        s.get_out = [(getters[g.kind], g) for g in self._out]
+        """Precompute one instance's FMI calls: the library's functions, as FMPy typed them, called directly."""
+        dll = s.fmu.dll
+        s.set_direct = [(getattr(dll, f"fmi2Set{g.kind}"), f"fmi2Set{g.kind}", g) for g in self._in_direct]
+        s.set_all = [(getattr(dll, f"fmi2Set{g.kind}"), f"fmi2Set{g.kind}", g) for g in self._in_all]
+        s.get_out = [(getattr(dll, f"fmi2Get{g.kind}"), f"fmi2Get{g.kind}", g) for g in self._out]
+        s.do_step = dll.fmi2DoStep
 
     def _bind_all(self) -> None:
         for s in self._slaves:
@@ -684,16 +693,15 @@ class FMUInstances:
         s = self._slaves[i]
         c = s.fmu.component
         try:
-            for call, g in s.set_direct:
-                if g.kind == "Real":
-                    g.view[:] = u[g.pos]
-                elif g.kind == "Integer":
-                    g.view[:] = np.rint(u[g.pos])
-                else:
-                    g.view[:] = u[g.pos] != 0
-                call(c, g.vr, g.n, g.buf)
-            for call, g in s.get_out:
-                call(c, g.vr, g.n, g.buf)
+            for call, name, g in s.set_direct:
+                _put(g, u)
+                r = call(c, g.vr, g.n, g.buf)
+                if r > 1:
+                    raise self._call_error(name, r)
+            for call, name, g in s.get_out:
+                r = call(c, g.vr, g.n, g.buf)
+                if r > 1:
+                    raise self._call_error(name, r)
                 y[g.pos] = g.view
         except self._call_error as exc:
             raise self._fail(i, t, exc, "reading the outputs") from exc
@@ -703,15 +711,14 @@ class FMUInstances:
         s = self._slaves[i]
         c = s.fmu.component
         try:
-            for call, g in s.set_all:
-                if g.kind == "Real":
-                    g.view[:] = u[g.pos]
-                elif g.kind == "Integer":
-                    g.view[:] = np.rint(u[g.pos])
-                else:
-                    g.view[:] = u[g.pos] != 0
-                call(c, g.vr, g.n, g.buf)
-            s.fmu.fmi2DoStep(c, t, dt, self._no_rollback)
+            for call, name, g in s.set_all:
+                _put(g, u)
+                r = call(c, g.vr, g.n, g.buf)
+                if r > 1:
+                    raise self._call_error(name, r)
+            r = s.do_step(c, t, dt, self._no_rollback)
+            if r > 1:
+                raise self._call_error("fmi2DoStep", r)
         except self._call_error as exc:
             raise self._fail(i, t, exc, f"step of {float(dt):g} s") from exc
 

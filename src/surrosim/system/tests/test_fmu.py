@@ -477,3 +477,13 @@ def test_fmu_subsystems_refuse_what_needs_a_state_vector(probe_fmus):
         sub.step(0.0, 0.01, {"u": 1.0, "body_force": 0.0, "gain": 2.0, "enable": 1.0}, np.zeros((1, 0)))
     with pytest.raises(ValidationError, match=r"params\[0\] is given for subsystem 'probe'"):
         SystemModel(System([sub], dt=0.01), params=[()])
+
+
+def test_time_driven_and_direct_wheel_fmus_with_parameters(wheel_fmus):
+    ramp = SystemModel(System([FMUSubsystem(linux(wheel_fmus, "ramp"), parameters={"ramp.duration": 0.5})], dt=0.1))
+    assert ramp.input_names == ()
+    np.testing.assert_allclose(ramp.simulate(np.zeros((8, 0))).signal("out")[:, 0],
+                               [0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.0, 1.0], atol=1e-12)
+    add = SystemModel(System([FMUSubsystem(linux(wheel_fmus, "add"), parameters={"add.k1": 3.0})], dt=0.1))
+    y = add.simulate(np.array([[1.0, 2.0], [3.0, 4.0], [-1.0, 0.5]])).signal("y")[:, 0]
+    np.testing.assert_allclose(y, [5.0, 13.0, -2.5])  # y = k1 u1 + k2 u2 within the step

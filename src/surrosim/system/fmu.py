@@ -45,6 +45,9 @@ _PORT_TYPES = ("Real", "Integer", "Enumeration", "Boolean")
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 #: messages kept per FMU instance for error reports
 _LOG_KEPT = 64
+#: instances of FMUs that returned Fatal: FMI 2.0 allows no further call to them, not even
+#: fmi2FreeInstance (pythonfmu's crashes), so they stay allocated, with their callbacks, to the end
+_ABANDONED: list[Any] = []
 
 
 #: FMU instances' message logs by componentEnvironment id: (messages, label, file name, debug)
@@ -112,7 +115,8 @@ class FMUVariable:
         The FMU's name of the variable (e.g. ``"mass.m"``).
     value_reference : int
     type : str
-        ``"Real"``, ``"Integer"``, ``"Enumeration"`` or ``"Boolean"`` (carried as floats).
+        The FMI type; ports and settable parameters are ``"Real"``, ``"Integer"``,
+        ``"Enumeration"`` or ``"Boolean"`` (carried as floats).
     causality, variability : str
     unit : str or None
         Declared unit (or that of its declared type).
@@ -209,7 +213,6 @@ def _update_kernel(p: FMUInstances, i: int, t: float, dt: float, u: np.ndarray, 
                    xn: np.ndarray) -> None:
     """State update: set every input of FMU instance ``i`` and ``fmi2DoStep(t, dt)`` (its state lives inside)."""
     p.update(i, t, dt, u)
-
 
 
 class FMUSubsystem(Subsystem):
@@ -309,10 +312,12 @@ class FMUSubsystem(Subsystem):
         self.feedthrough = feed
         self._in_vars = tuple(ins)
         self._out_vars = tuple(outs)
+        if tearable is not None and not isinstance(tearable, Mapping):
+            raise ValidationError(f"{who}: tearable = {tearable!r} must be a mapping of input names to one-line reasons.")
         self.tearable = {port_of.get(k, k): r for k, r in (tearable or {}).items()}
         renames = None if ports is None else (
             {port_of.get(k, k): v for k, v in ports.items()} if isinstance(ports, Mapping) else ports)
-        default = re.sub(r"_+", "_", _port_name(_snake(md.modelName)))
+        default = _port_name(_snake(md.modelName))
         super().__init__(None, name=name if name is not None else default, ports=renames)
         #: this instance's port name -> the FMU's variable name
         self.fmu_variables: dict[str, str] = {p.name: v.name for p, v in
@@ -321,6 +326,8 @@ class FMUSubsystem(Subsystem):
         self.parameter_info: dict[str, FMUVariable] = {v.name: v for v in variables if v.causality == "parameter"}
         self.parameters: dict[str, float] = self._check_parameters(parameters, variables)
         self._tmp: str | None = None
+        #: the first Fatal status of any instance of this FMU (its library copy), described; then no call is allowed
+        self._fatal: list[str] = []
 
     # ------------------------------------------------------------------ declarations
     def _check_parameters(self, parameters: Mapping[str, Any] | None, variables: list[FMUVariable]) -> dict[str, float]:
@@ -413,10 +420,12 @@ class _Slave:
     """One FMU instance, its callbacks and the messages it logged."""
 
     __slots__ = ("fmu", "label", "messages", "callbacks", "alive", "fresh", "failed", "generation", "env",
-                 "set_direct", "set_all", "get_out", "do_step")
+                 "fatal", "set_direct", "set_all", "get_out", "do_step")
 
-    def __init__(self, fmu: Any, label: str, messages: collections.deque, callbacks: Any, generation: int, env: int):
+    def __init__(self, fmu: Any, label: str, messages: collections.deque, callbacks: Any, generation: int, env: int,
+                 fatal: list[str]):
         self.fmu = fmu
+        self.fatal = fatal  # shared by every instance of the FMU's library: non-empty after a Fatal status
         self.env = env
         self.label = label
         self.messages = messages
@@ -463,9 +472,18 @@ def _groups(variables: tuple[FMUVariable, ...], positions: list[int], fmi2: Any)
     return [_Group(kind, vrs, pos, fmi2) for kind, (vrs, pos) in by.items()]
 
 
+def _check_alive(sub: FMUSubsystem) -> None:
+    """Refuse any further call into an FMU one of whose instances returned Fatal."""
+    if sub._fatal:
+        raise SurrosimError(f"FMUSubsystem {sub.name!r} ({str(sub.path)!r}): an instance of the FMU returned Fatal, "
+                            f"after which FMI 2.0 allows no call to any of its instances (not even a reset); build a "
+                            f"new FMUSubsystem from the file (a fresh copy of its library) and a new SystemModel. "
+                            f"The failure: {sub._fatal[0]}")
+
+
 def _free_states(slaves: list[_Slave], handles: list[Any], generations: list[int]) -> None:
     for s, h, g in zip(slaves, handles, generations, strict=True):
-        if s.alive and s.generation == g and s.failed < 4:
+        if s.alive and s.generation == g and not s.fatal:
             try:
                 s.fmu.freeFMUstate(h)
             except Exception as exc:  # a finalizer must not raise; the FMU frees it with its instance
@@ -484,6 +502,9 @@ def _free_slave(s: _Slave) -> None:
     if not s.alive:
         return
     s.alive = False
+    if s.fatal:  # no FMI call is allowed any more
+        _ABANDONED.append(s)
+        return
     try:
         if s.failed < 3 and not s.fresh:
             s.fmu.terminate()
@@ -525,6 +546,7 @@ class FMUInstances:
                                   f"canBeInstantiatedOnlyOncePerProcess=\"true\", so a model of {n} instances cannot "
                                   f"hold it; use n=1 (one FMU per process).")
         _, fmi2, _ = _fmpy()
+        _check_alive(sub)
         self.sub = sub
         self.n = n
         self.dt = float(dt)
@@ -591,7 +613,7 @@ class FMUInstances:
         except Exception as exc:  # FMPy: "Cannot find shared library" / "Failed to load shared library ..."
             _ROUTES.pop(env, None)
             raise SurrosimError(f"{self._who(i)}: cannot load its binary: {exc}") from exc
-        slave = _Slave(fmu, label, messages, callbacks, generation, env)
+        slave = _Slave(fmu, label, messages, callbacks, generation, env, sub._fatal)
         try:
             _claim_logger()
             fmu.instantiate(callbacks=callbacks, loggingOn=True)
@@ -628,12 +650,13 @@ class FMUInstances:
         ``fmi2ExitInitializationMode``; inputs keep their start values until the first step sets them.
         """
         t0 = float(t0)
+        _check_alive(self.sub)
         _claim_logger()
         for i in range(self.n):
             s = self._slaves[i]
             if not s.fresh:
                 ok = False
-                if s.failed < 4:
+                if s.failed < 3:  # after Error, fmi2Reset may bring it back; else a new instance
                     try:
                         s.fmu.reset()
                         ok = True
@@ -658,10 +681,7 @@ class FMUInstances:
                 fmu.enterInitializationMode()
                 fmu.exitInitializationMode()
             except self._call_error as exc:
-                s.failed = exc.status
-                raise SurrosimError(f"{self._who(i)}: initialization at t = {t0:.6g} s failed ({exc.function} "
-                                    f"returned {_STATUS[exc.status] if 0 <= exc.status < 6 else exc.status}"
-                                    f"{self._param_note()}); {self._log_text(s)}.") from exc
+                raise self._fail(i, t0, exc, f"initialization{self._param_note()}") from exc
 
     def _param_note(self) -> str:
         if not self.sub.parameters:
@@ -683,14 +703,18 @@ class FMUInstances:
             hint = (f"; the FMU's DefaultExperiment stepSize is {self.sub.default_step:g} s and the System's dt "
                     f"{self.dt:g} s")
         when = f" at t = {float(t):.6g} s" if t is not None else ""
-        return SurrosimError(f"{self._who(i)}: {exc.function} returned {status}{when} ({what}"
-                             f"{hint}); {self._log_text(s)}.")
+        msg = f"{self._who(i)}: {exc.function} returned {status}{when} ({what}{hint}); {self._log_text(s)}."
+        if exc.status >= 4 and not s.fatal:
+            s.fatal.append(msg)
+        return SurrosimError(msg)
 
     def output(self, i: int, t: float, u: np.ndarray, y: np.ndarray) -> None:
         """Set the inputs the outputs depend on directly and read the outputs at ``t`` into ``y``."""
         if i == 0:  # once per step: FMPy's message proxy is process-wide
             _claim_logger()
         s = self._slaves[i]
+        if s.fatal:
+            _check_alive(self.sub)
         c = s.fmu.component
         try:
             for call, name, g in s.set_direct:
@@ -709,6 +733,8 @@ class FMUInstances:
     def update(self, i: int, t: float, dt: float, u: np.ndarray) -> None:
         """Set every input and advance the FMU from ``t`` to ``t + dt`` (``fmi2DoStep``)."""
         s = self._slaves[i]
+        if s.fatal:
+            _check_alive(self.sub)
         c = s.fmu.component
         try:
             for call, name, g in s.set_all:
@@ -730,6 +756,7 @@ class FMUInstances:
             raise SurrosimError(f"FMUSubsystem {sub.name!r} ({str(sub.path)!r}): the FMU cannot save its state (it "
                                 f"declares canGetAndSetFMUstate=\"false\"), so get_state/set_state are not available; "
                                 f"to go back, reset the model and run again from the start (or from t0 with reset(t0=...)).")
+        _check_alive(sub)
         _claim_logger()
         handles = []
         for i, s in enumerate(self._slaves):
@@ -748,6 +775,8 @@ class FMUInstances:
             raise ValidationError(f"FMUSubsystem {sub.name!r}: the state was not saved by this model's FMU instances "
                                   f"(an FMU state is valid only for the instance that took it); take it with "
                                   f"get_state of this model.")
+        _check_alive(sub)
+        _claim_logger()
         for i, (s, h, g) in enumerate(zip(self._slaves, state._handles, state._generations, strict=True)):
             if s.generation != g or s is not state._slaves[i]:
                 raise ValidationError(f"{self._who(i)}: the saved state belongs to an FMU instance that was replaced "

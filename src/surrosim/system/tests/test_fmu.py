@@ -76,6 +76,7 @@ def rewritten(src: Path, dest: Path, edit) -> Path:
 # ----------------------------------------------------------------------------- a probe FMU built here
 PROBE_SOURCE = '''
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Status
 
 
 class Probe(Fmi2Slave):
@@ -91,6 +92,7 @@ class Probe(Fmi2Slave):
         self.count = 0
         self.tau = 0.5
         self.fail_at = 1e9
+        self.discard_at = 1e9
         out, inp, par = Fmi2Causality.output, Fmi2Causality.input, Fmi2Causality.parameter
         disc = Fmi2Variability.discrete
         self.register_variable(Real("u", causality=inp, start=0.0, description="drive"))
@@ -106,10 +108,14 @@ class Probe(Fmi2Slave):
         self.register_variable(Real("w", causality=out, getter=lambda: self.y + self.u))
         self.register_variable(Real("tau", causality=par, variability=Fmi2Variability.tunable, start=0.5))
         self.register_variable(Real("fail_at", causality=par, variability=Fmi2Variability.tunable, start=1e9))
+        self.register_variable(Real("discard_at", causality=par, variability=Fmi2Variability.tunable, start=1e9))
 
     def do_step(self, current_time, step_size):
         if current_time >= self.fail_at - 1e-12:
             raise RuntimeError(f"probe failed on purpose at t = {current_time:.3f}")
+        if current_time >= self.discard_at - 1e-12:
+            self.log(f"probe refused the step at t = {current_time:.3f}", Fmi2Status.error)
+            return False
         if self.enable:
             self.y += step_size / self.tau * (self.u - self.y)
         self.count += 1
@@ -264,7 +270,7 @@ def test_files_that_are_not_fmi2_co_simulation_fmus_are_refused(tmp_path, wheel_
     with pytest.raises(ValidationError, match="Model Exchange FMU only.*Export the model for co-simulation"):
         FMUSubsystem(me)
     with pytest.raises(ValidationError, match=r"no binary for this platform: it needs binaries/linux64/Mass_Damper\.so, "
-                                              r"but it has binaries for win32|win64"):
+                                              r"but it has binaries for win64 only"):
         FMUSubsystem(wheel_fmus / "win32" / "Mass_Damper.fmu")
 
 
@@ -298,11 +304,30 @@ def test_an_fmu_error_in_do_step_names_file_instance_time_and_its_message(probe_
     assert "System 'plant': subsystem 'probe' (FMUSubsystem): update_kernel raised" in msg
     assert f"FMU {str(probe_fmus[False])!r} (subsystem 'probe', instance 0): fmi2DoStep returned Fatal at t = 0.05 s" in msg
     assert "probe failed on purpose at t = 0.050" in msg  # pythonfmu's log message
-    # a fatal FMU is instantiated again by reset, and runs
-    m.reset()
-    r = m.simulate(np.tile([1.0, 0.0, 2.0, 1.0], (5, 1)))
-    np.testing.assert_array_equal(r.signal("count")[:, 0], np.arange(5))  # instantiated again
-    np.testing.assert_array_equal(r.signal("count")[:, 1], np.arange(5))  # fmi2Reset
+    # after Fatal, FMI 2.0 allows no further call to any instance of the FMU: reset says so
+    with pytest.raises(SurrosimError, match="(?s)returned Fatal, after which FMI 2.0 allows no call .*build a new "
+                                            "FMUSubsystem from the file.*probe failed on purpose"):
+        m.reset()
+    with pytest.raises(SurrosimError, match="returned Fatal"):
+        SystemModel(System([sub], dt=0.01))
+    # a new FMUSubsystem of the file (a fresh copy of its library) runs
+    fresh = SystemModel(System([FMUSubsystem(probe_fmus[False], name="probe")], dt=0.01), n=2)
+    r = fresh.simulate(np.tile([1.0, 0.0, 2.0, 1.0], (5, 1)))
+    np.testing.assert_array_equal(r.signal("count"), np.tile(np.arange(5.0)[:, None], (1, 2)))
+
+
+def test_a_discarded_step_is_reported_and_reset_brings_the_fmu_back(probe_fmus):
+    sub = FMUSubsystem(probe_fmus[False], name="probe", parameters={"discard_at": 0.03})
+    m = SystemModel(System([sub], dt=0.01))
+    U = np.tile([1.0, 0.0, 2.0, 1.0], (3, 1))
+    good = m.simulate(U)
+    with pytest.raises(SurrosimError) as err:
+        m.simulate(U)
+    msg = str(err.value)
+    assert "(subsystem 'probe', instance 0): fmi2DoStep returned Discard at t = 0.03 s" in msg
+    assert "[Error] probe refused the step at t = 0.030" in msg  # logged by the FMU before it returned
+    m.reset()  # Discard is not Fatal: fmi2Reset brings it back
+    np.testing.assert_array_equal(m.simulate(U).signals, good.signals)
 
 
 def test_debug_logging_keeps_every_fmu_message(wheel_fmus, caplog):

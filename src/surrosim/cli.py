@@ -296,6 +296,9 @@ def validate(
     """GSBM against the reference in free run on the validation scenarios: PRE, acceptance, figures (paper 5.6)."""
     from .pipeline.validate import format_validation, validate_study
 
+    if (study / "study.json").is_file():   # a build of a study file: its own scenarios and acceptance
+        _validate_built(study, files, out, as_json)
+        return
     try:
         if not study.is_dir():
             raise SurrosimError(f"validate: study {str(study)!r} is not a directory (expected one from surrosim build).")
@@ -310,6 +313,22 @@ def validate(
         typer.echo(format_validation(res))
     if res["diverged"]:
         _fail(SurrosimError(f"validate: the GSBM went non-finite on {res['diverged']}; see above."))
+
+
+def _validate_built(root: Path, files: list[Path] | None, out: Path | None, as_json: bool) -> None:
+    from .study import format_validation, validate_built
+
+    try:
+        if files or out is not None:
+            raise SurrosimError(f"validate: {str(root)!r} is a build of a study file; it validates on the study's own "
+                                "scenarios and acceptance (validation.* in the study file), into the build folder.")
+        res = validate_built(root)
+    except SurrosimError as exc:
+        _fail(exc)
+    if as_json:
+        console.print_json(to_json_text(res))
+    else:
+        _say(format_validation(res))
 
 
 @app.command()

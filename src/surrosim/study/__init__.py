@@ -5,7 +5,16 @@ sample -> fit -> assemble -> validate -> bench -> report on it. The engine impor
 only, never a particular model (import-linter contract).
 """
 
-from .engine import STAGES, BuildResult, build_study, default_out, format_metrics, load_built_study
+from .engine import (
+    STAGES,
+    BuildResult,
+    build_study,
+    default_out,
+    format_metrics,
+    format_validation,
+    load_built_study,
+    validate_built,
+)
 from .init import init_study
 from .scenario import InputScenario, load_input_scenario, save_input_scenario
 from .spec import (
@@ -23,4 +32,4 @@ from .spec import (
 
 __all__ = ["Study", "SystemSpec", "InputSpec", "OutputSpec", "CampaignSpec", "DecompositionSpec", "FitSpec",
            "ValidationSpec", "RealtimeSpec", "MapOverride", "build_study", "format_metrics", "init_study", "BuildResult", "STAGES", "default_out",
-           "load_built_study", "InputScenario", "load_input_scenario", "save_input_scenario"]
+           "load_built_study", "validate_built", "format_validation", "InputScenario", "load_input_scenario", "save_input_scenario"]

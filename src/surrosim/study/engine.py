@@ -53,7 +53,7 @@ from .report import FIGURES, _file_name, plot_run, write_report
 from .scenario import load_input_scenario
 from .spec import Study
 
-__all__ = ["STAGES", "build_study", "format_metrics", "analyze", "sample", "fit", "assemble", "validate", "bench", "MapSpec",
+__all__ = ["STAGES", "build_study", "format_metrics", "validate_built", "format_validation", "analyze", "sample", "fit", "assemble", "validate", "bench", "MapSpec",
            "SubmodelPlan", "configure_submodel", "choose_stride", "training_runs", "StudyModelFactory",
            "default_out", "load_built_study", "BuildResult"]
 
@@ -889,6 +889,34 @@ def build_study(study: Study, root: str | Path | None = None, *, quick: bool = F
         if not metrics and (root / "metrics.json").is_file():
             metrics = read_json(root / "metrics.json", "metrics", error=ModelFileError)
     return BuildResult(root, tuple(ran), tuple(skipped), metrics)
+
+
+def validate_built(root: str | Path) -> dict[str, Any]:
+    """:func:`validate` of a finished build folder, from the study file it records (under its lock)."""
+    root = Path(root)
+    study = load_built_study(root)
+    if not (root / "gsbm.npz").is_file():
+        raise StudyError(str(study.path), [f"{str(root)!r} holds no assembled GSBM (gsbm.npz); run `surrosim build "
+                                           f"{study.path} --out {root}` first"])
+    with study_lock(root, "surrosim validate", clean=True):
+        return validate(study, root)
+
+
+def format_validation(res: dict[str, Any]) -> str:
+    """One line per scenario (its worst output) and the acceptance, as plain text."""
+    lines = []
+    runs = dict(res.get("scenarios", {}))
+    if "free_run" in res:
+        runs["long free run"] = res["free_run"]
+    for name, sc in runs.items():
+        o, r = max(sc["outputs"].items(), key=lambda kv: math.inf if kv[1]["max_abs_pre"] is None else kv[1]["max_abs_pre"])
+        lines.append(f"{name}: {'ok' if sc['accepted'] else 'FAILS'}; worst {o} max |PRE| {_pct(r['max_abs_pre'])}, "
+                     f"mean {_pct(r['mean_abs_pre'])}")
+    rest = res.get("resting", {})
+    lines.append("resting check: " + (f"skipped ({rest['skipped']})" if "skipped" in rest else
+                                      ("passed" if rest.get("passed") else "FAILS")))
+    lines.append(f"accepted: {res.get('accepted')}")
+    return "\n".join(lines)
 
 
 def _metrics(study: Study, root: Path) -> dict[str, Any]:

@@ -30,3 +30,21 @@ def test_cli_build_of_a_study_file_reports_and_exits_by_the_acceptance(toy_build
     assert "ramps: worst" in r.output and "already done: analyze" in r.output
     bad = CliRunner().invoke(app, ["build", str(TOY.parent / "missing.toml"), "--out", str(root)])
     assert bad.exit_code == 2 and "cannot read the study file" in bad.output
+
+
+@pytest.mark.slow
+def test_cli_validate_of_a_study_build_uses_the_studys_scenarios(toy_build):
+    from typer.testing import CliRunner
+
+    from surrosim.cli import app
+
+    root = toy_build.root
+    r = CliRunner().invoke(app, ["validate", str(root), "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.output)
+    assert set(doc["scenarios"]) == {"ramps"} and isinstance(doc["accepted"], bool) and "resting" in doc
+    assert doc == json.loads((root / "validation.json").read_text())
+    text = CliRunner().invoke(app, ["validate", str(root)])
+    assert text.exit_code == 0 and "ramps:" in text.output and f"accepted: {doc['accepted']}" in text.output
+    bad = CliRunner().invoke(app, ["validate", str(root), str(root / "x.json")])
+    assert bad.exit_code == 2 and "validates on the study's own scenarios" in " ".join(bad.output.split())

@@ -177,7 +177,7 @@ def simulate(
         _check_out("--plot", plot)
         with file_lock(out, "simulate"), _progress("simulate") as progress:
             progress(0, 2, f"building {scenario}")
-            sc = get_scenario(scenario)
+            sc = get_scenario(scenario, system=system)   # a bundled recipe closes its loops on this vehicle
             progress(1, 2, f"running {sc.name} ({sc.duration:g} s)")
             if model == "reference":
                 df = simulate_scenario(sc, system=system)

@@ -27,6 +27,7 @@ import hashlib
 import json
 import logging
 import math
+import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -35,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from .._checks import did_you_mean
 from .._jsonio import read_json, to_json_data, write_json
 from .._lock import study_lock
 from .._safeio import atomic_write_text, load_arrays, save_arrays
@@ -51,7 +53,7 @@ from ..surrogates.step_map import StepMap, load_step_map
 from ..system import System, SystemModel
 from .report import FIGURES, _file_name, plot_run, write_report
 from .scenario import load_input_scenario
-from .spec import Study
+from .spec import TRAINING_SEED_SPAN, Study
 
 __all__ = ["STAGES", "build_study", "format_metrics", "validate_built", "format_validation", "analyze", "sample", "fit", "assemble", "validate", "bench", "MapSpec",
            "SubmodelPlan", "configure_submodel", "choose_stride", "training_runs", "StudyModelFactory",
@@ -224,7 +226,7 @@ def submodel_roles(decomposition: dict[str, Any], system: System) -> dict[str, d
 
 # ---------------------------------------------------------------------------- 2. sample
 #: Coverage rounds: at most this many, each adding half the campaign's runs.
-COVERAGE_ROUNDS = 2
+COVERAGE_ROUNDS = TRAINING_SEED_SPAN   # each round draws with campaign.seed + its number
 
 
 def sample(study: Study, root: Path, quick: bool = False, workers: int | None = None,
@@ -246,10 +248,13 @@ def sample(study: Study, root: Path, quick: bool = False, workers: int | None = 
         run = sample_runs(_factory(study), scenarios, out_dir=folder, config={**config, "round": k},
                           workers=workers, progress=progress, states=keep)
         written, skipped, sim_s = written + len(run.written), skipped + len(run.skipped), sim_s + run.simulate_s
-        cov = coverage(root, study.output_names)
+        cov = coverage(root, study.output_names, upto=k)
         rounds.append({"round": k, "runs": [s.id for s in scenarios],
                        "excited": {s.id: s.meta["excited"] for s in scenarios}, "coverage": cov})
         if k == COVERAGE_ROUNDS or not any(v["warn"] for v in cov.values()):
+            for stale in range(k + 1, COVERAGE_ROUNDS + 1):   # a round an earlier, interrupted run began
+                if (root / f"dataset+{stale}").is_dir():
+                    shutil.rmtree(root / f"dataset+{stale}")
             break
         scenarios = coverage_round(study, root, cov, k + 1, max(2, len(campaign(study, quick)) // 2), duration)
     doc = {"format": 1, "runs": [r for x in rounds for r in x["runs"]],
@@ -268,8 +273,8 @@ def coverage_round(study: Study, root: Path, cov: dict[str, Any], k: int, n: int
     drawn again with new generator parameters (seed ``campaign.seed + k``).
     """
     warned = [c for c, v in cov.items() if v["warn"]]
-    runs = training_runs(root, columns=warned)
-    meta = _excited(root)
+    runs = training_runs(root, columns=warned, upto=k - 1)
+    meta = _excited(root, upto=k - 1)
     score = {}
     for name, r in runs.items():
         s = []
@@ -286,12 +291,12 @@ def coverage_round(study: Study, root: Path, cov: dict[str, Any], k: int, n: int
     return generate_runs(study, subsets, duration, study.campaign.seed + k, prefix=f"more{k}")
 
 
-def _excited(root: Path) -> dict[str, list[str]]:
+def _excited(root: Path, upto: int | None = None) -> dict[str, list[str]]:
     """Which inputs each stored run excited (from the parts' metadata)."""
     import pyarrow.parquet as pq
 
     out = {}
-    for f in _parts(root):
+    for f in _parts(root, upto):
         md = json.loads((pq.read_schema(f).metadata or {}).get(b"surrosim", b"{}"))
         sm = md.get("scenario_meta", {})
         if "excited" in sm:
@@ -299,17 +304,28 @@ def _excited(root: Path) -> dict[str, list[str]]:
     return out
 
 
-def _parts(root: Path) -> list[Path]:
-    """Every finished part of the campaign and its coverage rounds."""
-    folders = [root / "dataset"] + sorted(root.glob("dataset+*"))
-    return [f for d in folders for f in sorted(d.glob("*.parquet")) if not f.name.startswith(".")]
+def _parts(root: Path, upto: int | None = None) -> list[Path]:
+    """Every finished part of the campaign and its coverage rounds (only rounds <= ``upto``, if given)."""
+    n = _rounds_recorded(root) if upto is None else upto
+    folders = [root / "dataset"] + [root / f"dataset+{k}" for k in range(1, n + 1)]
+    return [f for d in folders if d.is_dir() for f in sorted(d.glob("*.parquet")) if not f.name.startswith(".")]
+
+
+def _rounds_recorded(root: Path) -> int:
+    """The coverage rounds the finished sample stage recorded (sample.json), else those on disk."""
+    p = root / "sample.json"
+    if p.is_file():
+        doc = read_json(p, "sample report", error=ModelFileError)
+        if isinstance(doc, dict) and isinstance(doc.get("rounds"), list):
+            return max(len(doc["rounds"]) - 1, 0)
+    return len(list(root.glob("dataset+*")))
 
 
 #: Bins of the coverage diagnostic, and the share of rows in one bin above which it warns.
 COVERAGE_BINS, COVERAGE_WARN = 20, 0.5
 
 
-def coverage(root: Path, columns: Sequence[str]) -> dict[str, Any]:
+def coverage(root: Path, columns: Sequence[str], upto: int | None = None) -> dict[str, Any]:
     """Per column of the dataset: its range and the share of rows in its fullest of 20 bins.
 
     A judged output that sits in one bin for most of the campaign (a car that stands still
@@ -318,7 +334,7 @@ def coverage(root: Path, columns: Sequence[str]) -> dict[str, Any]:
     import pyarrow.parquet as pq
 
     out = {}
-    files = _parts(root)
+    files = _parts(root, upto)
     values = {c: np.concatenate([pq.read_table(f, columns=[c]).column(0).to_numpy() for f in files]) for c in columns}
     for c, v in values.items():
         lo, hi = float(v.min()), float(v.max())
@@ -333,12 +349,13 @@ def _file_sha(path: Path | None) -> str | None:
     return hashlib.sha256(path.read_bytes()).hexdigest() if path is not None else None
 
 
-def training_runs(root: Path, columns: Sequence[str] | None = None) -> dict[str, dict[str, np.ndarray]]:
+def training_runs(root: Path, columns: Sequence[str] | None = None,
+                  upto: int | None = None) -> dict[str, dict[str, np.ndarray]]:
     """Every training run of the campaign and its coverage rounds: scenario -> column -> values at every step."""
     import pyarrow.parquet as pq
 
     runs = {}
-    for f in _parts(root):
+    for f in _parts(root, upto):
         t = pq.read_table(f, columns=None if columns is None else ["scenario", "time", *columns]).to_pandas()
         t = t.sort_values("time")
         runs[str(t["scenario"].iloc[0])] = {c: t[c].to_numpy(dtype=float) for c in t.columns if c not in ("scenario", "dt")}
@@ -446,7 +463,8 @@ def configure_submodel(name: str, roles: dict[str, list[str]], runs: dict[str, d
             evidence["left_out"][c] = f"equal to output {twin!r} on every training row (fed back once, as {twin!r})"
             continue
         if _monotone(runs, c):
-            evidence["left_out"][c] = "only ever grows or only ever falls in training, and no one reads it (an integrator)"
+            evidence["left_out"][c] = ("only ever grows or only ever falls in training (an integrator); no output "
+                                       "equals it")
             continue
         fed.append(c)
     n_states = int(roles.get("n_states", len(roles["states"])))
@@ -459,6 +477,10 @@ def configure_submodel(name: str, roles: dict[str, list[str]], runs: dict[str, d
             for c in fed:
                 evidence["left_out"].setdefault(c, "reduced order: the state-carried outputs stand for the states")
             fed = carried
+        else:   # no output is computed from states alone: a NARX map of every output that varies
+            evidence["reduced"] = (f"{max(len(fed), n_states)} states, more than {MAX_FED_STATES}, and no state-carried "
+                                   f"output: every varying output is fed back (a NARX map): {outputs}")
+            fed = list(outputs)
     override_text = None
     if override is not None and override.feed_back is not None:
         fed = list(override.feed_back)
@@ -565,6 +587,7 @@ def fit(study: Study, root: Path, quick: bool = False, progress: Callable[[int, 
     names = sorted(runs)
     report: dict[str, Any] = {"format": 1, "quick": quick, "training_runs": names, "latency_budget_us_per_map": budget,
                               "submodels": {}}
+    _check_fit_inputs(study, roles, runs)
     for i, (name, r) in enumerate(roles.items()):
         plan = configure_submodel(name, r, runs, needed=needed, dt=study.system.dt, realtime_dt=study.realtime.dt,
                                   families=fams, override=study.override_for(r["members"]))
@@ -579,6 +602,35 @@ def fit(study: Study, root: Path, quick: bool = False, progress: Callable[[int, 
         if progress is not None:
             progress(i + 1, len(roles), name)
     return report
+
+
+def _check_fit_inputs(study: Study, roles: dict[str, dict[str, list[str]]], runs: dict[str, dict[str, np.ndarray]]) -> None:
+    """Refuse, before any fit, what the study asks that the decomposition or the data cannot give."""
+    problems = []
+    members = {tuple(sorted(r["members"])): name for name, r in roles.items()}
+    k_rt = max(int(round(study.realtime.dt / study.system.dt)), 1)
+    for k, o in enumerate(study.overrides):
+        key = tuple(sorted(o.members))
+        if key not in members:
+            problems.append(f"overrides[{k}].submodel {list(o.members)} is not a submodel of the decomposition; its "
+                            f"submodels are {[sorted(r['members']) for r in roles.values()]}")
+            continue
+        r = roles[members[key]]
+        if o.stride is not None and o.stride % k_rt:
+            problems.append(f"overrides[{k}].stride {o.stride} is not a whole number of real-time steps ({k_rt})")
+        for c in o.feed_back or ():
+            if c not in r["outputs"] and c not in r["states"]:
+                problems.append(f"overrides[{k}].feed_back {c!r} is not an output or stored state of submodel "
+                                f"{members[key]!r}{did_you_mean(c, r['outputs'] + r['states'])}")
+    first = next(iter(runs.values()))
+    for c in study.output_names:
+        if c not in first:
+            problems.append(f"outputs.{c}: not in the training data")
+        elif not _varies(runs, c):
+            problems.append(f"outputs.{c}: constant in every training run ({float(first[c][0]):g}); the campaign "
+                            f"never moves it, so nothing can be learnt or judged")
+    if problems:
+        raise StudyError(str(study.path), problems)
 
 
 def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str, np.ndarray]], study: Study,
@@ -606,6 +658,10 @@ def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str
     rep = tried[best]
     m = dataclasses.replace(m, stride=best)
     model = _restride(rep.models[0], m.stride)
+    # the selection may have fitted on a subset of windows (row_budget): the bounds that hold the
+    # outputs in their training range come from every training row
+    ys = np.concatenate([y for _, y in trajectories(runs, m.inputs, m.outputs, m.torn)])
+    model.y_lo_, model.y_hi_ = ys.min(axis=0), ys.max(axis=0)
     meta, arrays = model.to_arrays()
     meta["fit"] = {"submodel": name, "map": k, "kind": m.kind, "inputs": list(m.inputs), "outputs": list(m.outputs),
                    "torn": list(m.torn), "stride": m.stride}
@@ -734,8 +790,13 @@ def validate(study: Study, root: Path) -> dict[str, Any]:
                                            "files (surrosim-scenario version 2) before the first fit and list them"])
     result: dict[str, Any] = {"format": 1, "acceptance": {"max_abs_pre": acc.max_abs_pre, "mean_abs_pre": acc.mean_abs_pre},
                               "scenarios": {}}
-    for path in acc.scenarios:
-        sc = load_input_scenario(path, study.inputs)
+    loaded = [load_input_scenario(path, study.inputs) for path in acc.scenarios]
+    names = [sc.name for sc in loaded]
+    clash = sorted({n for n in names if names.count(n) > 1} | ({"long free run"} & set(names)))
+    if clash:
+        raise StudyError(str(study.path), [f"validation.scenarios: scenario names {clash} are used twice (or are "
+                                           f"reserved): each scenario needs its own name"])
+    for path, sc in zip(acc.scenarios, loaded, strict=True):
         U = sc.inputs(study.inputs, study.system.dt)
         frame, y = run_pair(study, gsbm, U, ref)
         exc = gsbm.envelope.excursions(U) if gsbm.envelope is not None else []
@@ -834,12 +895,18 @@ def _record_study(root: Path, study: Study, quick: bool) -> dict[str, Any]:
 
 
 def load_built_study(root: str | Path) -> Study:
-    """The study a build folder was made from (its recorded copy ``study.toml`` beside ``study.json``)."""
+    """The study a build folder was made from: the study file ``study.json`` records, refused if it
+    has changed since (its SHA-256 differs from the recorded one)."""
     root = Path(root)
     rec = read_json(root / "study.json", "study record", error=ModelFileError)
     if not isinstance(rec, dict) or not isinstance(rec.get("study_file"), str):
         raise ModelFileError(f"{str(root / 'study.json')!r} is not a study record written by surrosim build.")
-    return Study.from_toml(rec["study_file"], check_system=False, params=rec.get("params"))
+    path = Path(rec["study_file"])
+    sha = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+    if sha != rec.get("study_sha256"):
+        raise StudyError(str(path), [f"{'is missing' if sha is None else 'has changed'} since {str(root)!r} was built "
+                                     f"from it (its copy is {str(root / 'study.toml')!r}); rebuild into another folder"])
+    return Study.from_toml(path, check_system=False, params=rec.get("params"))
 
 
 def build_study(study: Study, root: str | Path | None = None, *, quick: bool = False, workers: int | None = None,
@@ -850,6 +917,9 @@ def build_study(study: Study, root: str | Path | None = None, *, quick: bool = F
     for s in wanted:
         if s not in STAGES:
             raise ValidationError(f"build: stage {s!r} is not one of {', '.join(STAGES)}.")
+    if not study.validation.scenarios and any(st in wanted for st in ("validate", "bench", "report")):
+        raise StudyError(str(study.path), ["validation.scenarios: no validation scenario; write held-out scenario files "
+                                           "(surrosim-scenario version 2) before the first fit and list them"])
     ran, skipped = [], []
     with study_lock(root, "surrosim build", clean=True):
         _record_study(root, study, quick)
@@ -881,6 +951,8 @@ def build_study(study: Study, root: str | Path | None = None, *, quick: bool = F
             else:
                 metrics = _metrics(study, root)
                 write_report(root)
+            for later in STAGES[STAGES.index(s) + 1:]:   # their results were made from the old ones
+                done.pop(later, None)
             done[s] = {"wall_s": time.perf_counter() - t0}
             _write_json(state_path, {"format": 1, "done": done})
             ran.append(s)

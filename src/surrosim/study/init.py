@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 
@@ -18,9 +19,10 @@ def _toml_str(s: str) -> str:
     return json.dumps(s)   # a JSON string is a valid TOML basic string
 
 
-def study_text(factory: str, *, name: str | None = None, folder: Path | None = None) -> str:
+def study_text(factory: str, *, name: str | None = None, folder: Path | None = None, rel: str = ".") -> str:
     """The text of a study file for ``factory``: every external input with its unit and range,
-    every output listed (commented) with a floor to fill in, the campaign and checks at defaults."""
+    every output listed with a floor, the campaign and checks at defaults; ``rel`` is the factory's
+    folder relative to the study file."""
     if not isinstance(factory, str) or not _FACTORY.match(factory):
         raise StudyError("(init)", [f"--system {factory!r}: expected 'package.module:function'"])
     folder = (folder or Path.cwd()).resolve()
@@ -43,7 +45,7 @@ def study_text(factory: str, *, name: str | None = None, folder: Path | None = N
         "[system]",
         f"factory = {_toml_str(factory)}",
         "# folders put on sys.path while the factory is imported, relative to this file",
-        'path = ["."]',
+        f"path = [{_toml_str(rel)}]",
         "# params = \"params.json\"   # a parameter file passed as factory(params=...)",
         f"dt = {system.dt!r}   # macro step, s",
         "",
@@ -86,5 +88,6 @@ def init_study(factory: str, out: str | Path, *, name: str | None = None) -> Pat
     out = Path(out)
     if out.exists():
         raise StudyError(str(out), ["exists already; `surrosim init` does not overwrite a study file"])
-    text = study_text(factory, name=name)
+    rel = os.path.relpath(Path.cwd().resolve(), out.resolve().parent)
+    text = study_text(factory, name=name, rel=rel)
     return atomic_write_text(out, text)

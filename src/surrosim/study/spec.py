@@ -47,6 +47,8 @@ _FACTORY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za
 MAX_DT, MIN_DT = 1.0, 1e-6
 MAX_DURATION = 3600.0
 MAX_RUNS = 10_000
+#: Training draws from campaign.seed to campaign.seed + this (the campaign and its coverage rounds).
+TRAINING_SEED_SPAN = 2
 
 
 @dataclass(frozen=True)
@@ -88,7 +90,8 @@ class SystemSpec:
         """Call the factory (with ``params``, default this spec's parameter file) and check it returns a System."""
         fn = self.resolve()
         p = params if params is not None else self.params
-        system = fn(params=str(p)) if p is not None else fn()
+        with self._on_path():   # a factory may import its siblings when called
+            system = fn(params=str(p)) if p is not None else fn()
         if not isinstance(system, System):
             raise TypeError(f"factory {self.factory!r} returned {type(system).__name__}, expected a surrosim.system.System")
         if abs(system.dt - self.dt) > 1e-12 * self.dt:
@@ -542,8 +545,9 @@ def _validation(r: _Reader, doc: Mapping[str, Any], base: Path, campaign: Campai
     if mean > mx:
         r.bad("validation.mean_abs_pre", f"{mean:g} is above validation.max_abs_pre = {mx:g}")
     seed = r.integer(t, "validation", "free_run_seed", d.free_run_seed, lo=0, hi=2**63 - 1)
-    if seed == campaign.seed:
-        r.bad("validation.free_run_seed", f"{seed} is the training campaign's seed (campaign.seed); a validation "
+    if campaign.seed <= seed <= campaign.seed + TRAINING_SEED_SPAN:
+        r.bad("validation.free_run_seed", f"{seed} is a training seed (campaign.seed = {campaign.seed} and its "
+                                          f"coverage rounds up to {campaign.seed + TRAINING_SEED_SPAN}); a validation "
                                           f"run must use a seed training does not")
     return ValidationSpec(scenarios=tuple(files), max_abs_pre=mx, mean_abs_pre=mean,
                           free_run_duration=r.number(t, "validation", "free_run_duration", d.free_run_duration,
@@ -608,9 +612,11 @@ def _check_against_system(r: _Reader, study: Study, declared: set[str]) -> None:
         if p.range is not None and (i.low < p.range[0] or i.high > p.range[1]):
             r.bad(f"inputs.{i.name}.range", f"[{i.low:g}, {i.high:g}] reaches outside the port's range "
                                             f"[{p.range[0]:g}, {p.range[1]:g}] {p.unit}")
-    columns = {c for p in system.signals for c in p.columns}
+    columns = {c for s in system.subsystems for p in s.outputs for c in p.columns}
     for o in study.outputs:
-        if o.name not in columns:
+        if o.name in ports:
+            r.bad(f"outputs.{o.name}", "is an external input of the system, not an output a GSBM computes")
+        elif o.name not in columns:
             r.bad(f"outputs.{o.name}", f"is not a signal of the system{did_you_mean(o.name, sorted(columns))}")
     names = {s.name for s in system.subsystems}
     for k, o in enumerate(study.overrides):

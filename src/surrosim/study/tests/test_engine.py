@@ -242,3 +242,78 @@ def test_the_row_budget_keeps_whole_windows_of_runs_and_their_groups():
         assert np.all(np.diff(u[:, 0]) == 1.0)                     # contiguous rows of one run
         assert grp == "abcd"[int(u[0, 0] // 10000)]                 # grouped by the run it came from
     assert row_budget(trajs, groups, 5000, seed=0)[1] == g and row_budget(trajs, groups, 5000, seed=1)[1] != g
+
+
+@pytest.mark.slow
+def test_the_saved_maps_are_bounded_by_every_training_row(toy_build, toy_file):
+    from surrosim.study.engine import training_runs
+
+    g = load_gsbm(toy_build.root / "gsbm.npz")
+    runs = training_runs(toy_build.root)
+    for st in g.stages:
+        ys = np.concatenate([np.column_stack([r[c] for c in st.outputs]) for r in runs.values()])
+        assert np.array_equal(st.step_map.y_lo_, ys.min(axis=0)) and np.array_equal(st.step_map.y_hi_, ys.max(axis=0))
+
+
+def test_rerunning_a_stage_invalidates_the_later_ones_and_refusals_before_work(tmp_path, toy_file):
+    import dataclasses
+    import shutil
+
+    from surrosim.study.engine import validate_built
+
+    study = Study.from_toml(toy_file)
+    none = dataclasses.replace(study, validation=dataclasses.replace(study.validation, scenarios=()))
+    with pytest.raises(StudyError, match="validation.scenarios: no validation scenario"):
+        build_study(none, tmp_path / "none", quick=True, workers=1)
+    assert not (tmp_path / "none" / "dataset").exists()                  # refused before any work
+    root = tmp_path / "b"
+    build_study(study, root, quick=True, workers=1, stages=("analyze",))
+    (root / "build.json").write_text(json.dumps({"format": 1, "done": {s: {"wall_s": 0.0} for s in STAGES}}))
+    build_study(study, root, quick=True, workers=1, stages=("analyze",))
+    assert list(json.loads((root / "build.json").read_text())["done"]) == ["analyze"]
+    # a build whose study file changed afterwards is refused by validate
+    src = toy_file.parent
+    copy = tmp_path / "copy"
+    shutil.copytree(src, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    moved = Study.from_toml(copy / "study.toml")
+    build_study(moved, tmp_path / "c", quick=True, workers=1, stages=("analyze",))
+    (copy / "study.toml").write_text((copy / "study.toml").read_text() + "\n# edited\n")
+    with pytest.raises(StudyError, match="has changed since"):
+        validate_built(tmp_path / "c")
+
+
+def test_an_override_of_no_submodel_and_a_constant_output_are_refused_before_fitting(toy_file):
+    import dataclasses
+
+    from surrosim.study.engine import _check_fit_inputs
+    from surrosim.study.spec import MapOverride, OutputSpec
+
+    study = Study.from_toml(toy_file)
+    bad = dataclasses.replace(study, overrides=(MapOverride(("cart",), "by hand", stride=5),),
+                              outputs=study.outputs + (OutputSpec("velocity", 1.0),))
+    roles = {"submodel_1": {"members": ["cart", "spring"], "outputs": ["position", "velocity"], "states": []}}
+    runs = {"r": {"position": np.linspace(0, 1, 5), "measured": np.ones(5), "spring_force": np.ones(5) * 2,
+                  "velocity": np.zeros(5)}}
+    with pytest.raises(StudyError) as e:
+        _check_fit_inputs(bad, roles, runs)
+    msg = str(e.value)
+    assert "overrides[0].submodel ['cart'] is not a submodel of the decomposition" in msg
+    assert "outputs.measured: constant in every training run" in msg and "outputs.velocity: constant" in msg
+
+
+@pytest.mark.slow
+def test_two_scenarios_of_one_name_are_refused_not_overwritten(toy_build, toy_file, tmp_path):
+    import dataclasses
+    import shutil
+
+    from surrosim.study.engine import validate
+
+    study = Study.from_toml(toy_file)
+    twin = tmp_path / "ramps-copy.json"
+    shutil.copy(study.validation.scenarios[0], twin)
+    two = dataclasses.replace(study, validation=dataclasses.replace(study.validation,
+                                                                    scenarios=(study.validation.scenarios[0], twin)))
+    before = (toy_build.root / "validation.json").read_bytes()
+    with pytest.raises(StudyError, match=r"scenario names \['ramps'\] are used twice"):
+        validate(two, toy_build.root)
+    assert (toy_build.root / "validation.json").read_bytes() == before

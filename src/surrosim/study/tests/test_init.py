@@ -34,3 +34,11 @@ def test_init_names_a_factory_it_cannot_use(tmp_path, monkeypatch):
     with pytest.raises(StudyError, match="expected 'package.module:function'"):
         init_study("no colon here", tmp_path / "s.toml")
     assert not (tmp_path / "s.toml").exists()
+
+
+def test_init_into_another_folder_points_the_path_back_at_the_factory(tmp_path, monkeypatch):
+    (tmp_path / "toy_model.py").write_text((TOY / "toy_model.py").read_text(encoding="utf-8"), encoding="utf-8")
+    monkeypatch.chdir(tmp_path)
+    out = init_study("toy_model:make_system", tmp_path / "studies" / "toy.toml") if (tmp_path / "studies").mkdir() is None else None
+    assert tomllib.loads(out.read_text(encoding="utf-8"))["system"]["path"] == [".."]
+    assert Study.from_toml(out).input_names == ("force",)

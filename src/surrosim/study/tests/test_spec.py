@@ -58,7 +58,7 @@ def test_five_mistakes_make_one_error_listing_all_five(tmp_path):
     assert str(p) in msg and "5 problems" in msg
     assert "campaign.sed: unknown key; did you mean 'seed'?" in msg
     assert "inputs.force.range: [40, -40] is reversed" in msg
-    assert "validation.free_run_seed: 0 is the training campaign's seed" in msg
+    assert "validation.free_run_seed: 0 is a training seed (campaign.seed = 0 and its coverage rounds up to 2)" in msg
     assert "outputs.spring_forse: is not a signal of the system; did you mean 'spring_force'?" in msg
     assert "fit.families: 'Krigin' is not one of" in msg and "did you mean 'Kriging'?" in msg
 
@@ -154,3 +154,21 @@ def test_the_toy_reference_mixes_compiled_and_plain_python_subsystems(toy_file):
     m = reference_model(Study.from_toml(toy_file))
     assert not m.compiled                                   # the plain-Python sensor: interpreted step
     assert {s.name: s.compiled for s in m.system.subsystems} == {"cart": True, "spring": True, "sensor": False}
+
+
+def test_an_external_input_is_not_a_judged_output_and_coverage_seeds_are_training_seeds(tmp_path):
+    text = _toy_text().replace("[outputs.position]", "[outputs.force]\nfloor = 1.0\n\n[outputs.position]")
+    text = text.replace("free_run_seed = 99", "free_run_seed = 2")
+    with pytest.raises(StudyError) as e:
+        Study.from_toml(_write(tmp_path, text))
+    msg = str(e.value)
+    assert "outputs.force: is an external input of the system, not an output a GSBM computes" in msg
+    assert "validation.free_run_seed: 2 is a training seed" in msg
+
+
+def test_a_factory_may_import_its_siblings_when_called(tmp_path):
+    p = _write(tmp_path, _toy_text().replace('factory = "toy_model:make_system"', 'factory = "lazy_model:make"'))
+    (tmp_path / "lazy_model.py").write_text("def make(params=None):\n    import toy_model\n    return toy_model.make_system()\n",
+                                            encoding="utf-8")
+    s = Study.from_toml(p)
+    assert {x.name for x in s.build_system().subsystems} == {"cart", "spring", "sensor"}

@@ -216,6 +216,22 @@ def bench(
 ) -> None:
     """Per-step compute time (median, p99) per scenario; with a study, the GSBM against the reference and a coarsened reference."""
     target = study if study is not None else (None if model == "reference" else Path(model))
+    if target is not None and (target / "study.json").is_file() and not dsm:   # a build of a study file
+        from .study import bench_built
+
+        try:
+            res = bench_built(target)
+        except SurrosimError as exc:
+            _fail(exc)
+        if as_json:
+            console.print_json(to_json_text(res))
+        else:
+            _say(f"{res['scenario']} ({res['steps']} steps): GSBM {res['gsbm']['median_us']:.2f} us median, "
+                 f"{res['gsbm']['p99_us']:.2f} us p99; reference {res['reference']['median_us']:.2f} / "
+                 f"{res['reference']['p99_us']:.2f} us: {res['speedup']:.1f}x"
+                 + (f"; {res['speedup_vs_coarse']:.1f}x the fastest accurate coarsened reference"
+                    if res.get("speedup_vs_coarse") else "; no coarsened reference met the acceptance"))
+        return
     try:
         _check_count("--runs", runs, 1)
         _check_count("--samples", samples, 0)

@@ -8,6 +8,7 @@ only, never a particular model (import-linter contract).
 from .engine import (
     STAGES,
     BuildResult,
+    bench_built,
     build_study,
     default_out,
     format_metrics,
@@ -32,4 +33,4 @@ from .spec import (
 
 __all__ = ["Study", "SystemSpec", "InputSpec", "OutputSpec", "CampaignSpec", "DecompositionSpec", "FitSpec",
            "ValidationSpec", "RealtimeSpec", "MapOverride", "build_study", "format_metrics", "init_study", "BuildResult", "STAGES", "default_out",
-           "load_built_study", "validate_built", "format_validation", "InputScenario", "load_input_scenario", "save_input_scenario"]
+           "load_built_study", "validate_built", "bench_built", "format_validation", "InputScenario", "load_input_scenario", "save_input_scenario"]

@@ -55,7 +55,7 @@ from .report import FIGURES, _file_name, plot_run, write_report
 from .scenario import load_input_scenario
 from .spec import TRAINING_SEED_SPAN, Study
 
-__all__ = ["STAGES", "build_study", "format_metrics", "validate_built", "format_validation", "analyze", "sample", "fit", "assemble", "validate", "bench", "MapSpec",
+__all__ = ["STAGES", "build_study", "format_metrics", "validate_built", "bench_built", "format_validation", "analyze", "sample", "fit", "assemble", "validate", "bench", "MapSpec",
            "SubmodelPlan", "configure_submodel", "choose_stride", "training_runs", "StudyModelFactory",
            "default_out", "load_built_study", "BuildResult"]
 
@@ -972,6 +972,18 @@ def validate_built(root: str | Path) -> dict[str, Any]:
                                            f"{study.path} --out {root}` first"])
     with study_lock(root, "surrosim validate", clean=True):
         return validate(study, root)
+
+
+def bench_built(root: str | Path) -> dict[str, Any]:
+    """:func:`bench` of a finished build folder (full budget unless it was a quick build), under its lock."""
+    root = Path(root)
+    study = load_built_study(root)
+    quick = bool(read_json(root / "study.json", "study record", error=ModelFileError).get("quick"))
+    if not (root / "gsbm.npz").is_file():
+        raise StudyError(str(study.path), [f"{str(root)!r} holds no assembled GSBM (gsbm.npz); run `surrosim build "
+                                           f"{study.path} --out {root}` first"])
+    with study_lock(root, "surrosim bench", clean=True):
+        return bench(study, root, quick)
 
 
 def format_validation(res: dict[str, Any]) -> str:

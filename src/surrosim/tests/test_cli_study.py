@@ -48,3 +48,20 @@ def test_cli_validate_of_a_study_build_uses_the_studys_scenarios(toy_build):
     assert text.exit_code == 0 and "ramps:" in text.output and f"accepted: {doc['accepted']}" in text.output
     bad = CliRunner().invoke(app, ["validate", str(root), str(root / "x.json")])
     assert bad.exit_code == 2 and "validates on the study's own scenarios" in " ".join(bad.output.split())
+
+
+@pytest.mark.slow
+def test_cli_bench_of_a_study_build_times_gsbm_and_references_in_one_run(toy_build):
+    from typer.testing import CliRunner
+
+    from surrosim.cli import app
+
+    r = CliRunner().invoke(app, ["bench", str(toy_build.root), "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.output)
+    assert doc["scenario"] == "ramps" and doc["gsbm"]["median_us"] > 0 and doc["reference"]["median_us"] > 0
+    assert doc["speedup"] == pytest.approx(doc["reference"]["median_us"] / doc["gsbm"]["median_us"])
+    assert {c["dt"] for c in doc["coarse"]} == {0.002, 0.005, 0.01}
+    assert json.loads((toy_build.root / "bench.json").read_text()) == doc
+    text = CliRunner().invoke(app, ["bench", str(toy_build.root)])
+    assert text.exit_code == 0 and "ramps (" in text.output and "x" in text.output

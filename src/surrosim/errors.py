@@ -26,15 +26,20 @@ class ValidationError(SurrosimError, ValueError):
     """An argument has the wrong shape, type, range or name."""
 
 
+def _listing(head: str, noun: str, problems: list[str]) -> str:
+    """``head: N <noun>s:`` and one indented line per problem."""
+    n = len(problems)
+    lines = "\n".join(f"  - {p}" for p in problems)
+    return f"{head}: {n} {noun}{'s' if n != 1 else ''}:\n{lines}"
+
+
 class WiringError(SurrosimError, ValueError):
     """A System's subsystems cannot be wired as declared; lists every problem at once."""
 
     def __init__(self, who: str, problems: list[str]):
         self.who = who
         self.problems = list(problems)
-        lines = "\n".join(f"  - {p}" for p in self.problems)
-        n = len(self.problems)
-        super().__init__(f"{who}: {n} wiring problem{'s' if n != 1 else ''}:\n{lines}")
+        super().__init__(_listing(who, "wiring problem", self.problems))
 
 
 class ConvergenceError(SurrosimError, RuntimeError):
@@ -71,9 +76,7 @@ class StudyError(SurrosimError, ValueError):
     def __init__(self, path: str, problems: list[str]):
         self.path = path
         self.problems = list(problems)
-        lines = "\n".join(f"  - {p}" for p in self.problems)
-        n = len(self.problems)
-        super().__init__(f"study file {path!r}: {n} problem{'s' if n != 1 else ''}:\n{lines}")
+        super().__init__(_listing(f"study file {path!r}", "problem", self.problems))
 
 
 class MissingDependencyError(SurrosimError, ImportError):

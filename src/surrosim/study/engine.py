@@ -88,14 +88,6 @@ def _sha(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def _write_json(path: Path, doc: Any) -> Path:
-    return write_json(path, doc)
-
-
-def _finite(x: Any) -> Any:
-    return to_json_data(x)
-
-
 # ------------------------------------------------------------------------ the reference
 @dataclass(frozen=True)
 class StudyModelFactory:
@@ -189,7 +181,7 @@ def analyze(study: Study, root: Path, quick: bool = False) -> dict[str, Any]:
         dec = decompose(system, tear=study.decomposition.threshold, inputs=inputs)
     doc = {"format": 1, "study": study.name, "tear": mode, "threshold": study.decomposition.threshold,
            "lag_error_runs": [r.id for r in runs], "lag_error_seconds": T * system.dt, **dec.to_dict()}
-    _write_json(root / "decomposition.json", doc)
+    write_json(root / "decomposition.json", doc)
     return doc
 
 
@@ -261,7 +253,7 @@ def sample(study: Study, root: Path, quick: bool = False, workers: int | None = 
            "excited": {k: v for x in rounds for k, v in x["excited"].items()}, "coverage": rounds[-1]["coverage"],
            "rounds": rounds, "seconds": sum(len(x["runs"]) for x in rounds) * duration,
            "parts_written": written, "parts_skipped": skipped, "wall_s": time.perf_counter() - t0, "simulate_s": sim_s}
-    _write_json(root / "sample.json", doc)
+    write_json(root / "sample.json", doc)
     return doc
 
 
@@ -598,7 +590,7 @@ def fit(study: Study, root: Path, quick: bool = False, progress: Callable[[int, 
             entries.append(_fit_map(root, name, k, m, runs, study, quick, budget))
         report["submodels"][name] = {"members": list(plan.members), "evidence": plan.evidence,
                                      "override": plan.override, "maps": entries}
-        _write_json(root / "fit.json", report)
+        write_json(root / "fit.json", report)
         if progress is not None:
             progress(i + 1, len(roles), name)
     return report
@@ -671,8 +663,8 @@ def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str
     sel = rep.to_dict()
     return {"kind": m.kind, "inputs": list(m.inputs), "outputs": list(m.outputs), "torn": list(m.torn),
             "stride": m.stride, "discrete": list(m.discrete), "families": list(m.families), "model": path.name,
-            "chosen": _finite(sel["chosen"][0]), "candidates": _finite(sel["candidates"]),
-            "stride_scores": _finite({str(k): v for k, v in scores.items()}), "wall_s": time.perf_counter() - t0}
+            "chosen": to_json_data(sel["chosen"][0]), "candidates": to_json_data(sel["candidates"]),
+            "stride_scores": to_json_data({str(k): v for k, v in scores.items()}), "wall_s": time.perf_counter() - t0}
 
 
 # -------------------------------------------------------------------------- 4. assemble
@@ -815,7 +807,7 @@ def validate(study: Study, root: Path) -> dict[str, Any]:
     if "passed" in result["resting"]:
         parts.append(result["resting"]["passed"])
     result["accepted"] = bool(parts) and all(parts)
-    _write_json(root / "validation.json", result)
+    write_json(root / "validation.json", result)
     return result
 
 
@@ -863,7 +855,7 @@ def bench(study: Study, root: Path, quick: bool = False) -> dict[str, Any]:
     fastest = min(ok, key=lambda c: c["median_us_per_ms"]) if ok else None
     doc["fastest_accurate_coarse"] = fastest
     doc["speedup_vs_coarse"] = (fastest["median_us_per_ms"] / doc["gsbm_median_us_per_ms"]) if fastest else None
-    _write_json(root / "bench.json", doc)
+    write_json(root / "bench.json", doc)
     return doc
 
 
@@ -890,7 +882,7 @@ def _record_study(root: Path, study: Study, quick: bool) -> dict[str, Any]:
                                                "parameter file or budget; give another --out or remove it"])
         return old
     atomic_write_text(root / "study.toml", text)
-    _write_json(path, doc)
+    write_json(path, doc)
     return doc
 
 
@@ -954,7 +946,7 @@ def build_study(study: Study, root: str | Path | None = None, *, quick: bool = F
             for later in STAGES[STAGES.index(s) + 1:]:   # their results were made from the old ones
                 done.pop(later, None)
             done[s] = {"wall_s": time.perf_counter() - t0}
-            _write_json(state_path, {"format": 1, "done": done})
+            write_json(state_path, {"format": 1, "done": done})
             ran.append(s)
             if log_stage:
                 log_stage(s, "done")
@@ -1017,7 +1009,7 @@ def _metrics(study: Study, root: Path) -> dict[str, Any]:
            "maps": {f"{k}+{i}": {"kind": m["kind"], "family": m["chosen"].get("family"), "stride": m["stride"],
                                  "outputs": m["outputs"]} for k, s in fitr["submodels"].items()
                     for i, m in enumerate(s["maps"])}}
-    _write_json(root / "metrics.json", doc)
+    write_json(root / "metrics.json", doc)
     return doc
 
 

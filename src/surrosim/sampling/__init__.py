@@ -24,6 +24,7 @@ from .signals import (
     LOG_PARAMS,
     CampaignRun,
     InputChannel,
+    bursts,
     campaign_signals,
     parameter_space,
     signal,
@@ -38,6 +39,6 @@ __all__ = [
     "Scenario", "SampleRun", "sample_runs", "simulate_scenario", "resample",
     "TrainingSet", "training_set", "lag_name", "next_name",
     "GENERATOR_KINDS", "KIND_PARAMS", "LOG_PARAMS", "InputChannel", "CampaignRun",
-    "signal", "parameter_space", "campaign_signals",
+    "signal", "parameter_space", "campaign_signals", "bursts",
     "bench_sampling",
 ]

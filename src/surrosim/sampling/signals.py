@@ -29,7 +29,7 @@ from .runs import Scenario
 
 __all__ = [
     "GENERATOR_KINDS", "KIND_PARAMS", "LOG_PARAMS", "MAX_STEPS",
-    "InputChannel", "CampaignRun", "signal", "parameter_space", "campaign_signals",
+    "InputChannel", "CampaignRun", "signal", "parameter_space", "campaign_signals", "bursts",
 ]
 
 GENERATOR_KINDS = ("steps", "ramps", "sine", "chirp", "aprbs", "smooth")
@@ -390,6 +390,67 @@ def signal(kind: str, params: Mapping[str, float], duration: float, dt: float, c
     if channel.rate_limit is not None:
         u = _slew(u, channel.rate_limit * dt)
     return u
+
+
+def bursts(u: np.ndarray, channel: InputChannel, dt: float, rng: np.random.Generator, *, duty: float,
+           hold_min: float, hold_max: float) -> np.ndarray:
+    """``u`` acting in bursts: held at ``channel.rest`` between them, within the rate limit.
+
+    Time is cut into segments of seeded lengths, uniform in ``[hold_min, hold_max]`` s; each is
+    a burst (``u`` passes) with probability ``duty``, else a pause (the channel's rest value).
+    The first segment is a pause. Inputs that act against each other (a brake and an
+    accelerator) or that drive an integrating state to a bound make a campaign sample the
+    states each one reaches alone; bursts of one while another rests sample the states one
+    input leaves behind under the other (braking from speed).
+
+    Parameters
+    ----------
+    u : ndarray of shape (T,)
+        A signal of the channel (:func:`signal`).
+    channel : InputChannel
+    dt : float
+        Interval of ``u`` (s).
+    rng : numpy.random.Generator
+        Source of the segment lengths and of which segments are bursts.
+    duty : float
+        Probability that a segment is a burst, in ``[0, 1]``.
+    hold_min, hold_max : float
+        Shortest and longest segment (s), ``dt <= hold_min <= hold_max``.
+
+    Returns
+    -------
+    ndarray of shape (T,)
+        In ``[low, high]``, starting at rest, steps at most ``rate_limit * dt``.
+
+    Raises
+    ------
+    ValidationError
+        On a bad signal, duty or hold times.
+    """
+    x = np.asarray(u, dtype=np.float64)
+    problems = []
+    if x.ndim != 1 or x.size == 0 or not np.all(np.isfinite(x)):
+        problems.append("u must be a non-empty 1-D array of finite values")
+    d, lo_h, hi_h, step = _real(duty), _real(hold_min), _real(hold_max), _real(dt)
+    if d is None or not 0.0 <= d <= 1.0:
+        problems.append(f"duty = {duty!r} must be in [0, 1]")
+    if step is None or step <= 0:
+        problems.append(f"dt = {dt!r} must be a finite number > 0 (s)")
+    if lo_h is None or hi_h is None or step is None or not step <= lo_h <= hi_h:
+        problems.append(f"hold_min = {hold_min!r} and hold_max = {hold_max!r} must satisfy dt <= hold_min <= hold_max (s)")
+    if problems:
+        raise ValidationError(f"bursts ({channel.name}): " + "; ".join(problems) + ".")
+    n = x.size
+    m = _n_segments(n, round(lo_h / step))
+    ns = np.maximum(1, np.rint(rng.uniform(lo_h, hi_h, m) / step)).astype(np.int64)
+    on = rng.random(m) < d
+    on[0] = False
+    gate = np.repeat(on, ns)[:n]
+    out = np.where(gate, x, channel.rest)
+    np.clip(out, channel.low, channel.high, out=out)
+    if channel.rate_limit is not None:
+        out = _slew(out, channel.rate_limit * step)
+    return out
 
 
 def _band(duration: float, dt: float | None) -> tuple[float, float]:

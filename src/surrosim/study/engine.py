@@ -46,7 +46,7 @@ from ..errors import ModelFileError, StudyError, ValidationError
 from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary, resting_check
 from ..gsbm import GSBM, Envelope, Stage, load_gsbm, save_gsbm
 from ..sampling import Scenario, sample_runs
-from ..sampling.signals import campaign_signals
+from ..sampling.signals import bursts, campaign_signals
 from ..surrogates import ANN, Kriging, Polynomial, select_step_map
 from ..surrogates.files import FAMILIES
 from ..surrogates.step_map import StepMap, load_step_map
@@ -69,6 +69,11 @@ STRIDES = (1, 2, 5, 10, 20, 50)
 STRIDE_FRACTION = 0.5
 #: Every this-many-th training run excites every input (the others a random subset).
 ALL_EVERY = 3
+#: In a run that excites several inputs each acts in bursts (:func:`surrosim.sampling.signals.bursts`):
+#: a segment is a burst with a probability drawn from BURST_DUTY per input and run; segments
+#: last between BURST_HOLD times the run's duration (1.5 to 7.5 s of a 60 s run).
+BURST_DUTY = (0.3, 0.8)
+BURST_HOLD = (1 / 40, 1 / 8)
 #: Strides a dynamic map's fit compares (the rule's and the next smaller ones), by free-run score.
 STRIDE_CANDIDATES = 3
 #: Most states a dynamic map feeds back; above, the state-carried outputs stand for them.
@@ -148,17 +153,24 @@ def campaign(study: Study, quick: bool) -> list[Scenario]:
 def generate_runs(study: Study, subsets: Sequence[Sequence[str]], duration: float, seed: int,
                   prefix: str = "run") -> list[Scenario]:
     """One generated run per entry of ``subsets``: those inputs excited, the others at rest."""
-    runs = campaign_signals([i.channel() for i in study.inputs], len(subsets), duration, study.system.dt, seed=seed,
-                            design_method=study.campaign.design)
-    T = max(int(round(duration / study.system.dt)), 1)
+    channels = [i.channel() for i in study.inputs]
+    dt = study.system.dt
+    runs = campaign_signals(channels, len(subsets), duration, dt, seed=seed, design_method=study.campaign.design)
+    T = max(int(round(duration / dt)), 1)
+    hold = (max(duration * BURST_HOLD[0], dt), max(duration * BURST_HOLD[1], dt))
     out = []
     for k, (r, sub) in enumerate(zip(runs, subsets, strict=True)):
         U = np.array(r.inputs[:T], dtype=np.float64)
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), k, 0xB0E5]))
+        duty: dict[str, float] = {}
         for j, i in enumerate(study.inputs):
             if i.name not in sub:
                 U[:, j] = i.rest
+            elif len(sub) > 1:   # inputs excited together act in bursts (bursts)
+                duty[i.name] = float(rng.uniform(*BURST_DUTY))
+                U[:, j] = bursts(U[:, j], channels[j], dt, rng, duty=duty[i.name], hold_min=hold[0], hold_max=hold[1])
         out.append(Scenario(f"{prefix}-{k:03d}", np.ascontiguousarray(U), seed=r.seed,
-                            meta={"kinds": r.kinds, "params": r.params, "excited": list(sub)}))
+                            meta={"kinds": r.kinds, "params": r.params, "excited": list(sub), "burst_duty": duty}))
     return out
 
 
@@ -538,18 +550,50 @@ MAX_ROWS = 60_000
 WINDOW_ROWS = 400
 
 
+#: Bins per column of the joint histogram that weighs windows by how rare their rows are.
+RARITY_BINS = 6
+
+
+def rarity(trajs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """Per run, each row's rarity ``1 / n``: ``n`` rows of all runs share its cell of a joint
+    histogram over every input and output column (:data:`RARITY_BINS` bins per column over the
+    column's range in ``trajs``), so every occupied cell weighs the same in total."""
+    Z = [np.column_stack([u, y]) for u, y in trajs]
+    allz = np.concatenate(Z)
+    lo, hi = allz.min(axis=0), allz.max(axis=0)
+    span = np.where(hi > lo, hi - lo, 1.0)
+
+    def cells(z: np.ndarray) -> np.ndarray:
+        b = np.clip(((z - lo) / span * RARITY_BINS).astype(np.int64), 0, RARITY_BINS - 1)
+        key = np.zeros(z.shape[0], dtype=np.int64)
+        for j in range(z.shape[1]):   # a mixed-radix code, folded to stay in int64
+            key = (key * RARITY_BINS + b[:, j]) % np.int64(2**61 - 1)
+        return key
+
+    keys = [cells(z) for z in Z]
+    uniq, counts = np.unique(np.concatenate(keys), return_counts=True)
+    return [1.0 / counts[np.searchsorted(uniq, k)] for k in keys]
+
+
 def row_budget(trajs: list[tuple[np.ndarray, np.ndarray]], groups: Sequence[str], max_rows: int, *,
                seed: int) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[str]]:
     """At most ``max_rows`` rows: every run cut into windows of :data:`WINDOW_ROWS` map steps, a
     seeded subset of the windows kept (each keeps its run as its group, so folds never split a run).
 
+    Windows are drawn without replacement with probability in proportion to their rows' mean
+    :func:`rarity`: a campaign that spends most of its time in a few states (a car at rest) gives
+    the fit all of its rare windows (braking from speed) and fewer of the common ones.
     Returned unchanged when the runs fit the budget.
     """
     if sum(u.shape[0] for u, _ in trajs) <= max_rows:
         return trajs, list(groups)
-    wins = [(u[a:a + WINDOW_ROWS], y[a:a + WINDOW_ROWS], g) for (u, y), g in zip(trajs, groups, strict=True)
+    rare = rarity(trajs)
+    wins = [(u[a:a + WINDOW_ROWS], y[a:a + WINDOW_ROWS], g, float(w[a:a + WINDOW_ROWS].mean()))
+            for (u, y), g, w in zip(trajs, groups, rare, strict=True)
             for a in range(0, max(u.shape[0] - WINDOW_ROWS // 2, 1), WINDOW_ROWS)]
-    order = np.random.default_rng(np.random.SeedSequence([int(seed), 0xB0D6E7])).permutation(len(wins))
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xB0D6E7]))
+    weight = np.array([w[3] for w in wins])
+    order = np.argsort(-np.log(rng.random(len(wins))) / weight, kind="stable")   # Efraimidis-Spirakis keys
     kept, rows = [], 0
     for j in order:
         if rows + wins[j][0].shape[0] > max_rows and kept:

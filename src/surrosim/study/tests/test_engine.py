@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from surrosim.errors import StudyError
+from surrosim.errors import StudyError, ValidationError
 from surrosim.gsbm import load_gsbm
 from surrosim.study import Study, build_study
 from surrosim.study.engine import (
@@ -242,6 +242,52 @@ def test_the_row_budget_keeps_whole_windows_of_runs_and_their_groups():
         assert np.all(np.diff(u[:, 0]) == 1.0)                     # contiguous rows of one run
         assert grp == "abcd"[int(u[0, 0] // 10000)]                 # grouped by the run it came from
     assert row_budget(trajs, groups, 5000, seed=0)[1] == g and row_budget(trajs, groups, 5000, seed=1)[1] != g
+
+
+def test_the_row_budget_prefers_windows_of_rare_states():
+    from surrosim.study.engine import WINDOW_ROWS, rarity, row_budget
+
+    # twenty runs at rest, two that move: the moving windows are rare
+    rest = [(np.zeros((2000, 1)), np.zeros((2000, 1))) for _ in range(20)]
+    t = np.linspace(1.0, 2.0, 2000)[:, None]
+    moving = [(t, np.sin(7 * t)), (t, np.cos(5 * t))]
+    trajs = rest + moving
+    groups = [f"r{k}" for k in range(22)]
+    w = rarity(trajs)
+    assert all(np.all(x < w[20].min()) for x in w[:20])          # every row at rest is commoner than any moving one
+    cut, g = row_budget(trajs, groups, 6 * WINDOW_ROWS, seed=0)
+    moving_kept = sum(grp in ("r20", "r21") for grp in g)
+    # 10 of the 110 windows move; an unweighted draw of 6 would keep about half a moving window
+    assert moving_kept >= 4
+    assert row_budget(trajs, groups, 6 * WINDOW_ROWS, seed=0)[1] == g
+
+
+def test_inputs_excited_together_act_in_bursts(toy_file):
+    import dataclasses
+
+    from surrosim.sampling import InputChannel, bursts
+    from surrosim.study.engine import generate_runs
+
+    ch = InputChannel("u", -1.0, 1.0, rate_limit=50.0, rest=0.25)
+    u = np.full(20000, 0.9)
+    out = bursts(u, ch, 1e-3, np.random.default_rng(3), duty=0.5, hold_min=0.5, hold_max=2.0)
+    assert out[0] == 0.25 and np.all(np.abs(np.diff(out)) <= 50.0 * 1e-3 + 1e-12)
+    share = np.mean(out == 0.9)
+    assert 0.2 < share < 0.8                                      # bursts and pauses at rest
+    assert np.all((out == 0.9) | (out == 0.25) | (np.abs(np.diff(out, prepend=0.25)) > 0))
+    assert np.array_equal(out, bursts(u, ch, 1e-3, np.random.default_rng(3), duty=0.5, hold_min=0.5, hold_max=2.0))
+    assert np.array_equal(bursts(u, ch, 1e-3, np.random.default_rng(3), duty=0.0, hold_min=0.5, hold_max=2.0),
+                          np.full(20000, 0.25))
+    with pytest.raises(ValidationError, match="duty = 1.5 must be in"):
+        bursts(u, ch, 1e-3, np.random.default_rng(3), duty=1.5, hold_min=0.5, hold_max=2.0)
+    with pytest.raises(ValidationError, match="hold_min"):
+        bursts(u, ch, 1e-3, np.random.default_rng(3), duty=0.5, hold_min=3.0, hold_max=2.0)
+    study = Study.from_toml(toy_file)
+    two = dataclasses.replace(study, inputs=study.inputs + (dataclasses.replace(study.inputs[0], name="f2"),))
+    alone, both = generate_runs(two, [("force",), ("force", "f2")], 20.0, seed=1)
+    assert alone.meta["burst_duty"] == {} and set(both.meta["burst_duty"]) == {"force", "f2"}
+    rest = two.inputs[0].rest
+    assert np.mean(both.inputs[:, 0] == rest) > np.mean(alone.inputs[:, 0] == rest)
 
 
 @pytest.mark.slow

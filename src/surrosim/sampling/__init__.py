@@ -27,6 +27,7 @@ from .signals import (
     bursts,
     campaign_signals,
     parameter_space,
+    rate_limited,
     signal,
 )
 from .training import TrainingSet, lag_name, next_name, training_set
@@ -39,6 +40,6 @@ __all__ = [
     "Scenario", "SampleRun", "sample_runs", "simulate_scenario", "resample",
     "TrainingSet", "training_set", "lag_name", "next_name",
     "GENERATOR_KINDS", "KIND_PARAMS", "LOG_PARAMS", "InputChannel", "CampaignRun",
-    "signal", "parameter_space", "campaign_signals", "bursts",
+    "signal", "parameter_space", "campaign_signals", "bursts", "rate_limited",
     "bench_sampling",
 ]

@@ -29,7 +29,7 @@ from .runs import Scenario
 
 __all__ = [
     "GENERATOR_KINDS", "KIND_PARAMS", "LOG_PARAMS", "MAX_STEPS",
-    "InputChannel", "CampaignRun", "signal", "parameter_space", "campaign_signals", "bursts",
+    "InputChannel", "CampaignRun", "signal", "parameter_space", "campaign_signals", "bursts", "rate_limited",
 ]
 
 GENERATOR_KINDS = ("steps", "ramps", "sine", "chirp", "aprbs", "smooth")
@@ -392,6 +392,13 @@ def signal(kind: str, params: Mapping[str, float], duration: float, dt: float, c
     return u
 
 
+def rate_limited(u: np.ndarray, channel: InputChannel, dt: float) -> np.ndarray:
+    """``u`` clipped to the channel's range and slewed to its rate limit (steps at most
+    ``rate_limit * dt``; unchanged but for the clip when it has none)."""
+    out = np.clip(np.asarray(u, dtype=np.float64), channel.low, channel.high)
+    return _slew(out, channel.rate_limit * float(dt)) if channel.rate_limit is not None else out
+
+
 def bursts(u: np.ndarray, channel: InputChannel, dt: float, rng: np.random.Generator, *, duty: float,
            hold_min: float, hold_max: float) -> np.ndarray:
     """``u`` acting in bursts: held at ``channel.rest`` between them, within the rate limit.
@@ -446,11 +453,7 @@ def bursts(u: np.ndarray, channel: InputChannel, dt: float, rng: np.random.Gener
     on = rng.random(m) < d
     on[0] = False
     gate = np.repeat(on, ns)[:n]
-    out = np.where(gate, x, channel.rest)
-    np.clip(out, channel.low, channel.high, out=out)
-    if channel.rate_limit is not None:
-        out = _slew(out, channel.rate_limit * step)
-    return out
+    return rate_limited(np.where(gate, x, channel.rest), channel, step)
 
 
 def _band(duration: float, dt: float | None) -> tuple[float, float]:

@@ -43,7 +43,7 @@ from .._safeio import atomic_write_text, load_arrays, save_arrays
 from ..decompose import decompose, tear_candidates
 from ..decompose.dsm import DSM
 from ..errors import ModelFileError, StudyError, ValidationError
-from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary, resting_check
+from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary
 from ..gsbm import GSBM, Envelope, Stage, load_gsbm, save_gsbm
 from ..sampling import Scenario, sample_runs
 from ..sampling.signals import bursts, campaign_signals
@@ -791,16 +791,33 @@ def held_out_run(study: Study) -> tuple[np.ndarray, dict[str, Any]]:
                                                   "duration_s": d, "drawn": run.kinds}
 
 
+#: The resting check's disturbances: this many starts (the first undisturbed), each a pulse of
+#: this many seconds of every input at a seeded level within its range, then the inputs at rest.
+REST_STARTS, REST_PULSE_S = 8, 1.0
+
+
 def resting(study: Study, gsbm: GSBM, ref: SystemModel) -> dict[str, Any]:
-    """:func:`~surrosim.evaluate.resting_check` at the study's resting inputs (every input at its ``rest``).
+    """Does the GSBM settle where the reference settles, with every input at its ``rest``?
 
     The reference settles for :data:`REST_SETTLE_S` from its reset state; if its judged outputs
     still move by more than their tolerance over the next :data:`REST_SECONDS`, those inputs
-    have no resting state to judge and the check is skipped, with the reason.
+    have no resting state to judge and the check is skipped, with the reason. Otherwise both
+    models run :data:`REST_STARTS` times from the reference's reset state: undisturbed, and
+    after a pulse of :data:`REST_PULSE_S` s of every input at a seeded level (seed
+    ``validation.free_run_seed``), then :data:`REST_SETTLE_S` + :data:`REST_SECONDS` s at rest.
+    An output has returned when the GSBM's last value is within :data:`REST_TOLERANCE` times
+    its floor of the reference's on every start: a surrogate's spurious fixed point or limit
+    cycle near rest (which the training campaign never holds long) shows here. The
+    disturbance goes through the inputs, the only way into a reference whose state cannot be
+    set from the GSBM's (a reference that returns slowly, like a coasting car, is compared with
+    its own slow return, not with its rest).
     """
+    from ..sampling.signals import rate_limited
+
+    dt = study.system.dt
     u = np.array([i.rest for i in study.inputs])
-    settle = int(round(REST_SETTLE_S / study.system.dt))
-    n = settle + int(round(REST_SECONDS / study.system.dt))
+    settle = int(round(REST_SETTLE_S / dt))
+    n = settle + int(round(REST_SECONDS / dt))
     ref.reset(u0=u)
     frame = _record_frame(ref.simulate(np.tile(u, (n, 1))))
     outs = list(study.output_names)
@@ -809,10 +826,31 @@ def resting(study: Study, gsbm: GSBM, ref: SystemModel) -> dict[str, Any]:
     if any(abs(drift[c]) > tol[c] for c in outs):
         return {"skipped": "the reference itself is not at rest with every input at its rest value",
                 "reference_drift": drift}
-    start = {c: float(frame[c][settle]) for s in gsbm.stages for c in s.outputs if c in frame}
-    res = resting_check(gsbm, u, start, {c: float(frame[c][-1]) for c in outs}, tolerance=tol, seconds=REST_SECONDS,
-                        seed=study.validation.free_run_seed)
-    return {**res.to_dict(), "inputs": dict(zip(study.input_names, u.tolist(), strict=True)), "reference_drift": drift}
+    rng = np.random.default_rng(np.random.SeedSequence([int(study.validation.free_run_seed), 0x4E57]))
+    pulse = int(round(REST_PULSE_S / dt))
+    channels = [i.channel() for i in study.inputs]
+    ends_ref, ends_gsbm, levels = [], [], []
+    for k in range(REST_STARTS):
+        U = np.tile(u, (pulse + n, 1))
+        lv = u.copy() if k == 0 else np.array([rng.uniform(i.low, i.high) for i in study.inputs])
+        U[1:pulse + 1] = lv
+        for j, ch in enumerate(channels):
+            U[:, j] = rate_limited(U[:, j], ch, dt)
+        f, y = run_pair(study, gsbm, np.ascontiguousarray(U), ref)
+        ends_ref.append([float(f[c][-1]) for c in outs])
+        ends_gsbm.append([float(y[-1, gsbm.output_names.index(c)]) for c in outs])
+        levels.append(dict(zip(study.input_names, lv.tolist(), strict=True)))
+    R, G = np.array(ends_ref), np.array(ends_gsbm)
+    dev = np.where(np.isfinite(G), np.abs(G - R), np.inf)
+    rows = []
+    for j, c in enumerate(outs):
+        w = int(np.argmax(dev[:, j]))
+        rows.append({"output": c, "reference": float(R[w, j]), "tolerance": tol[c], "worst_end": float(G[w, j]),
+                     "worst_deviation": float(dev[w, j]), "worst_start": w, "returned": bool(dev[w, j] <= tol[c])})
+    return to_json_data({"passed": all(r["returned"] for r in rows), "starts": REST_STARTS,
+                         "seconds": (pulse + n) * dt, "pulse_s": pulse * dt, "seed": study.validation.free_run_seed,
+                         "pulses": levels, "outputs": rows,
+                         "inputs": dict(zip(study.input_names, u.tolist(), strict=True)), "reference_drift": drift})
 
 
 def validate(study: Study, root: Path) -> dict[str, Any]:

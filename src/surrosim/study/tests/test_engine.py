@@ -146,6 +146,8 @@ def test_validation_holds_the_resting_check_and_acceptance_needs_it(toy_build):
     val = json.loads((toy_build.root / "validation.json").read_text())
     rest = val["resting"]
     assert rest["starts"] == 8 and rest["inputs"] == {"force": 0.0}
+    assert rest["pulses"][0] == {"force": 0.0} and all(p["force"] != 0.0 for p in rest["pulses"][1:])
+    assert all(-40.0 <= p["force"] <= 40.0 for p in rest["pulses"])
     assert {o["output"] for o in rest["outputs"]} == {"position", "measured", "spring_force"}
     assert all(o["tolerance"] > 0 for o in rest["outputs"])
     scen_ok = all(s["accepted"] for s in val["scenarios"].values())

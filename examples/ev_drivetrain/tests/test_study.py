@@ -18,8 +18,8 @@ def test_the_study_file_loads_against_the_model():
     assert s.name == "ev-drivetrain" and s.overrides == ()          # automatic configuration only
     assert set(s.input_names) == {"accelerator", "brake", "grade"}
     assert [p.name for p in s.validation.scenarios] == ["hill-climb.json", "merge-and-exit.json",
-                                                        "ramp-accelerate-hold.json", "regen-descent.json",
-                                                        "stop-and-go.json", "town-errands.json"]
+                                                        "motorway-lift-off.json", "ramp-accelerate-hold.json",
+                                                        "regen-descent.json", "stop-and-go.json", "town-errands.json"]
     assert s.validation.free_run_seed != s.campaign.seed
     # the validation shapes are not the training generators
     assert not {"steps", "ramps"} & {k for i in s.inputs for k in i.excite}
@@ -30,8 +30,8 @@ def test_a_quick_build_runs_every_stage(tmp_path):
     res = build_study(Study.from_toml(STUDY), tmp_path / "ev", quick=True, workers=2)
     root = res.root
     val = json.loads((root / "validation.json").read_text())
-    assert set(val["scenarios"]) == {"hill-climb", "merge-and-exit", "ramp-accelerate-hold", "regen-descent",
-                                     "stop-and-go", "town-errands"}
+    assert set(val["scenarios"]) == {"hill-climb", "merge-and-exit", "motorway-lift-off", "ramp-accelerate-hold",
+                                     "regen-descent", "stop-and-go", "town-errands"}
     for sc in val["scenarios"].values():
         assert set(sc["outputs"]) == {"vehicle_speed", "motor_speed", "motor_torque", "dc_current",
                                       "battery_voltage", "battery_soc", "battery_temperature"}

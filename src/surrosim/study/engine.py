@@ -46,7 +46,7 @@ from ..errors import ModelFileError, StudyError, ValidationError
 from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary
 from ..gsbm import GSBM, Envelope, Stage, load_gsbm, save_gsbm
 from ..sampling import Scenario, sample_runs
-from ..sampling.signals import bursts, campaign_signals
+from ..sampling.signals import bursts, campaign_signals, rate_limited
 from ..surrogates import ANN, Kriging, Polynomial, select_step_map
 from ..surrogates.files import FAMILIES
 from ..surrogates.step_map import StepMap, load_step_map
@@ -269,43 +269,61 @@ def sample(study: Study, root: Path, quick: bool = False, workers: int | None = 
     return doc
 
 
+#: A coverage round branches at a row between these fractions of a run (time left to act).
+BRANCH_SPAN = (0.1, 0.75)
+
+
 def coverage_round(study: Study, root: Path, cov: dict[str, Any], k: int, n: int, duration: float) -> list[Scenario]:
-    """``n`` more runs like those that leave the crowded state most.
+    """``n`` more runs branched from states the runs so far reach away from the crowded one.
 
-    For each judged output that warns, every run so far is scored by the share of its rows
-    outside that output's fullest bin; the input subsets of the best third of the runs are
-    drawn again with new generator parameters (seed ``campaign.seed + k``).
+    A row of a run so far scores the share of the warning judged outputs that it holds outside
+    their fullest bin; ``n`` branch rows (between :data:`BRANCH_SPAN` of a run) are drawn with
+    probability in proportion to that score (seed ``campaign.seed + k``). A branch replays its
+    parent's inputs up to that row, so the reference is in the parent's state there, and goes
+    on with a fresh run's inputs (new generator parameters and an input subset of its own, from
+    rest, in bursts as in :func:`generate_runs`): a car braking alone from speed, which a
+    campaign from standstill rarely reaches. The replayed rows are the parent's: training
+    leaves them out (``prefix_rows`` in the run's metadata; :func:`training_runs`).
     """
-    warned = [c for c, v in cov.items() if v["warn"]]
-    runs = training_runs(root, columns=warned, upto=k - 1)
-    meta = _excited(root, upto=k - 1)
-    score = {}
-    for name, r in runs.items():
-        s = []
+    seed = study.campaign.seed + k
+    warned = [c for c, v in cov.items() if v["warn"]] or list(cov)
+    runs = training_runs(root, columns=[*study.input_names, *warned], upto=k - 1, whole=True)
+    names = sorted(runs)
+    dt = study.system.dt
+    T = max(int(round(duration / dt)), 1)
+    lo_b, hi_b = int(BRANCH_SPAN[0] * T), max(int(BRANCH_SPAN[1] * T), int(BRANCH_SPAN[0] * T) + 1)
+    cand, weight = [], []
+    for j, name in enumerate(names):
+        r = runs[name]
+        m = min(hi_b, r[warned[0]].size)
+        if m <= lo_b:
+            continue
+        out = np.zeros(m - lo_b)
         for c in warned:
-            lo, hi, share_bin = cov[c]["min"], cov[c]["max"], cov[c]["fullest_bin"]
+            lo, hi, full = cov[c]["min"], cov[c]["max"], cov[c]["fullest_bin"]
             edges = np.linspace(lo, hi if hi > lo else lo + 1.0, COVERAGE_BINS + 1)
-            b = np.clip(np.searchsorted(edges, r[c], side="right") - 1, 0, COVERAGE_BINS - 1)
-            s.append(float(np.mean(b != share_bin)))
-        score[name] = float(np.mean(s))
-    ranked = sorted(score, key=lambda x: (-score[x], x))
-    best = [b for b in ranked[: max(1, len(score) // 3)] if score[b] > 0] or ranked[:1]
-    pool = [tuple(meta[b]) for b in best if b in meta] or [study.input_names]
-    subsets = [pool[j % len(pool)] for j in range(n)]
-    return generate_runs(study, subsets, duration, study.campaign.seed + k, prefix=f"more{k}")
-
-
-def _excited(root: Path, upto: int | None = None) -> dict[str, list[str]]:
-    """Which inputs each stored run excited (from the parts' metadata)."""
-    import pyarrow.parquet as pq
-
-    out = {}
-    for f in _parts(root, upto):
-        md = json.loads((pq.read_schema(f).metadata or {}).get(b"surrosim", b"{}"))
-        sm = md.get("scenario_meta", {})
-        if "excited" in sm:
-            out[md.get("scenario", f.stem)] = list(sm["excited"])
-    return out
+            bins = np.clip(np.searchsorted(edges, r[c][lo_b:m], side="right") - 1, 0, COVERAGE_BINS - 1)
+            out += bins != full
+        cand.append(np.column_stack([np.full(m - lo_b, j), np.arange(lo_b, m)]))
+        weight.append(out / len(warned))
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xB4A2C4]))
+    C, W = np.concatenate(cand), np.concatenate(weight)
+    if not np.any(W > 0):
+        W = np.ones_like(W)
+    keys = np.where(W > 0, -np.log(rng.random(W.size)) / np.where(W > 0, W, 1.0), np.inf)
+    picks = C[np.argsort(keys, kind="stable")[:n]]
+    fresh = generate_runs(study, excited_subsets(study.input_names, n, seed), duration, seed, prefix=f"more{k}")
+    channels = [i.channel() for i in study.inputs]
+    out_runs = []
+    for f, (j, row) in zip(fresh, picks, strict=False):
+        parent = runs[names[int(j)]]
+        row = int(row)
+        U = np.vstack([np.column_stack([parent[c][:row] for c in study.input_names]), f.inputs[:T - row]])
+        for c, ch in enumerate(channels):
+            U[:, c] = rate_limited(U[:, c], ch, dt)
+        out_runs.append(Scenario(f.id, np.ascontiguousarray(U), seed=f.seed,
+                                 meta={**f.meta, "branch": {"from": names[int(j)], "row": row}, "prefix_rows": row}))
+    return out_runs
 
 
 def _parts(root: Path, upto: int | None = None) -> list[Path]:
@@ -335,11 +353,9 @@ def coverage(root: Path, columns: Sequence[str], upto: int | None = None) -> dic
     A judged output that sits in one bin for most of the campaign (a car that stands still
     while both pedals are pressed) is sampled where it matters least; ``warn`` says so.
     """
-    import pyarrow.parquet as pq
-
     out = {}
-    files = _parts(root, upto)
-    values = {c: np.concatenate([pq.read_table(f, columns=[c]).column(0).to_numpy() for f in files]) for c in columns}
+    runs = training_runs(root, columns=columns, upto=upto)
+    values = {c: np.concatenate([r[c] for r in runs.values()]) for c in columns}
     for c, v in values.items():
         lo, hi = float(v.min()), float(v.max())
         counts = np.histogram(v, bins=COVERAGE_BINS, range=(lo, hi if hi > lo else lo + 1.0))[0]
@@ -354,15 +370,21 @@ def _file_sha(path: Path | None) -> str | None:
 
 
 def training_runs(root: Path, columns: Sequence[str] | None = None,
-                  upto: int | None = None) -> dict[str, dict[str, np.ndarray]]:
-    """Every training run of the campaign and its coverage rounds: scenario -> column -> values at every step."""
+                  upto: int | None = None, whole: bool = False) -> dict[str, dict[str, np.ndarray]]:
+    """Every training run of the campaign and its coverage rounds: scenario -> column -> values at every step.
+
+    A branched run (:func:`coverage_round`) starts where it leaves its parent, unless ``whole``
+    (its replayed rows are its parent's)."""
     import pyarrow.parquet as pq
 
     runs = {}
     for f in _parts(root, upto):
-        t = pq.read_table(f, columns=None if columns is None else ["scenario", "time", *columns]).to_pandas()
-        t = t.sort_values("time")
-        runs[str(t["scenario"].iloc[0])] = {c: t[c].to_numpy(dtype=float) for c in t.columns if c not in ("scenario", "dt")}
+        table = pq.read_table(f, columns=None if columns is None else ["scenario", "time", *dict.fromkeys(columns)])
+        md = json.loads((table.schema.metadata or {}).get(b"surrosim", b"{}"))
+        skip = 0 if whole else int(md.get("scenario_meta", {}).get("prefix_rows", 0))
+        t = table.to_pandas().sort_values("time")
+        runs[str(t["scenario"].iloc[0])] = {c: t[c].to_numpy(dtype=float)[skip:] for c in t.columns
+                                           if c not in ("scenario", "dt")}
     return dict(sorted(runs.items()))
 
 

@@ -215,11 +215,19 @@ def test_fit_compares_strides_by_free_run_score_and_static_maps_follow(toy_build
         assert all(m["stride"] == dyn["stride"] for m in sub["maps"])
 
 
-def test_a_coverage_round_repeats_the_subsets_of_the_runs_that_leave_the_crowded_state(tmp_path, toy_file):
+def test_a_coverage_round_branches_from_the_states_away_from_the_crowded_one(tmp_path, toy_file):
     from surrosim.sampling import sample_runs
-    from surrosim.study.engine import _factory, coverage, coverage_round, generate_runs
+    from surrosim.study.engine import (
+        BRANCH_SPAN,
+        _factory,
+        coverage,
+        coverage_round,
+        generate_runs,
+        training_runs,
+    )
 
     study = Study.from_toml(toy_file)
+    T = int(round(2.0 / study.system.dt))
     # the toy's runs, one excited, five held at rest
     runs = generate_runs(study, [("force",), (), (), (), (), ()], 2.0, seed=3)
     sample_runs(_factory(study), runs, out_dir=tmp_path / "dataset", config={"t": 1}, workers=1, states=[])
@@ -227,7 +235,24 @@ def test_a_coverage_round_repeats_the_subsets_of_the_runs_that_leave_the_crowded
     assert cov["position"]["warn"]                       # five of six runs sit at rest
     more = coverage_round(study, tmp_path, cov, 1, 4, 2.0)
     assert [r.id for r in more] == ["more1-000", "more1-001", "more1-002", "more1-003"]
-    assert all(r.meta["excited"] == ["force"] for r in more)   # the subset of the one run that moved
+    assert all(r.meta["branch"]["from"] == "run-000" for r in more)   # the one run that left rest
+    for r in more:
+        row = r.meta["branch"]["row"]
+        assert r.meta["prefix_rows"] == row and BRANCH_SPAN[0] * T <= row < BRANCH_SPAN[1] * T
+        assert r.inputs.shape == (T, 1)
+        assert np.array_equal(r.inputs[:row], runs[0].inputs[:row])  # the parent's inputs up to the branch
+    again = coverage_round(study, tmp_path, cov, 1, 4, 2.0)
+    assert [r.meta["branch"] for r in again] == [r.meta["branch"] for r in more]
+    # training reads a branch from where it leaves its parent
+    sample_runs(_factory(study), more[:1], out_dir=tmp_path / "dataset+1", config={"t": 1}, workers=1, states=[])
+    (tmp_path / "sample.json").write_text(json.dumps({"rounds": [{}, {}]}))
+    whole = training_runs(tmp_path, columns=["position"], whole=True)
+    cut = training_runs(tmp_path, columns=["position"])
+    row = more[0].meta["prefix_rows"]
+    assert whole["more1-000"]["position"].size == T and cut["more1-000"]["position"].size == T - row
+    np.testing.assert_allclose(whole["more1-000"]["position"][:row], whole["run-000"]["position"][:row], rtol=0,
+                               atol=1e-12)
+    assert cut["run-000"]["position"].size == T
 
 
 def test_the_row_budget_keeps_whole_windows_of_runs_and_their_groups():

@@ -2,9 +2,22 @@
 
 :class:`Study` is the typed, frozen study (``Study.from_toml``); :func:`build` runs analyze ->
 sample -> fit -> assemble -> validate -> bench -> report on it. The engine imports the stages
-only, never a particular model (import-linter contract).
+only, never a particular model (import-linter contract). :mod:`surrosim.study.built` runs a
+finished build on its own: simulate, real time, FMU export, from its recorded initial state.
 """
 
+from .built import (
+    INITIAL_FILE,
+    RealtimeGSBM,
+    RealtimeSetup,
+    export_built_fmu,
+    initial_state,
+    is_build,
+    realtime_setup,
+    run_scenario,
+    simulate_built,
+    simulate_reference,
+)
 from .engine import (
     STAGES,
     BuildResult,
@@ -33,4 +46,6 @@ from .spec import (
 
 __all__ = ["Study", "SystemSpec", "InputSpec", "OutputSpec", "CampaignSpec", "DecompositionSpec", "FitSpec",
            "ValidationSpec", "RealtimeSpec", "MapOverride", "build_study", "format_metrics", "init_study", "BuildResult", "STAGES", "default_out",
-           "load_built_study", "validate_built", "bench_built", "format_validation", "InputScenario", "load_input_scenario", "save_input_scenario"]
+           "load_built_study", "validate_built", "bench_built", "format_validation", "InputScenario", "load_input_scenario", "save_input_scenario",
+           "INITIAL_FILE", "initial_state", "simulate_built", "simulate_reference", "run_scenario", "is_build",
+           "RealtimeGSBM", "RealtimeSetup", "realtime_setup", "export_built_fmu"]

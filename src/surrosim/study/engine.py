@@ -669,7 +669,8 @@ def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str
 
 # -------------------------------------------------------------------------- 4. assemble
 def assemble(study: Study, root: Path) -> GSBM:
-    """Chain the fitted maps in submodel order into the GSBM (``gsbm.npz``)."""
+    """Chain the fitted maps in submodel order into the GSBM (``gsbm.npz``); record its start state at
+    rest (``initial.json``, :func:`surrosim.study.built.write_initial`)."""
     rep = read_json(root / "fit.json", "fit report", error=ModelFileError)
     stages = []
     for name, sub in rep["submodels"].items():
@@ -682,7 +683,11 @@ def assemble(study: Study, root: Path) -> GSBM:
     U = np.concatenate([np.column_stack([r[c] for c in study.input_names]) for r in runs.values()])
     gsbm = GSBM(stages, dt=study.system.dt, input_names=study.input_names, output_names=study.output_names,
                 envelope=Envelope.from_data(study.input_names, U))
-    save_gsbm(gsbm, root / "gsbm.npz")
+    h = save_gsbm(gsbm, root / "gsbm.npz")
+    # the start state of runs without the reference beside the GSBM (built imports this module)
+    from .built import write_initial
+
+    write_initial(study, root, gsbm, h)
     return gsbm
 
 

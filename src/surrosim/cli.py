@@ -149,20 +149,28 @@ def scenarios(
 
 @app.command()
 def simulate(
-    scenario: Annotated[str, typer.Argument(help="Bundled scenario name, or a scenario file (.json); a file named like a bundled scenario needs a path, e.g. ./bump.")],
+    scenario: Annotated[str, typer.Argument(help="Bundled scenario name, or a scenario file (.json); a file named like a bundled scenario needs a path, e.g. ./bump. For a study: its version-2 scenario file.")],
     out: Annotated[Path, typer.Option("--out", help="Time series to write: .csv or .parquet.")],
-    model: Annotated[str, typer.Option("--model", help="'reference' or a study directory holding a GSBM.")] = "reference",
-    plot: Annotated[Path | None, typer.Option("--plot", help="Also draw the main outputs to this PNG.")] = None,
-    params: Annotated[Path | None, typer.Option("--params", help="Vehicle parameter file (the bundled params.json format) for the reference.")] = None,
+    model: Annotated[str, typer.Option("--model", help="'reference', a study directory holding a GSBM, or a build of a study file (surrosim build STUDY.toml --out DIR): its GSBM from its recorded initial state.")] = "reference",
+    study: Annotated[Path | None, typer.Option("--study", help="With --model reference: run this study's reference (a study file, or a build folder of one) on a version-2 scenario; same columns as the GSBM of its build.")] = None,
+    plot: Annotated[Path | None, typer.Option("--plot", help="Also draw the main outputs to this PNG (the bundled vehicle).")] = None,
+    params: Annotated[Path | None, typer.Option("--params", help="Parameter file for the reference: the vehicle's (bundled params.json format), or with --study STUDY.toml the study model's.")] = None,
 ) -> None:
-    """Run a model over a scenario and write its time series (SI units, radians)."""
+    """Run a model over a scenario and write its time series (SI units, radians).
+
+    On a study: `--model BUILD` (the GSBM) or `--model reference --study STUDY.toml|BUILD` write
+    the same columns: time, the study's inputs, its judged outputs.
+    """
+    if study is not None or _is_build(model):
+        _simulate_study(scenario, out, model, study, plot, params)
+        return
     from ._lock import file_lock
-    from ._safeio import atomic_write
     from .vehicle import get_scenario, simulate_scenario
 
     try:
         if out.suffix not in (".csv", ".parquet"):
             raise SurrosimError(f"--out {str(out)!r}: expected a .csv or .parquet file name.")
+        _refuse_study_scenario(scenario, model)
         if model != "reference" and not Path(model).is_dir():
             raise SurrosimError(f"--model {model!r}: expected 'reference' or a study directory (from surrosim fit).")
         if params is not None and model != "reference":
@@ -187,10 +195,7 @@ def simulate(
 
                 df = simulate_gsbm(Path(model), sc)  # free run, road located from the GSBM's own distance
             progress(2, 2, "done")
-            if out.suffix == ".csv":
-                atomic_write(out, lambda fh: fh.write(df.to_csv(index=False).encode()))
-            else:
-                atomic_write(out, lambda fh: df.to_parquet(fh, index=False))
+            _write_table(df, out)
         if plot is not None:
             from .vehicle.plot import plot_outputs
 
@@ -198,6 +203,64 @@ def simulate(
         for e in df.attrs.get("outside_envelope", []):
             err.print(f"[yellow]warning:[/] {escape(e.describe(float(df['time'].iloc[1]) if len(df) > 1 else None, len(df)))}",
                       soft_wrap=True, highlight=False)
+        _say(f"wrote {out} ({len(df)} rows, {len(df.columns)} columns)")
+    except SurrosimError as exc:
+        _fail(exc)
+
+
+def _write_table(df, out: Path) -> None:
+    """Write a time series atomically as CSV or Parquet (by ``out``'s suffix)."""
+    from ._safeio import atomic_write
+
+    if out.suffix == ".csv":
+        atomic_write(out, lambda fh: fh.write(df.to_csv(index=False).encode()))
+    else:
+        atomic_write(out, lambda fh: df.to_parquet(fh, index=False))
+
+
+def _is_build(model: str | Path) -> bool:
+    from .study import is_build
+
+    return model != "reference" and is_build(model)
+
+
+def _refuse_study_scenario(scenario: str, model: str) -> None:
+    """A version-2 (study) scenario given to the vehicle's paths: say what it needs."""
+    from .study.built import scenario_version
+
+    if scenario_version(scenario) == 2:
+        what = "--model reference" if model == "reference" else f"--model {model!r} (not a build of a study file)"
+        raise SurrosimError(f"{scenario!r} is a study's scenario (version 2) and {what} runs the bundled vehicle; "
+                            "give --model BUILD (a folder from `surrosim build STUDY.toml`) or --model reference "
+                            "--study STUDY.toml.")
+
+
+def _warn(text: str) -> None:
+    err.print(f"[yellow]warning:[/] {escape(text)}", soft_wrap=True, highlight=False)
+
+
+def _simulate_study(scenario: str, out: Path, model: str, study: Path | None, plot: Path | None,
+                    params: Path | None) -> None:
+    from ._lock import file_lock
+    from .study import run_scenario
+
+    try:
+        if out.suffix not in (".csv", ".parquet"):
+            raise SurrosimError(f"--out {str(out)!r}: expected a .csv or .parquet file name.")
+        if plot is not None:
+            raise SurrosimError(f"--plot {str(plot)!r}: draws the bundled vehicle's outputs; on a study, compare the "
+                                "written columns, or see the build's validation/*.png.")
+        _check_out("--out", out)
+        with file_lock(out, "simulate"), _progress("simulate") as progress:
+            progress(0, 1, f"running {scenario}")
+            df = run_scenario(scenario, model=model, study=study, params=params)
+            progress(1, 1, "done")
+            _write_table(df, out)
+        dt = float(df["time"].iloc[1]) if len(df) > 1 else None
+        for e in df.attrs.get("outside_envelope", []):
+            _warn(e.describe(dt, len(df)))
+        for note in df.attrs.get("notes", []):
+            _warn(note)
         _say(f"wrote {out} ({len(df)} rows, {len(df.columns)} columns)")
     except SurrosimError as exc:
         _fail(exc)
@@ -426,19 +489,35 @@ def init(
 
 @app.command("export-fmu")
 def export_fmu(
-    study: Annotated[Path, typer.Argument(help="Study directory holding models/gsbm.npz (assembled if absent).")],
+    study: Annotated[Path, typer.Argument(help="Study directory holding models/gsbm.npz (assembled if absent), or a build of a study file (its gsbm.npz and initial.json).")],
     out: Annotated[Path, typer.Option("--out", help="Target .fmu file.")],
-    initial_speed: Annotated[float, typer.Option("--initial-speed", help="Default start speed (m/s).")] = 0.0,
-    also_speed: Annotated[list[float] | None, typer.Option("--also-speed", help="Further start speeds (m/s) the FMU accepts; repeatable.")] = None,
+    initial_speed: Annotated[float | None, typer.Option("--initial-speed", help="The vehicle: default start speed (m/s; default 0).")] = None,
+    also_speed: Annotated[list[float] | None, typer.Option("--also-speed", help="The vehicle: further start speeds (m/s) the FMU accepts; repeatable.")] = None,
 ) -> None:
-    """Export the study's GSBM as an FMI 2.0 co-simulation FMU (driver and road inputs, 1 ms step)."""
+    """Export the study's GSBM as an FMI 2.0 co-simulation FMU.
+
+    The vehicle: driver and road inputs, 1 ms step. A build of a study file: the study's inputs and
+    judged outputs by name, its system.dt, starting from the build's initial.json.
+    """
     from ._lock import file_lock
-    from .pipeline.fmu import export_vehicle_fmu
 
     try:
+        built = _is_build(study)
+        if built and (initial_speed is not None or also_speed):
+            flag = "--initial-speed" if initial_speed is not None else "--also-speed"
+            raise SurrosimError(f"{flag}: a start speed is the bundled vehicle's; the FMU of the study build "
+                                f"{str(study)!r} starts from the state its build recorded (initial.json).")
         _check_out("--out", out)
         with file_lock(out, "export-fmu"):
-            path = export_vehicle_fmu(study, out, initial_speed=initial_speed, initial_speeds=tuple(also_speed or ()))
+            if built:
+                from .study import export_built_fmu
+
+                path = export_built_fmu(study, out)
+            else:
+                from .pipeline.fmu import export_vehicle_fmu
+
+                path = export_vehicle_fmu(study, out, initial_speed=0.0 if initial_speed is None else initial_speed,
+                                          initial_speeds=tuple(also_speed or ()))
     except SurrosimError as exc:
         _fail(exc)
     _say(f"wrote {path}")
@@ -446,9 +525,9 @@ def export_fmu(
 
 @app.command()
 def realtime(
-    scenario: Annotated[str, typer.Option("--scenario", help="Bundled name or scenario file (./NAME for a file named like a bundled one): driver inputs and road.")],
-    model: Annotated[str, typer.Option("--model", help="'reference' or a study directory holding a GSBM.")] = "reference",
-    fallback: Annotated[bool, typer.Option("--fallback", help="With --model STUDY: run the reference while the inputs are outside the GSBM's training envelope.")] = False,
+    scenario: Annotated[str, typer.Option("--scenario", help="Bundled name or scenario file (./NAME for a file named like a bundled one): driver inputs and road; with --model BUILD a version-2 file of its study.")],
+    model: Annotated[str, typer.Option("--model", help="'reference', a study directory holding a GSBM, or a build of a study file (surrosim build STUDY.toml --out DIR).")] = "reference",
+    fallback: Annotated[bool, typer.Option("--fallback", help="With --model STUDY (the vehicle): run the reference while the inputs are outside the GSBM's training envelope.")] = False,
     hold_steps: Annotated[int, typer.Option("--hold-steps", help="Steps back inside the envelope before the GSBM takes over again (with --fallback).")] = 100,
     duration: Annotated[float | None, typer.Option(help="Seconds to run (default: the scenario's duration).")] = None,
     udp_in: Annotated[str | None, typer.Option("--udp-in", help="HOST:PORT to receive live driver inputs on.")] = None,
@@ -461,7 +540,12 @@ def realtime(
     late: Annotated[str, typer.Option(help="Late-step policy: catch_up or skip.")] = "catch_up",
     out: Annotated[Path | None, typer.Option("--out", help="Directory for report.json and the recording.")] = None,
 ) -> None:
-    """Pace a model to wall-clock at its step (1 kHz), driven by a scenario or live over UDP."""
+    """Pace a model to wall-clock at its step (1 kHz), driven by a scenario or live over UDP.
+
+    On a build of a study file (--model BUILD): its GSBM at the study's realtime.dt from the build's
+    initial state, --scenario a version-2 file, --udp-in checked against the study's input ranges;
+    --fallback is the bundled vehicle's only.
+    """
     from rich.live import Live
     from rich.markup import escape
 
@@ -484,23 +568,38 @@ def realtime(
         peer = parse_address(udp_peer, who="--udp-peer") if udp_peer is not None else None
         key = load_key(udp_key_file) if udp_in else None
         _check_out_dir("--out", out)
-        sc = get_scenario(scenario)
-        if model == "reference":
-            if fallback:
-                raise SurrosimError("--fallback needs --model STUDY (a GSBM to guard with the reference).")
-            m = VehicleModel(sc.road, initial_speed=sc.initial_speed)
-        else:
-            from .pipeline.handover import guarded_vehicle
+        if _is_build(model):
+            from .study import realtime_setup
 
-            if not Path(model).is_dir():
-                raise SurrosimError(f"--model {model!r}: expected 'reference' or a study directory (from surrosim build).")
-            m = guarded_vehicle(model, sc.road, fallback=fallback, hold_steps=hold_steps, initial_speed=sc.initial_speed)
-        if udp_in:
-            # physical limits from the reference's ports; leaving the GSBM's envelope is the guard's business
-            source = UdpInputSource(udp_in, m.input_names, ranges=input_ranges(VehicleModel(sc.road)), peer=peer,
-                                    key=key, window=udp_window, resync_after=udp_resync_after)
+            setup = realtime_setup(model, scenario, fallback=fallback)
+            m, run_for = setup.model, setup.duration
+            for note in setup.notes:
+                _warn(note)
+            if udp_in:   # the study's input ranges; a live source holds the rest values until its first packet
+                source = UdpInputSource(udp_in, m.input_names, ranges=setup.ranges, initial=setup.rest, peer=peer,
+                                        key=key, window=udp_window, resync_after=udp_resync_after)
+            else:
+                source = ArrayInput(setup.inputs)
         else:
-            source = ArrayInput(sc.driver_inputs(m.dt))
+            _refuse_study_scenario(scenario, model)
+            sc = get_scenario(scenario)
+            run_for = sc.duration
+            if model == "reference":
+                if fallback:
+                    raise SurrosimError("--fallback needs --model STUDY (a GSBM to guard with the reference).")
+                m = VehicleModel(sc.road, initial_speed=sc.initial_speed)
+            else:
+                from .pipeline.handover import guarded_vehicle
+
+                if not Path(model).is_dir():
+                    raise SurrosimError(f"--model {model!r}: expected 'reference' or a study directory (from surrosim build).")
+                m = guarded_vehicle(model, sc.road, fallback=fallback, hold_steps=hold_steps, initial_speed=sc.initial_speed)
+            if udp_in:
+                # physical limits from the reference's ports; leaving the GSBM's envelope is the guard's business
+                source = UdpInputSource(udp_in, m.input_names, ranges=input_ranges(VehicleModel(sc.road)), peer=peer,
+                                        key=key, window=udp_window, resync_after=udp_resync_after)
+            else:
+                source = ArrayInput(sc.driver_inputs(m.dt))
         pub = UdpStatePublisher(udp_out, m.output_names, dt=m.dt, decimation=decimation) if udp_out else None
         with Live(console=err, refresh_per_second=4) as live:
             def show(s) -> None:
@@ -510,7 +609,7 @@ def realtime(
                             + (f"  peer {escape(s.input_peer or 'none yet')}  dropped {s.input_packets['dropped']}"
                                if s.input_packets is not None else ""))
 
-            result = run_realtime(m, source, publisher=pub, duration=duration or sc.duration, late=late, on_status=show)
+            result = run_realtime(m, source, publisher=pub, duration=duration or run_for, late=late, on_status=show)
         if out is not None:
             from ._lock import file_lock
 

@@ -1,0 +1,45 @@
+"""Copies of a finished build for the tests of running it on its own (test_built, test_cli_built)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from surrosim.study import INITIAL_FILE
+
+TOY = Path(__file__).parent / "toy"
+RAMPS = TOY / "ramps.json"
+#: A start state away from the toy's rest (all zeros), to see it carried into every run.
+MOVED = {"position": 0.3, "velocity": -0.4, "spring_force": -25.0, "measured": 0.1}
+
+
+def copy_build(root: Path, dest: Path, without: tuple[str, ...] = ()) -> Path:
+    """What a build needs to run on its own (study record, GSBM, start state), less ``without``."""
+    dest.mkdir(parents=True)
+    for name in ("study.json", "study.toml", "gsbm.npz", INITIAL_FILE):
+        if name not in without:
+            shutil.copyfile(root / name, dest / name)
+    return dest
+
+
+def moved_build(root: Path, dest: Path) -> Path:
+    """A copy whose recorded start state is :data:`MOVED` (same GSBM, so the record stays valid)."""
+    out = copy_build(root, dest)
+    doc = json.loads((out / INITIAL_FILE).read_text())
+    assert set(doc["state"]) == set(MOVED)
+    (out / INITIAL_FILE).write_text(json.dumps({**doc, "state": MOVED}))
+    return out
+
+
+def narrow_build(root: Path, dest: Path, lo: float = -10.0, hi: float = 10.0) -> Path:
+    """A copy whose GSBM was trained (its envelope says) on force in [lo, hi] N only."""
+    from surrosim.gsbm import GSBM, Envelope, load_gsbm, save_gsbm
+
+    out = copy_build(root, dest)
+    g = load_gsbm(out / "gsbm.npz")
+    h = save_gsbm(GSBM(g.stages, dt=g.dt, input_names=g.input_names, output_names=g.output_names,
+                       envelope=Envelope(g.input_names, [lo], [hi])), out / "gsbm.npz")
+    doc = json.loads((out / INITIAL_FILE).read_text())
+    (out / INITIAL_FILE).write_text(json.dumps({**doc, "model_hash": h}))
+    return out

@@ -1,0 +1,154 @@
+"""A finished study build on its own (surrosim.study.built): its recorded start state, the GSBM's
+and the reference's runs over a scenario file, the real-time model. The commands on a build:
+src/surrosim/tests/test_cli_built.py."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from surrosim.errors import ModelFileError, ScenarioError, ValidationError
+from surrosim.gsbm import load_gsbm, model_hash
+from surrosim.study import (
+    INITIAL_FILE,
+    RealtimeGSBM,
+    Study,
+    initial_state,
+    load_input_scenario,
+    realtime_setup,
+    run_scenario,
+    simulate_built,
+    simulate_reference,
+)
+from surrosim.study.built import fmu_model_name
+from surrosim.study.engine import _initial, reference_model, run_pair
+
+from ._builds import MOVED, RAMPS, copy_build, moved_build, narrow_build
+
+pytestmark = pytest.mark.slow
+
+
+def _ramps_inputs(study: Study) -> np.ndarray:
+    return load_input_scenario(RAMPS, study.inputs).inputs(study.inputs, study.system.dt)
+
+
+def _scenario(tmp_path, name: str, force: list[float], time: list[float] | None = None, **extra) -> str:
+    path = tmp_path / f"{name}.json"
+    t = time or [0.0, 0.5]
+    path.write_text(json.dumps({"format": "surrosim-scenario", "version": 2, "name": name, "duration": t[-1],
+                                "inputs": {"time": t, "force": force, **extra}}))
+    return str(path)
+
+
+def test_assemble_records_the_references_first_frame_at_rest(toy_build, toy_file):
+    root = toy_build.root
+    study = Study.from_toml(toy_file)
+    gsbm = load_gsbm(root / "gsbm.npz")
+    doc = json.loads((root / INITIAL_FILE).read_text())
+    assert doc["model_hash"] == model_hash(gsbm) and doc["inputs"] == {"force": 0.0}
+    # the validation's start: the reference's first recorded frame of a scenario that starts at rest
+    U = _ramps_inputs(study)
+    assert U[0, 0] == study.input("force").rest
+    frame, y = run_pair(study, gsbm, U, reference_model(study))
+    start = initial_state(root)
+    assert start == _initial(gsbm, frame) and set(start) == set(gsbm.state_names)
+    # so the GSBM run on its own is the validation's free run, bit for bit
+    df = simulate_built(root, RAMPS)
+    np.testing.assert_array_equal(df[list(gsbm.output_names)].to_numpy(), y)
+
+
+def test_a_missing_stale_or_malformed_start_state_is_refused_with_the_command_that_writes_it(toy_build, tmp_path):
+    old = copy_build(toy_build.root, tmp_path / "old", without=(INITIAL_FILE,))
+    with pytest.raises(ModelFileError, match=rf"has no initial\.json.*`surrosim build \S+study\.toml --out {old} "
+                                             rf"--stage assemble`"):
+        initial_state(old)
+    with pytest.raises(ModelFileError, match="has no initial.json"):
+        simulate_built(old, RAMPS)
+    stale = copy_build(toy_build.root, tmp_path / "stale")
+    doc = json.loads((stale / INITIAL_FILE).read_text())
+    (stale / INITIAL_FILE).write_text(json.dumps({**doc, "model_hash": "0" * 64}))
+    with pytest.raises(ModelFileError, match="recorded for the GSBM 000000000000"):
+        initial_state(stale)
+    (stale / INITIAL_FILE).write_text(json.dumps({**doc, "state": {"position": None, "velocity": "fast"}}))
+    with pytest.raises(ModelFileError, match=r"2 problems(.|\n)*state\.position = None(.|\n)*state\.velocity = 'fast'"):
+        initial_state(stale)
+    nogsbm = copy_build(toy_build.root, tmp_path / "nogsbm", without=("gsbm.npz",))
+    with pytest.raises(ModelFileError, match=rf"holds no assembled GSBM \(gsbm.npz\).*--out {nogsbm}`"):
+        simulate_built(nogsbm, RAMPS)
+    with pytest.raises(ValidationError, match="is not a build of a study file"):
+        simulate_built(tmp_path, RAMPS)
+
+
+def test_the_gsbm_starts_from_the_recorded_state_and_notes_a_scenario_that_does_not_start_at_rest(toy_build, tmp_path):
+    moved = moved_build(toy_build.root, tmp_path / "moved")
+    df = simulate_built(moved, RAMPS)
+    assert list(df.columns) == ["time", "force", "position", "measured", "spring_force"]
+    for c in ("position", "measured", "spring_force"):
+        assert df[c].iloc[0] == MOVED[c]
+    assert df.attrs["notes"] == [] and df.attrs["outside_envelope"] == []   # starts at rest, inside training
+    hard = simulate_built(moved, _scenario(tmp_path, "hard", [40.0, 40.0]))
+    assert len(hard) == 500 and (hard["force"] == 40.0).all()
+    assert hard.attrs["notes"] and "starts with force = 40 N (rest 0)" in hard.attrs["notes"][0]
+    assert hard.attrs["outside_envelope"] == []                             # training reached [-40, 40] N
+
+
+def test_inputs_outside_the_training_envelope_are_reported(toy_build, tmp_path):
+    narrow = narrow_build(toy_build.root, tmp_path / "narrow")
+    (e,) = simulate_built(narrow, RAMPS).attrs["outside_envelope"]
+    assert (e.name, e.lo, e.hi, e.low, e.high) == ("force", -10.0, 10.0, -15.0, 25.0)
+    assert abs(e.first - 1600) <= 1   # the ramp to 25 N from t = 1 s passes 10 N at 1 + 1.5 * 10 / 25 s (rounding)
+
+
+def test_the_reference_writes_the_gsbms_columns_from_a_study_file_or_its_build(toy_build, toy_file, tmp_path):
+    study = Study.from_toml(toy_file)
+    ref = simulate_reference(study, RAMPS)
+    gs = simulate_built(toy_build.root, RAMPS)
+    assert list(ref.columns) == list(gs.columns) and len(ref) == len(gs) == 8000
+    np.testing.assert_array_equal(ref[["time", "force"]].to_numpy(), gs[["time", "force"]].to_numpy())
+    frame, _ = run_pair(study, load_gsbm(toy_build.root / "gsbm.npz"), _ramps_inputs(study), reference_model(study))
+    np.testing.assert_array_equal(ref["spring_force"].to_numpy(), frame["spring_force"])
+    via_build = run_scenario(RAMPS, model="reference", study=toy_build.root)
+    np.testing.assert_array_equal(via_build.to_numpy(), ref.to_numpy())
+    heavy = tmp_path / "heavy.json"
+    heavy.write_text(json.dumps({"mass": 8.0}))
+    slow = run_scenario(RAMPS, model="reference", study=toy_file, params=heavy)
+    # four times the mass: early in the ramp (x ~ F t^3 / m) the heavy cart is far behind
+    assert np.all(slow["position"].to_numpy()[1100:1500] < 0.5 * ref["position"].to_numpy()[1100:1500])
+    with pytest.raises(ValidationError, match="needs --study"):
+        run_scenario(RAMPS, model="reference")
+    with pytest.raises(ValidationError, match="records its parameter file"):
+        run_scenario(RAMPS, model="reference", study=toy_build.root, params=heavy)
+    with pytest.raises(ScenarioError, match=r"inputs\.torque is not an input of the study"):
+        simulate_reference(study, _scenario(tmp_path, "bad", [0.0, 1.0], torque=[0.0, 1.0]))
+
+
+def test_a_real_time_step_of_several_system_steps_holds_the_input(toy_build):
+    gsbm = load_gsbm(toy_build.root / "gsbm.npz")
+    start = initial_state(toy_build.root, gsbm)
+    m = RealtimeGSBM(gsbm, start, 2 * gsbm.dt)
+    assert m.dt == pytest.approx(2 * gsbm.dt) and m.substeps == 2
+    U = np.linspace(0.0, 20.0, 50)[:, None]
+    m.reset(U[0])
+    got = np.vstack([m.step(u) for u in U])
+    want = gsbm.simulate(np.repeat(U, 2, axis=0), initial=start)[::2]
+    np.testing.assert_array_equal(got, want)
+    with pytest.raises(ValidationError, match="not a whole multiple"):
+        RealtimeGSBM(gsbm, start, 1.5 * gsbm.dt)
+
+
+def test_the_real_time_setup_takes_the_studys_step_ranges_and_rest(toy_build):
+    setup = realtime_setup(toy_build.root, RAMPS)
+    assert setup.ranges == ((-40.0, 40.0),) and setup.rest == (0.0,) and setup.duration == 8.0
+    assert setup.inputs.shape == (8000, 1) and setup.notes == () and setup.model.dt == 0.001
+    assert setup.model.input_names == ("force",) and setup.model.output_names == ("position", "measured",
+                                                                                  "spring_force")
+    with pytest.raises(ValidationError, match="not available on a study build"):
+        realtime_setup(toy_build.root, RAMPS, fallback=True)
+
+
+def test_fmu_model_names_are_c_identifiers():
+    assert fmu_model_name("toy") == "toy"
+    assert fmu_model_name("ev-drivetrain.v2") == "ev_drivetrain_v2"
+    assert fmu_model_name("2cars") == "gsbm_2cars"

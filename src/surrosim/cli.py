@@ -158,8 +158,7 @@ def simulate(
 ) -> None:
     """Run a model over a scenario and write its time series (SI units, radians).
 
-    On a study: `--model BUILD` (the GSBM) or `--model reference --study STUDY.toml|BUILD` write
-    the same columns: time, the study's inputs, its judged outputs.
+    On a study: `--model BUILD` (the GSBM) or `--model reference --study STUDY.toml|BUILD` write the same columns: time, the study's inputs, its judged outputs.
     """
     if study is not None or _is_build(model):
         _simulate_study(scenario, out, model, study, plot, params)
@@ -496,8 +495,7 @@ def export_fmu(
 ) -> None:
     """Export the study's GSBM as an FMI 2.0 co-simulation FMU.
 
-    The vehicle: driver and road inputs, 1 ms step. A build of a study file: the study's inputs and
-    judged outputs by name, its system.dt, starting from the build's initial.json.
+    The vehicle: driver and road inputs, 1 ms step. A build of a study file: the study's inputs and judged outputs by name, its system.dt, starting from the build's initial.json.
     """
     from ._lock import file_lock
 
@@ -542,9 +540,7 @@ def realtime(
 ) -> None:
     """Pace a model to wall-clock at its step (1 kHz), driven by a scenario or live over UDP.
 
-    On a build of a study file (--model BUILD): its GSBM at the study's realtime.dt from the build's
-    initial state, --scenario a version-2 file, --udp-in checked against the study's input ranges;
-    --fallback is the bundled vehicle's only.
+    On a build of a study file (--model BUILD): its GSBM at the study's realtime.dt from the build's initial state, --scenario a version-2 file, --udp-in checked against the study's input ranges; --fallback is the bundled vehicle's only.
     """
     from rich.live import Live
     from rich.markup import escape

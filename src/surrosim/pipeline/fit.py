@@ -25,9 +25,8 @@ from .._jsonio import read_json, to_json_data, write_json
 from .._lock import writes_study
 from .._safeio import load_arrays, save_arrays
 from ..errors import ModelFileError, ValidationError
-from ..surrogates.ann import ANN
-from ..surrogates.kriging import Kriging
 from ..surrogates.polynomial import Polynomial
+from ..surrogates.registry import DEFAULT_FAMILIES, FAMILIES, QUICK_FAMILIES, REGISTRY
 from ..surrogates.residual import Residual
 from ..surrogates.selection import measure_latency, select_step_map
 from ..surrogates.step_map import StepMap, load_step_map
@@ -341,12 +340,11 @@ def _stored_sha(path: Path, field: str = "config_sha256") -> str | None:
 
 def _budget(quick: bool, families: Sequence[Any] | None, n_trials: int | None, cv: int | None):
     if quick:   # a linear map, and small nonlinear ones where it diverges or cannot scale with speed
-        fams = list(families) if families else [Polynomial(degree=1), ANN(hidden_layer_sizes=(16,), max_iter=300),
-                                                Kriging(max_points=100)]
+        fams = list(families) if families else [REGISTRY[n].make_quick() for n in QUICK_FAMILIES]
         return fams, (1 if n_trials is None else n_trials), (cv or 2)
     # default: each map's own candidates (STEP_CONFIGS), one trial each (the family's automatic
     # choices: GCV, likelihood, early stopping), two folds; --trials and --cv buy more search
-    return (list(families) if families else ["Polynomial", "MARS", "ANN", "RBF", "Kriging"]), \
+    return (list(families) if families else list(DEFAULT_FAMILIES)), \
         (1 if n_trials is None else n_trials), (cv or 2)
 
 
@@ -363,8 +361,8 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
         Study folder holding ``training/<submodel>.parquet`` (from ``surrosim sample``);
         ``models/<submodel>.npz`` and ``fit.json`` are written there.
     families : sequence or None, default=None
-        Inner families to choose among (names or instances); None: all five, or
-        ``[Polynomial(degree=1)]`` with ``quick``.
+        Inner families to choose among (names or instances); None: all five, or with
+        ``quick`` the registry's ``QUICK_FAMILIES`` at their quick settings.
     n_trials : int or None, default=None
         Optuna trials per family (None: 1, the family's automatic choices).
     timeout : float or None, default=None
@@ -473,18 +471,16 @@ def _wrap(fams: list[Any], inputs: list[str], outputs: list[str], il: int, ol: i
 
 def _family(f: Any) -> Any:
     """A family instance from a name, ``{"family": name, **params}`` (JSON-able configs) or an instance."""
-    from ..surrogates.step_map import _FAMILIES
-
-    if isinstance(f, str) and f in _FAMILIES:
-        return _FAMILIES[f]()
+    if isinstance(f, str) and f in FAMILIES:
+        return FAMILIES[f]()
     if isinstance(f, dict) and f.get("family") == "Residual":   # {"family": "Residual", "base": .., "correction": ..}
         params = {k: v for k, v in f.items() if k not in ("family", "base", "correction")}
         return Residual(_family(f.get("base")), _family(f.get("correction")), **params)
     if isinstance(f, dict):
         params = {k: v for k, v in f.items() if k != "family"}
-        if f.get("family") not in _FAMILIES:
-            raise ValidationError(f"fit_vehicle: family entry {f!r} names no family of {list(_FAMILIES)}.")
-        return _FAMILIES[f["family"]](**params)
+        if f.get("family") not in FAMILIES:
+            raise ValidationError(f"fit_vehicle: family entry {f!r} names no family of {list(FAMILIES)}.")
+        return FAMILIES[f["family"]](**params)
     return f
 
 
@@ -574,10 +570,8 @@ def _mirror_bounds(model: StepMap, outputs: list[str]) -> None:
 
 
 def _first_estimator(fams: list[Any]) -> Any:
-    from ..surrogates.step_map import _FAMILIES
-
     f = fams[0]
-    return _FAMILIES[f]() if isinstance(f, str) and f in _FAMILIES else f
+    return FAMILIES[f]() if isinstance(f, str) and f in FAMILIES else f
 
 
 def load_fitted(path: str | Path) -> tuple[StepMap, dict[str, Any]]:

@@ -47,8 +47,8 @@ from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary, resting_check
 from ..gsbm import GSBM, Envelope, Stage, load_gsbm, save_gsbm
 from ..sampling import Scenario, sample_runs
 from ..sampling.signals import campaign_signals
-from ..surrogates import ANN, Kriging, Polynomial, select_step_map
-from ..surrogates.files import FAMILIES
+from ..surrogates import Kriging, Polynomial, select_step_map
+from ..surrogates.registry import FAMILIES, QUICK_FAMILIES, REGISTRY
 from ..surrogates.step_map import StepMap, load_step_map
 from ..system import System, SystemModel
 from .report import FIGURES, _file_name, plot_run, write_report
@@ -514,8 +514,7 @@ def _needed(roles: dict[str, dict[str, list[str]]], judged: Sequence[str]) -> se
 
 def _family(name: str, quick: bool) -> Any:
     if quick:
-        return {"Polynomial": Polynomial(degree=1), "ANN": ANN(hidden_layer_sizes=(16,), max_iter=300),
-                "Kriging": Kriging(max_points=100)}.get(name, FAMILIES[name]())
+        return REGISTRY[name].make_quick()
     if name == "Kriging":
         return Kriging(max_points=200)
     return FAMILIES[name]()
@@ -573,7 +572,7 @@ def fit(study: Study, root: Path, quick: bool = False, progress: Callable[[int, 
     roles = submodel_roles(dec, system)
     runs = training_runs(root)
     needed = _needed(roles, study.output_names)
-    fams = ("Polynomial", "ANN", "Kriging") if quick else study.fit.families
+    fams = QUICK_FAMILIES if quick else study.fit.families
     n_maps_guess = 2 * len(roles)
     budget = study.realtime.budget_us / max(n_maps_guess, 1)
     names = sorted(runs)

@@ -10,6 +10,7 @@ from pathlib import Path
 from .._safeio import atomic_write_text
 from ..errors import StudyError, SurrosimError
 from ..sampling.signals import GENERATOR_KINDS
+from ..surrogates.registry import DEFAULT_FAMILIES
 from .spec import _FACTORY, FORMAT, VERSION, SystemSpec
 
 __all__ = ["init_study", "study_text"]
@@ -75,7 +76,7 @@ def study_text(factory: str, *, name: str | None = None, folder: Path | None = N
                 lines += ["", f"[outputs.{c}]   # {p.unit}, from {s.name}" + (f": {p.doc}" if p.doc else ""),
                           f"floor = {floor:.6g}"]
     lines += ["", "[campaign]", "seed = 0", "runs = 32", "duration = 30.0   # s", 'design = "lhs"', "quick_runs = 6",
-              "quick_duration = 10.0", "", "[fit]", 'families = ["Polynomial", "MARS", "ANN", "RBF", "Kriging"]',
+              "quick_duration = 10.0", "", "[fit]", "families = " + json.dumps(list(DEFAULT_FAMILIES)),
               "trials = 1", "cv = 2", "", "[validation]",
               "# held-out scenario files (surrosim-scenario version 2), written before the first fit",
               'scenarios = []', "max_abs_pre = 20.0", "mean_abs_pre = 10.0", "free_run_seed = 1000003", "",

@@ -30,7 +30,8 @@ from typing import Any
 from .._checks import did_you_mean, is_finite_number, is_version
 from ..errors import StudyError
 from ..sampling.signals import GENERATOR_KINDS, InputChannel
-from ..surrogates.files import FAMILIES as _FAMILIES
+from ..surrogates.registry import DEFAULT_FAMILIES
+from ..surrogates.registry import FAMILIES as _FAMILIES
 from ..system import System
 
 __all__ = ["FORMAT", "VERSION", "Study", "SystemSpec", "InputSpec", "OutputSpec", "CampaignSpec", "DecompositionSpec",
@@ -156,7 +157,7 @@ class DecompositionSpec:
 class FitSpec:
     """Candidate families, Optuna trials per family and folds over training runs."""
 
-    families: tuple[str, ...] = ("Polynomial", "MARS", "ANN", "RBF", "Kriging")
+    families: tuple[str, ...] = DEFAULT_FAMILIES
     trials: int = 1
     cv: int = 2
 

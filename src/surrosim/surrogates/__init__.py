@@ -4,6 +4,7 @@ Polynomial, Kriging, RBF, MARS and ANN (paper section 4 and 5.4), and Tree for s
 logic, share one base
 (:class:`Surrogate`): validation and scaling once, learned state exported to named arrays,
 a Numba single-sample evaluator and safe JSON + NumPy files built from those arrays.
+The families are listed once, in :data:`REGISTRY` (:mod:`.registry`).
 """
 
 from ._base import Surrogate
@@ -18,14 +19,14 @@ from ._fast import (
 )
 from ._subset import select_subset
 from .ann import ANN
-from .files import FAMILIES, load_surrogate, save_surrogate
+from .files import load_surrogate, save_surrogate
 from .kriging import Kriging
 from .mars import MARS
 from .polynomial import Polynomial
 from .rbf import RBF
+from .registry import DEFAULT_FAMILIES, FAMILIES, FAMILY_NAMES, QUICK_FAMILIES, REGISTRY, Family
 from .residual import Residual
 from .selection import (
-    FAMILY_NAMES,
     Candidate,
     SelectionReport,
     grouped_folds,
@@ -52,4 +53,5 @@ __all__ = [
     "StepMap", "StepMapEvaluator", "lagged_matrix", "as_trajectories", "save_step_map", "load_step_map",
     "select", "select_step_map", "SelectionReport", "Candidate", "grouped_folds", "percentage_relative_error",
     "measure_latency", "FAMILY_NAMES", "Symmetric", "Tree", "Residual", "eval_tree",
+    "REGISTRY", "Family", "DEFAULT_FAMILIES", "QUICK_FAMILIES",
 ]

@@ -1,7 +1,7 @@
 """Single-sample latency of each family's compiled fast path against its library ``predict``.
 
 A benchmark, not a test: numbers depend on the machine and its load.  The library model is
-rebuilt from the same data or the same learned values (scikit-learn pipeline, GP, MLP; scipy
+rebuilt from the same data or the same learned values (scikit-learn pipeline, GP, MLP, tree; scipy
 ``RBFInterpolator``; pyearth ``Earth``), so each row compares the same maths.
 """
 
@@ -13,24 +13,13 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from .._checks import did_you_mean
+from ..errors import ValidationError
 from ._base import Surrogate
-from .ann import ANN, unpack_weights
-from .kriging import Kriging
-from .mars import MARS
-from .polynomial import Polynomial
-from .rbf import RBF
-from .tree import Tree
+from .ann import unpack_weights
+from .registry import REGISTRY
 
 __all__ = ["bench_latency"]
-
-_FAMILIES: dict[str, Callable[[], Surrogate]] = {
-    "Polynomial": lambda: Polynomial(degree=3),
-    "Kriging": lambda: Kriging(kernel="rbf"),
-    "RBF": lambda: RBF(kernel="thin_plate_spline", smoothing=0.0),
-    "MARS": lambda: MARS(),
-    "ANN": lambda: ANN(hidden_layer_sizes=(32, 32), max_iter=300),
-    "Tree": lambda: Tree(),
-}
 
 
 def _timings(call: Callable[[np.ndarray], object], xs: np.ndarray, repeats: int) -> np.ndarray:
@@ -46,7 +35,7 @@ def _timings(call: Callable[[np.ndarray], object], xs: np.ndarray, repeats: int)
 
 
 def _library(name: str, m: Surrogate, Xs: np.ndarray, Ys: np.ndarray):
-    """A fitted library model equivalent to ``m`` and a function predicting one scaled row."""
+    """A fitted library model equivalent to ``m`` and a function predicting one scaled row (None: no equivalent)."""
     if name == "Polynomial":
         from sklearn.linear_model import Ridge
         from sklearn.pipeline import make_pipeline
@@ -69,7 +58,7 @@ def _library(name: str, m: Surrogate, Xs: np.ndarray, Ys: np.ndarray):
         from pyearth import Earth
         libs = [Earth(max_degree=m.max_degree).fit(Xs, Ys[:, k]) for k in range(Ys.shape[1])]
         return lambda x: [e.predict(x[None, :]) for e in libs]
-    else:
+    elif name == "ANN":
         from sklearn.neural_network import MLPRegressor
         lib = MLPRegressor(hidden_layer_sizes=tuple(m.hidden_layer_sizes_), activation="tanh",
                            max_iter=1)
@@ -79,6 +68,12 @@ def _library(name: str, m: Surrogate, Xs: np.ndarray, Ys: np.ndarray):
         layers = unpack_weights(m.weights_, m.layout_)
         lib.coefs_ = [W.copy() for W, _ in layers]
         lib.intercepts_ = [b.copy() for _, b in layers]
+    elif name == "Tree":
+        from sklearn.tree import DecisionTreeRegressor
+        lib = DecisionTreeRegressor(max_depth=m.max_depth, min_samples_leaf=m.min_samples_leaf,
+                                    max_leaf_nodes=m.max_leaf_nodes, random_state=m.random_state).fit(Xs, Ys)
+    else:
+        return None
     return lambda x: lib.predict(x[None, :])
 
 
@@ -90,7 +85,9 @@ def bench_latency(families: Sequence[str] | None = None, n_features: int = 6,
     Parameters
     ----------
     families : sequence of str or None, default=None
-        Subset of "Polynomial", "Kriging", "RBF", "MARS", "ANN"; None: all five.
+        Registered families (``surrosim.surrogates.REGISTRY``: "Polynomial", "Kriging",
+        "RBF", "MARS", "ANN", "Tree"), each with its ``Family.bench`` parameters; None or
+        empty: all.
     n_features, n_points, n_outputs : int, default=6, 500, 4
         Size of the smooth synthetic training set (seeded).
     repeats : int, default=2000
@@ -102,16 +99,26 @@ def bench_latency(families: Sequence[str] | None = None, n_features: int = 6,
     rows : list of dict
         One per family: ``family``, ``fast_median_us``, ``fast_p99_us``,
         ``predict_median_us``, ``predict_p99_us``, ``library_median_us``,
-        ``library_p99_us``, ``max_rel_diff`` (fast path against ``predict``).
+        ``library_p99_us``, ``max_rel_diff`` (fast path against ``predict``).  The library
+        times are None for a family with no library equivalent here.
+
+    Raises
+    ------
+    ValidationError
+        If ``families`` names an unregistered family.
     """
+    names = list(families) if families else list(REGISTRY)
+    bad = [f"{n!r}{did_you_mean(str(n), REGISTRY)}" for n in names if n not in REGISTRY]
+    if bad:
+        raise ValidationError(f"bench_latency: families {', '.join(bad)} are not registered; expected some of {list(REGISTRY)}.")
     rng = np.random.default_rng(seed)
     X = rng.uniform(-1, 1, (n_points, n_features))
     W = rng.normal(size=(n_features, n_outputs))
     Y = np.sin(X @ W) + 0.5 * (X ** 2) @ rng.normal(size=(n_features, n_outputs))
     xs = np.ascontiguousarray(rng.uniform(-1, 1, (256, n_features)))
     rows = []
-    for name in families or list(_FAMILIES):
-        m = _FAMILIES[name]().fit(X, Y)
+    for name in names:
+        m = REGISTRY[name].make_bench().fit(X, Y)
         ev = m.fast_evaluator()
         P = m.predict(xs)
         F = np.array([ev(x).copy() for x in xs])
@@ -123,6 +130,9 @@ def bench_latency(families: Sequence[str] | None = None, n_features: int = 6,
                "max_rel_diff": float(np.max(np.abs(F - P)) / np.max(np.abs(P)))}
         for key, call, pts in (("fast", ev, xs), ("predict", lambda x, m=m: m.predict(x[None, :]), xs),
                                ("library", lib, xss)):
+            if call is None:
+                row[f"{key}_median_us"] = row[f"{key}_p99_us"] = None
+                continue
             t = _timings(call, pts, repeats)
             row[f"{key}_median_us"] = float(np.median(t))
             row[f"{key}_p99_us"] = float(np.percentile(t, 99))

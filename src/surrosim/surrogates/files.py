@@ -1,7 +1,8 @@
 """Safe surrogate files: JSON metadata + NumPy arrays through ``surrosim._safeio``, no pickle.
 
-The file kind is ``"surrogate/<Family>"``; loading verifies format, version, kind and the
-SHA-256 of every array and of the metadata before rebuilding the estimator from its arrays.
+The file kind is ``"surrogate/<Family>"`` (``Family.kind`` in :mod:`.registry`, the one list of
+families); loading verifies format, version, kind and the SHA-256 of every array and of the
+metadata before rebuilding the estimator from its arrays.
 """
 
 from __future__ import annotations
@@ -12,17 +13,9 @@ from pathlib import Path
 from .._safeio import load_arrays, save_arrays
 from ..errors import ModelFileError
 from ._base import Surrogate
-from .ann import ANN
-from .kriging import Kriging
-from .mars import MARS
-from .polynomial import Polynomial
-from .rbf import RBF
-from .tree import Tree
+from .registry import FAMILIES, REGISTRY
 
 __all__ = ["save_surrogate", "load_surrogate", "FAMILIES"]
-
-FAMILIES: dict[str, type[Surrogate]] = {c.family: c for c in (Polynomial, Kriging, RBF, MARS, ANN, Tree)}
-_PREFIX = "surrogate/"
 
 
 def save_surrogate(est: Surrogate, path: str | os.PathLike) -> Path:
@@ -31,7 +24,7 @@ def save_surrogate(est: Surrogate, path: str | os.PathLike) -> Path:
     Parameters
     ----------
     est : Surrogate
-        A fitted Polynomial, Kriging, RBF, MARS or ANN.
+        A fitted surrogate of a registered family (Polynomial, Kriging, RBF, MARS, ANN, Tree).
     path : path-like
 
     Returns
@@ -41,13 +34,13 @@ def save_surrogate(est: Surrogate, path: str | os.PathLike) -> Path:
     Raises
     ------
     ModelFileError
-        If ``est`` is not one of the five families.
+        If ``est`` is not of a registered family.
     """
     if not isinstance(est, Surrogate) or est.family not in FAMILIES:
         raise ModelFileError(f"save_surrogate: {type(est).__name__} is not a surrosim surrogate "
                              f"(expected one of {sorted(FAMILIES)}).")
     meta, arrays = est.to_arrays()
-    return save_arrays(path, _PREFIX + est.family, meta, arrays)
+    return save_arrays(path, REGISTRY[est.family].kind, meta, arrays)
 
 
 def load_surrogate(path: str | os.PathLike, family: str | None = None) -> Surrogate:
@@ -57,7 +50,7 @@ def load_surrogate(path: str | os.PathLike, family: str | None = None) -> Surrog
     ----------
     path : path-like
     family : str or None, default=None
-        If given, insist on this family ("Polynomial", "Kriging", "RBF", "MARS", "ANN").
+        If given, insist on this registered family ("Polynomial", "Kriging", "RBF", "MARS", "ANN", "Tree").
 
     Raises
     ------
@@ -67,7 +60,7 @@ def load_surrogate(path: str | os.PathLike, family: str | None = None) -> Surrog
     """
     if family is not None and family not in FAMILIES:
         raise ModelFileError(f"load_surrogate: family {family!r} is not one of {sorted(FAMILIES)}.")
-    meta, arrays = load_arrays(path, None if family is None else _PREFIX + family)
+    meta, arrays = load_arrays(path, None if family is None else REGISTRY[family].kind)
     fam = meta.get("family") if isinstance(meta, dict) else None
     if fam not in FAMILIES:
         raise ModelFileError(f"load_surrogate({str(path)!r}): file holds {fam!r}, expected a "

@@ -26,15 +26,15 @@ from .._pre import pre
 from ..errors import ValidationError
 from ._base import Surrogate
 from .polynomial import Polynomial
+from .registry import FAMILIES, FAMILY_NAMES, REGISTRY
 from .residual import Residual
-from .step_map import _FAMILIES, StepMap, _lags
+from .step_map import StepMap, _lags
 from .symmetric import Symmetric
 
 __all__ = ["select", "select_step_map", "SelectionReport", "Candidate", "grouped_folds",
            "percentage_relative_error", "measure_latency", "FAMILY_NAMES"]
 
 log = logging.getLogger(__name__)
-FAMILY_NAMES = ("Polynomial", "Kriging", "RBF", "MARS", "ANN")
 
 
 def percentage_relative_error(y: np.ndarray, y_hat: np.ndarray, floor: float = 1e-9) -> np.ndarray:
@@ -155,30 +155,13 @@ class SelectionReport:
 
 # -- search spaces ---------------------------------------------------------------------------
 def _suggest(family: str, trial: optuna.Trial, n_train: int, n_features: int) -> dict[str, Any]:
-    """Hyperparameters of one trial; trial 0 keeps the family's own automatic choices."""
+    """Hyperparameters of one trial (the registry's search space); trial 0 keeps the family's own automatic choices."""
+    entry = REGISTRY.get(family)
+    if entry is None:
+        return {}
     if trial.number == 0:
-        return {"hidden_layer_sizes": (16, 16)} if family == "ANN" else {}
-    if family == "Polynomial":
-        top = max([d for d in range(1, 6) if math.comb(n_features + d, d) <= min(500, n_train - 1)] or [1])
-        return {"degree": trial.suggest_int("degree", 1, top),
-                "alpha": trial.suggest_float("alpha", 1e-12, 1.0, log=True)}
-    if family == "Kriging":
-        return {"kernel": trial.suggest_categorical("kernel", ["rbf", "matern32", "matern52"]),
-                "noise": trial.suggest_categorical("noise", [None, 1e-8, 1e-4, 1e-2])}
-    if family == "RBF":
-        return {"kernel": trial.suggest_categorical("kernel", ["thin_plate_spline", "cubic"]),
-                "smoothing": trial.suggest_float("smoothing", 1e-10, 1.0, log=True)}
-    if family == "MARS":
-        return {"max_degree": trial.suggest_int("max_degree", 1, 3),
-                "penalty": trial.suggest_float("penalty", 0.5, 8.0)}
-    if family == "ANN":
-        width = trial.suggest_categorical("width", [8, 16, 32, 64])
-        return {"hidden_layer_sizes": (width,) * trial.suggest_int("layers", 1, 2),
-                "alpha": trial.suggest_float("alpha", 1e-7, 1e-2, log=True)}
-    if family == "Tree":
-        return {"min_samples_leaf": trial.suggest_int("min_samples_leaf", 1, 100, log=True),
-                "max_depth": trial.suggest_int("max_depth", 4, 32, log=True)}
-    return {}
+        return dict(entry.first_trial)
+    return entry.space(trial, n_train, n_features) if entry.space is not None else {}
 
 
 def _bases(who: str, families: Sequence[Any]) -> list[tuple[str, Any]]:
@@ -186,9 +169,9 @@ def _bases(who: str, families: Sequence[Any]) -> list[tuple[str, Any]]:
     out = []
     for f in families:
         if isinstance(f, str):
-            if f not in _FAMILIES:
-                raise ValidationError(f"{who}: family {f!r} is not one of {list(_FAMILIES)}.")
-            out.append((f, _FAMILIES[f]()))
+            if f not in FAMILIES:
+                raise ValidationError(f"{who}: family {f!r} is not one of {list(FAMILIES)}.")
+            out.append((f, FAMILIES[f]()))
         elif hasattr(f, "fit") and hasattr(f, "get_params"):
             name = getattr(f, "family", "") or type(f).__name__
             taken = {n for n, _ in out}

@@ -26,23 +26,17 @@ from .._safeio import load_arrays, save_arrays
 from ..errors import ModelFileError, ValidationError
 from ._base import Surrogate
 from ._spec import LoadCheck
-from .ann import ANN
-from .kriging import Kriging
-from .mars import MARS
-from .polynomial import Polynomial
-from .rbf import RBF
+from .registry import FAMILIES
 from .residual import Residual
 from .symmetric import Symmetric
-from .tree import Tree
 
 __all__ = ["StepMap", "StepMapEvaluator", "lagged_matrix", "as_trajectories",
            "save_step_map", "load_step_map"]
 
 log = logging.getLogger(__name__)
-_FAMILIES: dict[str, type[Surrogate]] = {c.family: c for c in (Polynomial, Kriging, RBF, MARS, ANN, Tree)}
-#: Inner models a StepMap file may hold: the families, their symmetric wrapper and the hybrid
-#: of two of them (whose members are any of the others).
-_MEMBERS: dict[str, Any] = {**_FAMILIES, "Symmetric": Symmetric}
+#: Inner models a StepMap file may hold: the registered families, their symmetric wrapper and
+#: the hybrid of two of them (whose members are any of the others).
+_MEMBERS: dict[str, Any] = {**FAMILIES, "Symmetric": Symmetric}
 _SAVEABLE: dict[str, Any] = {**_MEMBERS, "Residual": Residual}
 _KIND = "surrogate/StepMap"
 _DIVERGED = 100.0   # free run stops (NaN) beyond this many half-ranges of the training outputs

@@ -24,16 +24,9 @@ from .._checks import as_2d
 from ..errors import ModelFileError, ValidationError
 from ._base import Surrogate
 from ._fast import FastEvaluator
-from .ann import ANN
-from .kriging import Kriging
-from .mars import MARS
-from .polynomial import Polynomial
-from .rbf import RBF
-from .tree import Tree
+from .registry import FAMILIES
 
 __all__ = ["Symmetric", "check_signed_permutation"]
-
-_INNER: dict[str, type[Surrogate]] = {c.family: c for c in (Polynomial, Kriging, RBF, MARS, ANN, Tree)}
 
 
 def check_signed_permutation(who: str, field: str, perm: Any, sign: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -109,7 +102,7 @@ class Symmetric(RegressorMixin, BaseEstimator):
         who = "Symmetric"
         if not isinstance(self.estimator, Surrogate):
             raise ValidationError(f"{who}: estimator is a {type(self.estimator).__name__}, expected one of the "
-                                  f"surrosim families {list(_INNER)}.")
+                                  f"surrosim families {list(FAMILIES)}.")
         if any(v is None for v in (self.x_perm, self.x_sign, self.y_perm, self.y_sign)):
             raise ValidationError(f"{who}: x_perm, x_sign, y_perm and y_sign are all required.")
         xp, xs = check_signed_permutation(who, "x", self.x_perm, self.x_sign)
@@ -157,7 +150,7 @@ class Symmetric(RegressorMixin, BaseEstimator):
         try:
             if meta.get("family") != "Symmetric":
                 raise ModelFileError(f"Symmetric.from_arrays: metadata is for family {meta.get('family')!r}.")
-            inner_cls = _INNER[meta["inner"]["family"]]
+            inner_cls = FAMILIES[meta["inner"]["family"]]
             try:
                 inner = inner_cls.from_arrays(meta["inner"], {k[6:]: v for k, v in arrays.items() if k.startswith("inner.")})
             except ModelFileError as exc:

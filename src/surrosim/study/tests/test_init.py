@@ -21,6 +21,7 @@ def test_init_writes_a_loadable_study_from_the_ports(tmp_path, monkeypatch):
     assert doc["inputs"] == {"force": {"unit": "N", "range": [-50.0, 50.0], "excite": ["aprbs", "chirp", "smooth"]}}
     assert set(doc["outputs"]) == {"position", "velocity", "spring_force", "measured"}
     assert doc["outputs"]["spring_force"]["floor"] == pytest.approx(3.0)   # 5 % of the port's 60 N
+    assert doc["fit"]["families"] == ["Polynomial", "MARS", "ANN", "RBF", "Kriging"]   # the registry's defaults
     s = Study.from_toml(out)                                               # checked against the system too
     assert s.name == "toy_model" and s.input_names == ("force",)
     with pytest.raises(StudyError, match="exists already"):

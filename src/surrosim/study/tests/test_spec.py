@@ -42,6 +42,16 @@ def test_the_toy_study_loads_into_frozen_specs(toy_file):
     assert {x.name for x in system.subsystems} == {"cart", "spring", "sensor"}
 
 
+def test_fit_families_take_every_registered_family_and_default_to_the_five_cheap_first(tmp_path):
+    text = _toy_text()
+    assert 'families = ["Polynomial", "ANN"]\n' in text
+    every = Study.from_toml(_write(tmp_path, text.replace(
+        'families = ["Polynomial", "ANN"]', 'families = ["Tree", "Polynomial", "Kriging", "RBF", "MARS", "ANN"]')))
+    assert every.fit.families == ("Tree", "Polynomial", "Kriging", "RBF", "MARS", "ANN")
+    default = Study.from_toml(_write(tmp_path, text.replace('families = ["Polynomial", "ANN"]\n', "")))
+    assert default.fit.families == ("Polynomial", "MARS", "ANN", "RBF", "Kriging")
+
+
 def test_five_mistakes_make_one_error_listing_all_five(tmp_path):
     text = _toy_text()
     text = text.replace("[campaign]\n", "[campaign]\nsed = 3\n")                    # 1 unknown key

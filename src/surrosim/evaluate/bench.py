@@ -1,8 +1,9 @@
 """Timing of any Model: per-step compute time (median, p99) and batch throughput.
 
 Speed is measured here, never in tests. Each step is timed around one ``model.step`` call
-with ``time.perf_counter_ns``; the first ``warmup`` steps (compilation, caches) are not
-counted. Compare models only within one run on one machine, as ratios.
+by the one timer of every benchmark (:func:`time_calls`, median and p99 from the same run);
+the first ``warmup`` steps (compilation, caches) are not counted. Compare models only within
+one run on one machine, as ratios.
 """
 
 from __future__ import annotations
@@ -14,7 +15,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["StepTiming", "bench_steps", "bench_batch", "sample_steps"]
+from .._timing import Latency, latency, time_calls
+from ..errors import ValidationError
+
+__all__ = ["StepTiming", "bench_steps", "bench_batch", "sample_steps", "time_calls", "Latency", "latency"]
 
 
 @dataclass(frozen=True)
@@ -69,7 +73,9 @@ def bench_steps(model: Any, inputs: np.ndarray, *, label: str = "", runs: int = 
         Untimed steps before the first run (compilation, caches).
     """
     U = np.ascontiguousarray(np.asarray(inputs, dtype=np.float64))
-    T = U.shape[0]
+    T = U.shape[0] if U.ndim else 0
+    if T == 0:
+        raise ValidationError(f"bench_steps: inputs of shape {U.shape} hold no step; expected (T, n_in) with T >= 1.")
     pick = sample_steps(T, samples, seed)
     model.reset(U[0])
     for k in range(min(warmup, T)):
@@ -77,24 +83,18 @@ def bench_steps(model: Any, inputs: np.ndarray, *, label: str = "", runs: int = 
     times: list[np.ndarray] = []
     iters: list[float] = []
     has_iters = hasattr(model, "iterations")
-    clock = time.perf_counter_ns
     for _ in range(runs):
         model.reset(U[0])
-        dt_ns = np.empty(T, dtype=np.int64)
         it = np.zeros(T)
-        for k in range(T):
-            u = U[k]
-            t0 = clock()
-            model.step(u)
-            dt_ns[k] = clock() - t0
-            if has_iters:
-                it[k] = float(np.mean(model.iterations))
-        times.append(dt_ns[pick])
+
+        def count(k: int, it: np.ndarray = it) -> None:
+            it[k] = float(np.mean(model.iterations))
+
+        times.append(time_calls(model.step, U, after=count if has_iters else None)[pick])
         iters.append(float(it.mean()))
-    allt = np.concatenate(times) / 1e3
-    return StepTiming(label=label, steps=int(pick.sum()), runs=runs, median_us=float(np.median(allt)),
-                      p99_us=float(np.percentile(allt, 99)), max_us=float(allt.max()),
-                      mean_iterations=float(np.mean(iters)) if has_iters else None)
+    t = latency(np.concatenate(times))
+    return StepTiming(label=label, steps=int(pick.sum()), runs=runs, median_us=t.median_us, p99_us=t.p99_us,
+                      max_us=t.max_us, mean_iterations=float(np.mean(iters)) if has_iters else None)
 
 
 def bench_batch(make_batch_model: Callable[[int], Any], inputs: np.ndarray, n: int = 64, repeat: int = 3) -> dict:

@@ -1,37 +1,26 @@
 """Single-sample latency of each family's compiled fast path against its library ``predict``.
 
-A benchmark, not a test: numbers depend on the machine and its load.  The library model is
+A benchmark, not a test: numbers depend on the machine and its load; every call is timed by
+the one timer of the benchmarks (``surrosim.evaluate.time_calls``).  The library model is
 rebuilt from the same data or the same learned values (scikit-learn pipeline, GP, MLP, tree; scipy
 ``RBFInterpolator``; pyearth ``Earth``), so each row compares the same maths.
 """
 
 from __future__ import annotations
 
-import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from .._checks import did_you_mean
+from .._timing import latency, time_calls
 from ..errors import ValidationError
 from ._base import Surrogate
 from .ann import unpack_weights
 from .registry import REGISTRY
 
 __all__ = ["bench_latency"]
-
-
-def _timings(call: Callable[[np.ndarray], object], xs: np.ndarray, repeats: int) -> np.ndarray:
-    for x in xs[:50]:
-        call(x)
-    t = np.empty(repeats)
-    for i in range(repeats):
-        x = xs[i % len(xs)]
-        t0 = time.perf_counter_ns()
-        call(x)
-        t[i] = time.perf_counter_ns() - t0
-    return t / 1e3
 
 
 def _library(name: str, m: Surrogate, Xs: np.ndarray, Ys: np.ndarray):
@@ -133,8 +122,7 @@ def bench_latency(families: Sequence[str] | None = None, n_features: int = 6,
             if call is None:
                 row[f"{key}_median_us"] = row[f"{key}_p99_us"] = None
                 continue
-            t = _timings(call, pts, repeats)
-            row[f"{key}_median_us"] = float(np.median(t))
-            row[f"{key}_p99_us"] = float(np.percentile(t, 99))
+            t = latency(time_calls(call, pts, n=repeats, warmup=50))
+            row[f"{key}_median_us"], row[f"{key}_p99_us"] = t.median_us, t.p99_us
         rows.append(row)
     return rows

@@ -23,6 +23,7 @@ from sklearn.model_selection import GroupKFold
 
 from .._checks import as_2d, check_finite
 from .._pre import pre
+from .._timing import latency, time_calls
 from ..errors import ValidationError
 from ._base import Surrogate
 from .polynomial import Polynomial
@@ -70,15 +71,12 @@ def grouped_folds(groups: Any, cv: int, seed: int) -> list[tuple[np.ndarray, np.
 
 
 def measure_latency(call: Callable[[], Any], n: int = 1000, warmup: int = 50) -> tuple[float, float]:
-    """Median and p99 (µs) of ``call()`` timed one by one after ``warmup`` calls (JIT, caches)."""
-    for _ in range(warmup):
-        call()
-    t = np.empty(n)
-    for i in range(n):
-        t0 = time.perf_counter_ns()
-        call()
-        t[i] = time.perf_counter_ns() - t0
-    return float(np.median(t) / 1e3), float(np.percentile(t, 99) / 1e3)
+    """Median and p99 (µs) of ``call()`` timed one by one after ``warmup`` calls (JIT, caches).
+
+    The one timer of every benchmark (``surrosim.evaluate.time_calls``), both from the same calls.
+    """
+    t = latency(time_calls(call, n=n, warmup=warmup))
+    return t.median_us, t.p99_us
 
 
 @dataclass(frozen=True)

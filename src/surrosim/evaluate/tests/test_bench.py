@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from surrosim.errors import ValidationError
 from surrosim.evaluate import bench_steps, sample_steps
 
 
@@ -38,3 +40,24 @@ def test_bench_keeps_the_requested_samples_per_run():
     t = bench_steps(m, np.zeros((3000, 1)), runs=2, samples=700, warmup=10)
     assert t.steps == 700 and t.runs == 2 and m.k == 3000
     assert 0 < t.median_us <= t.p99_us <= t.max_us
+
+
+class _Iterating(_Counter):
+    """A model whose fixed-point loop takes 1, 2 or 3 passes per step, in a cycle (as a cascade's loops report)."""
+
+    def reset(self, u0=None):
+        self.k = 0
+        self.iterations = np.zeros(1)
+
+    def step(self, u):
+        self.k += 1
+        self.iterations = np.array([float(1 + self.k % 3)])
+        return np.zeros(1)
+
+
+def test_bench_reports_the_mean_passes_of_the_steps_it_timed_and_refuses_no_steps():
+    t = bench_steps(_Iterating(), np.zeros((300, 1)), runs=3, warmup=0)
+    assert t.mean_iterations == 2.0            # 100 steps each of 1, 2 and 3 passes, every run
+    assert bench_steps(_Counter(), np.zeros((300, 1)), runs=1).mean_iterations is None
+    with pytest.raises(ValidationError, match=r"bench_steps: inputs of shape \(0, 1\) hold no step"):
+        bench_steps(_Counter(), np.zeros((0, 1)))

@@ -258,7 +258,7 @@ def bench(
             console.print(t)
             return
         if target is not None:
-            from .pipeline.bench_study import bench_study, format_bench
+            from .pipeline.bench import bench_study, format_bench
 
             if not target.is_dir():
                 raise SurrosimError(f"bench: study {str(target)!r} is not a directory (expected one from surrosim build).")

@@ -110,7 +110,7 @@ def _run_stage(name: str, root: Path, quick: bool, seed: int, workers: int | Non
         return {"accepted": res["accepted"], "scenarios_accepted": res["scenarios_accepted"],
                 "resting_passed": res["resting"]["passed"]}
     if name == "bench":
-        from .bench_study import bench_study
+        from .bench import bench_study
 
         res = bench_study(root, samples=200 if quick else 1000, runs=2 if quick else 4,
                           scenarios=("accel-brake",) if quick else _all_validation(), progress=progress)

@@ -2,7 +2,7 @@
 
 Sections: ``analysis`` (DSM and decomposition), ``refinement`` (paper Table 3 rows),
 ``validation`` (:func:`~surrosim.pipeline.validate.validate_study`) and ``bench``
-(:func:`~surrosim.pipeline.bench_study.bench_study`).  The report shows whatever the study
+(:func:`~surrosim.pipeline.bench.bench_study`).  The report shows whatever the study
 holds and lists the rest as "not run"; figures are embedded as base64 PNG, so the one file
 can be mailed or archived alone.
 """

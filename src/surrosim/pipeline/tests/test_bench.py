@@ -1,4 +1,5 @@
-"""Tests of the timing study on the quick study: JSON contents, the coarsened-reference competitor, figure."""
+"""The vehicle's benchmarks: the reference alone, and the timing study on the quick study (JSON contents, the
+coarsened-reference competitor, figure)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,14 @@ import numpy as np
 import pytest
 
 from surrosim.errors import ValidationError
-from surrosim.pipeline.bench_study import TIMING_FIGURE, bench_study, format_bench
-from surrosim.vehicle import RoadProfile, Scenario, save_scenario
+from surrosim.pipeline.bench import (
+    BUDGET_US,
+    TIMING_FIGURE,
+    bench_reference,
+    bench_study,
+    format_bench,
+)
+from surrosim.vehicle import RoadProfile, Scenario, load_scenario, save_scenario
 
 pytestmark = pytest.mark.slow
 
@@ -68,3 +75,21 @@ def test_the_timing_figure_is_a_png(bench):
 def test_bad_settings_are_refused(quick_study, tmp_path):
     with pytest.raises(ValidationError, match="runs"):
         bench_study(quick_study, runs=0, out_dir=tmp_path)
+
+
+def test_the_reference_alone_is_timed_per_scenario_with_its_batch_throughput(tmp_path):
+    sc = Scenario(name="hold", duration=1.0, time=np.array([0.0, 1.0]), throttle=np.full(2, 10.0),
+                  brake_torque=np.zeros(2), steering_wheel_angle_deg=np.array([0.0, 10.0]),
+                  road=RoadProfile.flat(), initial_speed=10.0)
+    path = str(save_scenario(sc, tmp_path / "hold.json"))
+    seen = []
+    r = bench_reference([path], runs=2, samples=50, batch=2, progress=lambda done, total, label: seen.append((done, total, label)))
+    assert r["model"] == "reference"
+    [row] = r["scenarios"]
+    assert row["scenario"] == path and row["steps"] == 50 and row["runs"] == 2
+    assert row["budget_us"] == BUDGET_US == 1000.0 and row["real_time"] == (row["p99_us"] < BUDGET_US)
+    assert row["mean_iterations"] >= 1.0                       # the reference's loops take a pass at least
+    steps = load_scenario(path).driver_inputs(1e-3).shape[0]
+    assert r["batch"]["instances"] == 2 and r["batch"]["steps_per_instance"] == steps
+    assert seen == [(0, 2, f"reference on {path}"), (1, 2, "batch of 2"), (2, 2, "done")]
+    assert "batch" not in bench_reference([path], runs=1, samples=10, batch=0)

@@ -9,7 +9,9 @@ checked, never pickle).  Assumes a master that calls ``doStep`` with the GSBM's 
 Semantics (docs/fmu.md): the outputs at communication point ``t_k = t0 + k dt`` are the GSBM's
 row ``k`` for the inputs set at ``t_k`` (direct feedthrough, computed when first read or at
 ``doStep``); ``doStep(t_k, dt)`` holds those inputs over the step and commits row ``k``.
-At ``k = 0`` the GSBM is reset to the stored stage outputs at t0 (``GSBM.reset``).
+At ``k = 0`` the GSBM is reset to the stored stage outputs at t0 (``GSBM.reset``); an input the
+master has not set holds its start value (``surrosim_fmu.json``'s ``variables``, as the model
+description's ``start``).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from surrosim.gsbm import load_gsbm, model_hash
 #: The FMU's own description of what it holds, in ``resources``.
 CONFIG_FILE = "surrosim_fmu.json"
 CONFIG_KIND = "surrosim-fmu"
-CONFIG_VERSION = 1
+CONFIG_VERSION = 2
 
 
 class SurrosimGSBMSlave(Fmi2Slave):
@@ -61,7 +63,9 @@ class SurrosimGSBMSlave(Fmi2Slave):
         self.version = cfg["surrosim_version"]
         self.dt = float(g.dt)
         self.default_experiment = DefaultExperiment(start_time=0.0, step_size=self.dt)
-        self._u = np.zeros(len(g.input_names))
+        info = cfg["variables"]
+        # an input holds its start (the model description's) until the importer sets it: row 0 reads it
+        self._u = np.array([float(info[name]["start"]) for name in g.input_names])
         self._y = np.zeros(len(g.output_names))
         table = cfg["initial_table"]
         self._pname = table["parameter"]
@@ -75,12 +79,12 @@ class SurrosimGSBMSlave(Fmi2Slave):
         self._pre = None
         for j, name in enumerate(g.input_names):
             self.register_variable(Real(name, causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
-                                        start=0.0, description=f"external input {j} of the GSBM",
+                                        start=float(self._u[j]), description=info[name]["description"],
                                         getter=lambda j=j: float(self._u[j]),
                                         setter=lambda v, j=j: self._set_input(j, v)))
         for j, name in enumerate(g.output_names):
             self.register_variable(Real(name, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
-                                        initial=Fmi2Initial.calculated, description=f"GSBM output column {name}",
+                                        initial=Fmi2Initial.calculated, description=info[name]["description"],
                                         getter=lambda j=j: self._output(j)))
         if self._pname:
             self.register_variable(Real(self._pname, causality=Fmi2Causality.parameter,

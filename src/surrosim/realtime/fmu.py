@@ -3,7 +3,8 @@
 :func:`export_fmu` packs a GSBM file, the stage outputs at t0 and the slave
 (:mod:`surrosim.realtime._fmu_slave`) into one FMU, then completes what pythonfmu leaves short in
 ``modelDescription.xml`` (ModelStructure Outputs with their input dependencies, InitialUnknowns,
-``DefaultExperiment stepSize = dt``, a fixed communication step) so that FMPy's validation passes.
+``DefaultExperiment stepSize = dt``, a fixed communication step, and each variable's unit, range,
+start and description with the ``UnitDefinitions`` they name) so that FMPy's validation passes.
 Generic over any GSBM file; pythonfmu is the optional ``fmu`` extra, imported only here.
 Semantics and the importing machine's needs: docs/fmu.md.
 """
@@ -31,11 +32,13 @@ import numpy as np
 
 import surrosim
 
+from .._checks import did_you_mean, is_finite_number
 from .._safeio import atomic_write
 from ..errors import MissingDependencyError, SurrosimError, ValidationError
 from ..gsbm import GSBM, load_gsbm, model_hash
+from ..system import Port
 
-__all__ = ["InitialTable", "export_fmu", "simulate_fmu", "MissingDependencyError", "FMU_GSBM_FILE", "SLAVE_MODULE"]
+__all__ = ["InitialTable", "FMUVariableInfo", "export_fmu", "simulate_fmu", "MissingDependencyError", "FMU_GSBM_FILE", "SLAVE_MODULE"]
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +48,8 @@ FMU_GSBM_FILE = "gsbm.npz"
 SLAVE_MODULE = "surrosim_fmu_slave"
 _SLAVE_SOURCE = Path(__file__).with_name("_fmu_slave.py")
 _CONFIG_FILE = "surrosim_fmu.json"
+#: Version of ``surrosim_fmu.json`` (2: per-variable unit, range, start and description).
+_CONFIG_VERSION = 2
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _INSTALL = "pip install 'surrosim[fmu]'"
 
@@ -82,6 +87,107 @@ class InitialTable:
     start: float
     unit: str = ""
     description: str = field(default="")
+
+
+@dataclass(frozen=True)
+class FMUVariableInfo:
+    """What the FMU's model description says of one input or output column besides its name.
+
+    Parameters
+    ----------
+    unit : str, default=""
+        Unit (SI, as the system's ports write it: ``"N"``, ``"m/s"``, ``"1"``); ``""`` writes none.
+        Each unit used gets a ``<Unit>`` in ``UnitDefinitions``.
+    low, high : float or None, default=None
+        The ``min`` and ``max`` of the ``<Real>`` element (finite; None writes none).
+    start : float or None, default=None
+        Inputs only: the value the input holds until the importer sets it, and what the GSBM's
+        first step reads then (a study's ``rest``); None is 0. Within ``[low, high]``.
+    description : str, default=""
+        One line; ``""`` keeps the generic one.
+    """
+
+    unit: str = ""
+    low: float | None = None
+    high: float | None = None
+    start: float | None = None
+    description: str = ""
+
+    @classmethod
+    def from_port(cls, port: Port, column: str, *, start: float | None = None) -> FMUVariableInfo:
+        """The unit, range and ``doc`` of the system's ``port`` for one of its ``columns`` (an element
+        of a sized port gets its label in the description)."""
+        if column not in port.columns:
+            raise ValidationError(f"FMUVariableInfo.from_port: {column!r} is not a column of the port {port.name!r} "
+                                  f"(its columns: {list(port.columns)}).")
+        lo, hi = port.range if port.range is not None else (None, None)
+        doc = port.doc
+        if port.size > 1 and doc:
+            doc = f"{doc} ({column[len(port.name) + 1:]})"
+        return cls(unit=port.unit, low=None if lo is None else float(lo), high=None if hi is None else float(hi),
+                   start=start, description=doc)
+
+
+def _text_problem(field_: str, v: object) -> str | None:
+    if not isinstance(v, str):
+        return f"{field_} = {v!r} must be a string"
+    if not v.isprintable():
+        return f"{field_} = {v!r} must be one line of printable characters"
+    return None
+
+
+def _variables_config(who: str, g: GSBM, variables: Mapping[str, FMUVariableInfo] | None) -> dict[str, dict[str, Any]]:
+    """Every input and output column's unit, min, max, start (inputs) and description, checked."""
+    if variables is None:
+        variables = {}
+    if not isinstance(variables, Mapping):
+        raise ValidationError(f"{who}: variables is a {type(variables).__name__}, expected a mapping of input or "
+                              f"output column to FMUVariableInfo.")
+    ins, outs = list(g.input_names), list(g.output_names)
+    known = ins + outs
+    problems = []
+    for name in variables:
+        if name not in known:
+            problems.append(f"variables[{name!r}]: not an input or output of the GSBM{did_you_mean(str(name), known)} "
+                            f"(inputs {ins}, outputs {outs})")
+    out: dict[str, dict[str, Any]] = {}
+    for j, name in enumerate(known):
+        info = variables.get(name, FMUVariableInfo())
+        key = f"variables[{name!r}]"
+        if not isinstance(info, FMUVariableInfo):
+            problems.append(f"{key} is a {type(info).__name__}, expected an FMUVariableInfo")
+            continue
+        is_input = j < len(ins)
+        bad = [p for p in (_text_problem(f"{key}.unit", info.unit),
+                           _text_problem(f"{key}.description", info.description)) if p]
+        numbers = [f for f in ("low", "high", "start") if getattr(info, f) is not None
+                   and not is_finite_number(getattr(info, f))]
+        bad += [f"{key}.{f} = {getattr(info, f)!r} must be a finite number or None" for f in numbers]
+        lo, hi, start = (None if getattr(info, f) is None or f in numbers else float(getattr(info, f))
+                         for f in ("low", "high", "start"))
+        reversed_ = lo is not None and hi is not None and not lo <= hi
+        if reversed_:
+            bad.append(f"{key}: low = {lo!r} exceeds high = {hi!r} (expected low <= high)")
+        if not is_input and info.start is not None:
+            bad.append(f"{key}.start = {info.start!r}: an output has no start (it is calculated from the stored "
+                       f"initial state and the inputs); give start for inputs only")
+        if is_input and not numbers and not reversed_:
+            s = 0.0 if start is None else start
+            if (lo is not None and s < lo) or (hi is not None and s > hi):
+                given = f"start = {s!r}" + (" (the default: none given)" if start is None else "")
+                bad.append(f"{key}: {given} lies outside [{'-inf' if lo is None else repr(lo)}, "
+                           f"{'inf' if hi is None else repr(hi)}]; give a start within the range (the input's "
+                           f"rest value)")
+        problems.extend(bad)
+        if bad:
+            continue
+        desc = info.description or (f"external input {j} of the GSBM" if is_input else f"GSBM output column {name}")
+        out[name] = {"unit": info.unit, "min": lo, "max": hi, "description": desc,
+                     "start": (0.0 if start is None else start) if is_input else None}
+    if problems:
+        raise ValidationError(f"{who}: {len(problems)} problem{'s' if len(problems) != 1 else ''} in variables:\n"
+                              + "\n".join(f"  - {p}" for p in problems))
+    return out
 
 
 def _check_initial(who: str, g: GSBM, initial: Mapping[str, float], what: str) -> dict[str, float]:
@@ -164,9 +270,28 @@ def _complete_description(xml: bytes, g: GSBM, cfg: dict[str, Any]) -> bytes:
         root.remove(old)
     de = ET.Element("DefaultExperiment", {"startTime": "0.0", "stepSize": repr(float(g.dt))})
     root.insert(list(root).index(root.find("ModelVariables")), de)
+    for old in root.findall("UnitDefinitions"):
+        root.remove(old)
+    units = sorted({v["unit"] for v in cfg["variables"].values() if v["unit"]})
+    if units:   # FMI 2.0 order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories, DefaultExperiment
+        ud = ET.Element("UnitDefinitions")
+        for u in units:
+            ET.SubElement(ud, "Unit", {"name": u})
+        root.insert(list(root).index(cs) + 1, ud)
     index: dict[str, int] = {}
     for i, sv in enumerate(root.find("ModelVariables").findall("ScalarVariable"), start=1):
         index[sv.get("name")] = i
+        v = cfg["variables"].get(sv.get("name"))
+        if v is None:   # the initial-state parameter
+            continue
+        sv.set("description", v["description"])
+        real = sv.find("Real")
+        real.attrib.clear()   # written in full, every number as repr (pythonfmu rounds to 16 digits)
+        if v["unit"]:
+            real.set("unit", v["unit"])
+        for attr in ("min", "max", "start"):
+            if v[attr] is not None:
+                real.set(attr, repr(float(v[attr])))
     deps = _dependencies(g)
     for old in root.findall("ModelStructure"):
         root.remove(old)
@@ -186,7 +311,8 @@ def _complete_description(xml: bytes, g: GSBM, cfg: dict[str, Any]) -> bytes:
 
 def export_fmu(gsbm_file: str | os.PathLike, out_fmu: str | os.PathLike, *,
                initial: Mapping[str, float] | None = None, model_name: str = "surrosim_gsbm",
-               initial_table: InitialTable | None = None) -> Path:
+               initial_table: InitialTable | None = None,
+               variables: Mapping[str, FMUVariableInfo] | None = None) -> Path:
     """Write an FMI 2.0 co-simulation FMU of a saved GSBM (atomically); return its path.
 
     Parameters
@@ -201,6 +327,10 @@ def export_fmu(gsbm_file: str | os.PathLike, out_fmu: str | os.PathLike, *,
         FMU model name and ``modelIdentifier`` (a C identifier; names the binaries).
     initial_table : InitialTable or None, default=None
         Instead of ``initial``: several t0 states chosen by one FMU parameter.
+    variables : mapping of str to FMUVariableInfo or None, default=None
+        Input or output column -> its unit, ``min``/``max``, start (inputs) and description in the
+        model description (e.g. a study's ports: :meth:`FMUVariableInfo.from_port`). Columns left
+        out get no unit or range, start 0 and a generic description.
 
     Returns
     -------
@@ -212,16 +342,20 @@ def export_fmu(gsbm_file: str | os.PathLike, out_fmu: str | os.PathLike, *,
     ModelFileError
         If the GSBM file is missing, corrupt or edited (:func:`surrosim.gsbm.load_gsbm`).
     ValidationError
-        If ``model_name``, ``initial`` or ``initial_table`` is malformed.
+        If ``model_name``, ``initial`` or ``initial_table`` is malformed; if ``variables`` names a
+        column the GSBM does not have, holds a non-finite or reversed range, an input start
+        outside its range or a start for an output (every problem in one error).
     MissingDependencyError
         If pythonfmu is not installed (``pip install 'surrosim[fmu]'``).
 
     Notes
     -----
-    FMU inputs are the GSBM's ``input_names`` (start 0), outputs its ``output_names``, with
-    direct feedthrough: the outputs at ``t_k = k dt`` are ``GSBM.simulate``'s row ``k`` for the
+    FMU inputs are the GSBM's ``input_names``, outputs its ``output_names``, with direct
+    feedthrough: the outputs at ``t_k = k dt`` are ``GSBM.simulate``'s row ``k`` for the
     inputs set at ``t_k``, and ``doStep(t_k, dt)`` holds them over the step.  The step is fixed
     (``canHandleVariableCommunicationStepSize = false``, ``DefaultExperiment stepSize = dt``).
+    Each input holds its start value until the importer sets it, so the GSBM's first step reads
+    the start of an input never set.
     """
     who = "export_fmu"
     if not isinstance(model_name, str) or not _IDENT.match(model_name):
@@ -230,10 +364,11 @@ def export_fmu(gsbm_file: str | os.PathLike, out_fmu: str | os.PathLike, *,
     gsbm_file = Path(gsbm_file)
     g = load_gsbm(gsbm_file)
     h = model_hash(g)
-    cfg = {"kind": "surrosim-fmu", "format_version": 1, "surrosim_version": surrosim.__version__,
+    cfg = {"kind": "surrosim-fmu", "format_version": _CONFIG_VERSION, "surrosim_version": surrosim.__version__,
            "model_name": model_name, "description": f"surrosim GSBM {h[:12]} (dt = {g.dt!r} s)",
            "gsbm_file": FMU_GSBM_FILE, "model_hash": h, "dt": float(g.dt),
            "input_names": list(g.input_names), "output_names": list(g.output_names),
+           "variables": _variables_config(who, g, variables),
            "initial_table": _table_config(who, g, initial, initial_table)}
     builder = _pythonfmu()
     out = Path(out_fmu)

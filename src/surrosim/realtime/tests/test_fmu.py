@@ -18,11 +18,13 @@ from surrosim.gsbm import GSBM, save_gsbm  # noqa: E402
 from surrosim.gsbm.tests.test_cascade import fit_stages, inputs  # noqa: E402
 from surrosim.realtime.fmu import (  # noqa: E402
     FMU_GSBM_FILE,
+    FMUVariableInfo,
     InitialTable,
     MissingDependencyError,
     export_fmu,
     simulate_fmu,
 )
+from surrosim.system import Port  # noqa: E402
 
 DT = 1e-3
 INITIAL = {"y1": 0.2, "y2": 0.1}
@@ -148,3 +150,119 @@ def test_a_missing_pythonfmu_names_the_extra_to_install(gsbm_file, tmp_path, mon
     with pytest.raises(MissingDependencyError, match=r"pip install 'surrosim\[fmu\]'"):
         export_fmu(path, tmp_path / "m.fmu")
     assert not (tmp_path / "m.fmu").exists()
+
+
+def run_unset(fmu, n: int, set_at: dict[int, dict[str, float]] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` steps of an FMU whose inputs are set only at the steps in ``set_at``: (inputs, outputs) read
+    back at each communication point, in the FMU's input and output order."""
+    md = fmpy.read_model_description(str(fmu))
+    ins = [v for v in md.modelVariables if v.causality == "input"]
+    outs = [v for v in md.modelVariables if v.causality == "output"]
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unzipped = fmpy.extract(str(fmu))
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName="unset")
+    slave.instantiate()
+    U, Y = np.empty((n, len(ins))), np.empty((n, len(outs)))
+    try:
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        dt = float(md.defaultExperiment.stepSize)
+        for k in range(n):
+            for name, value in (set_at or {}).get(k, {}).items():
+                slave.setReal([vr[name]], [value])
+            U[k] = slave.getReal([v.valueReference for v in ins])
+            Y[k] = slave.getReal([v.valueReference for v in outs])
+            slave.doStep(k * dt, dt)
+        slave.terminate()
+    finally:
+        slave.freeInstance()
+    return U, Y
+
+
+VARIABLES = {"u1": FMUVariableInfo("N", -2.0, 2.0, 0.75, "force on the cart"),
+             "u2": FMUVariableInfo("1", 0.1, 1.2, 1.0),
+             "y2": FMUVariableInfo.from_port(Port("speed", unit="m/s", range=(-5.0, 5.0), doc="v, wheel speed",
+                                                  size=2, labels=("l", "r")), "speed_r")}
+
+
+@pytest.fixture(scope="module")
+def described_fmu(gsbm_file):
+    _, path = gsbm_file
+    return export_fmu(path, path.with_name("described.fmu"), model_name="described_gsbm", initial=INITIAL,
+                      variables=VARIABLES)
+
+
+def test_units_ranges_starts_and_descriptions_reach_the_model_description(described_fmu, fmu):
+    assert validate_fmu(str(described_fmu)) == []
+    md = fmpy.read_model_description(str(described_fmu))
+    assert sorted(u.name for u in md.unitDefinitions) == ["1", "N", "m/s"]
+
+    def num(x):
+        return None if x is None else float(x)
+
+    got = {v.name: (v.unit, num(v.min), num(v.max), num(v.start), v.description) for v in md.modelVariables}
+    assert got == {"u1": ("N", -2.0, 2.0, 0.75, "force on the cart"),
+                   "u2": ("1", 0.1, 1.2, 1.0, "external input 1 of the GSBM"),
+                   "y2": ("m/s", -5.0, 5.0, None, "v, wheel speed (r)"),
+                   "y1": (None, None, None, None, "GSBM output column y1")}
+    # without variables: no unit, no range, inputs start at 0, no UnitDefinitions
+    plain = fmpy.read_model_description(str(fmu))
+    assert plain.unitDefinitions == []
+    assert [(v.unit, v.min, v.max, num(v.start)) for v in plain.modelVariables if v.causality == "input"] == \
+        [(None, None, None, 0.0)] * 2
+
+
+def test_inputs_never_set_hold_their_start_from_the_first_step(gsbm_file, described_fmu):
+    g, _ = gsbm_file
+    n = 300
+    U, Y = run_unset(described_fmu, n)
+    starts = np.tile([0.75, 1.0], (n, 1))
+    np.testing.assert_array_equal(U, starts)                       # what the importer reads back
+    assert_matches(Y, g.simulate(starts, initial=INITIAL))         # what the GSBM's first step saw
+    assert np.max(np.abs(Y - g.simulate(np.zeros((n, 2)), initial=INITIAL))) > 1e-3   # not the zero inputs
+    # one input set at step 100, the other still at its start
+    U2, Y2 = run_unset(described_fmu, n, {100: {"u1": -1.5}})
+    expected = starts.copy()
+    expected[100:, 0] = -1.5
+    np.testing.assert_array_equal(U2, expected)
+    assert_matches(Y2, g.simulate(expected, initial=INITIAL))
+    # simulate_fmu sets every input at every step: the starts do not change its run
+    U3 = inputs(n, 5)
+    assert_matches(simulate_fmu(described_fmu, U3, DT), g.simulate(U3, initial=INITIAL))
+
+
+def test_malformed_variables_are_refused_each_problem_named(gsbm_file, tmp_path):
+    _, path = gsbm_file
+    out = tmp_path / "bad.fmu"
+    bad = {"u_1": FMUVariableInfo("N"),
+           "u1": FMUVariableInfo("N", -1.0, 1.0, start=3.0),
+           "u2": FMUVariableInfo("1", 0.1, 1.2),                    # start 0 by default: outside
+           "y2": FMUVariableInfo("m", 2.0, -2.0),
+           "y1": FMUVariableInfo(3, high=float("nan"), start=0.0)}
+    with pytest.raises(ValidationError) as err:
+        export_fmu(path, out, variables=bad)
+    text = str(err.value)
+    assert "7 problems in variables" in text, text
+    for needle in ("variables['u_1']: not an input or output of the GSBM; did you mean 'u1'?",
+                   "variables['u1']: start = 3.0 lies outside [-1.0, 1.0]",
+                   "variables['u2']: start = 0.0 (the default: none given) lies outside [0.1, 1.2]",
+                   "variables['y2']: low = 2.0 exceeds high = -2.0",
+                   "variables['y1'].unit = 3 must be a string",
+                   "variables['y1'].high = nan must be a finite number or None",
+                   "variables['y1'].start = 0.0: an output has no start"):
+        assert needle in text, text
+    with pytest.raises(ValidationError, match="expected an FMUVariableInfo"):
+        export_fmu(path, out, variables={"u1": {"unit": "N"}})
+    with pytest.raises(ValidationError, match="expected a mapping of input or output column"):
+        export_fmu(path, out, variables=[("u1", FMUVariableInfo())])
+    with pytest.raises(ValidationError, match="one line of printable characters"):
+        export_fmu(path, out, variables={"u1": FMUVariableInfo(description="two\nlines")})
+    with pytest.raises(ValidationError, match="'speed_x' is not a column of the port 'speed'"):
+        FMUVariableInfo.from_port(Port("speed", size=2, labels=("l", "r")), "speed_x")
+    assert not out.exists()
+    # an unbounded side is fine; a start on the bound is within the range
+    ok = export_fmu(path, out, variables={"u1": FMUVariableInfo(low=0.0), "u2": FMUVariableInfo(high=-1.0, start=-1.0)})
+    md = {v.name: v for v in fmpy.read_model_description(str(ok)).modelVariables}
+    assert float(md["u1"].min) == 0.0 and md["u1"].max is None and float(md["u2"].start) == -1.0

@@ -11,6 +11,7 @@ from .built import (
     RealtimeGSBM,
     RealtimeSetup,
     export_built_fmu,
+    fmu_variables,
     initial_state,
     is_build,
     realtime_setup,
@@ -48,4 +49,5 @@ __all__ = ["Study", "SystemSpec", "InputSpec", "OutputSpec", "CampaignSpec", "De
            "ValidationSpec", "RealtimeSpec", "MapOverride", "build_study", "format_metrics", "init_study", "BuildResult", "STAGES", "default_out",
            "load_built_study", "validate_built", "bench_built", "format_validation", "InputScenario", "load_input_scenario", "save_input_scenario",
            "INITIAL_FILE", "initial_state", "simulate_built", "simulate_reference", "run_scenario", "is_build",
-           "RealtimeGSBM", "RealtimeSetup", "realtime_setup", "export_built_fmu"]
+           "RealtimeGSBM", "RealtimeSetup", "realtime_setup", "export_built_fmu",
+           "fmu_variables"]

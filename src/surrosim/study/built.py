@@ -14,7 +14,8 @@ what the validation's first frame holds for a scenario that starts at rest.
 - :func:`run_scenario` is what ``surrosim simulate`` calls on a study (the two above, by flag);
 - :func:`realtime_setup` gives the GSBM paced at the study's real-time step behind its envelope
   guard (counting excursions), the scenario's inputs on that grid and the inputs' ranges;
-- :func:`export_built_fmu` writes the FMI 2.0 co-simulation FMU of the build's GSBM.
+- :func:`export_built_fmu` writes the FMI 2.0 co-simulation FMU of the build's GSBM, with the
+  study's units, ranges, rest values and descriptions (:func:`fmu_variables`).
 """
 
 from __future__ import annotations
@@ -22,9 +23,9 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -32,13 +33,17 @@ from .._checks import is_finite_number
 from .._jsonio import read_json, write_json
 from ..errors import DivergenceError, ModelFileError, ScenarioError, StudyError, ValidationError
 from ..gsbm import GSBM, GSBMState, load_gsbm, model_hash
+from ..system import System
 from .engine import _initial, _record_frame, load_built_study, reference_model
 from .scenario import load_input_scenario
 from .spec import Study
 
+if TYPE_CHECKING:
+    from ..realtime.fmu import FMUVariableInfo
+
 __all__ = ["INITIAL_FILE", "write_initial", "initial_state", "simulate_built", "simulate_reference", "run_scenario",
            "scenario_version", "RealtimeGSBM", "RealtimeSetup", "realtime_setup", "export_built_fmu",
-           "fmu_model_name", "is_build"]
+           "fmu_model_name", "fmu_variables", "is_build"]
 
 #: The build folder's record of the GSBM's start state.
 INITIAL_FILE = "initial.json"
@@ -410,22 +415,76 @@ def fmu_model_name(name: str) -> str:
     return f"gsbm_{ident}" if ident[0].isdigit() else ident
 
 
+def fmu_variables(study: Study, system: System | None = None) -> dict[str, FMUVariableInfo]:
+    """What an FMU of the study's GSBM says of each input and judged output (column -> info).
+
+    Inputs: the study's unit, range (``[low, high]``, what the GSBM was trained on) and ``rest``
+    (the start: what the FMU holds until the importer sets the input, and what its start state
+    was recorded at); outputs: their port's unit and range. Descriptions are the ports' ``doc``
+    (with the element label of a sized port), else say whose signal it is.
+
+    Parameters
+    ----------
+    study : Study
+    system : System or None, default=None
+        The study's reference System if already built (else ``study.build_system()``: its ports).
+
+    Raises
+    ------
+    StudyError
+        If the study's system factory cannot be called.
+    """
+    from ..realtime.fmu import FMUVariableInfo
+
+    if system is None:
+        try:
+            system = study.build_system()
+        except Exception as exc:   # the user's factory: name it and its message
+            raise StudyError(str(study.path), [f"system.factory: {study.system.factory!r} raised "
+                                               f"{type(exc).__name__}: {exc} (its ports give the FMU's units and "
+                                               f"ranges)"]) from exc
+    ins = {c: p for p in system.external_inputs for c in p.columns}
+    outs = {c: (s.name, p) for s in system.subsystems for p in s.outputs for c in p.columns}
+    out: dict[str, FMUVariableInfo] = {}
+    for i in study.inputs:
+        port = ins.get(i.name)
+        doc = FMUVariableInfo.from_port(port, i.name).description if port is not None else ""
+        out[i.name] = FMUVariableInfo(unit=i.unit, low=i.low, high=i.high, start=i.rest,
+                                      description=doc or f"external input of the study {study.name!r} (rest "
+                                                         f"{i.rest:g} {i.unit})")
+    for c in study.output_names:
+        if c not in outs:   # the study file was checked against the system when built; say so if it changed
+            raise StudyError(str(study.path), [f"outputs.{c}: is not a signal of the system any more (it was when "
+                                               f"the study was built); rebuild, or restore the system"])
+        sub, port = outs[c]
+        info = FMUVariableInfo.from_port(port, c)
+        out[c] = info if info.description else replace(info, description=f"output of the subsystem {sub!r}, "
+                                                                          f"judged by the study {study.name!r}")
+    return out
+
+
 def export_built_fmu(root: str | Path, out_fmu: str | Path) -> Path:
     """Export a build's GSBM as an FMI 2.0 co-simulation FMU starting from :func:`initial_state`.
 
     The FMU's inputs are the study's inputs and its outputs the study's judged outputs, by the
-    same names (flattened port columns: identifiers, valid FMI names as they are); its model
-    name is the study's name as an identifier (:func:`fmu_model_name`); its step the study's
-    ``system.dt``. Its outputs over a scenario equal :func:`simulate_built`'s.
+    same names (flattened port columns: identifiers, valid FMI names as they are), with their
+    units, ranges, descriptions and, for inputs, the ``rest`` values as starts
+    (:func:`fmu_variables`): the original system's external interface. Its model name is the
+    study's name as an identifier (:func:`fmu_model_name`); its step the study's ``system.dt``.
+    Its outputs over a scenario equal :func:`simulate_built`'s; an input the importer never
+    sets holds its rest value.
+
+    Raises
+    ------
+    ValidationError
+        If ``root`` is not a build of a study file.
+    ModelFileError
+        If the build has no GSBM or no (or a stale) ``initial.json``.
+    StudyError
+        If the study file changed since the build, or its system cannot be built.
     """
     from ..realtime.fmu import export_fmu
 
-    root = Path(root)
-    if not is_build(root):
-        raise ValidationError(f"{str(root)!r} is not a build of a study file (no study.json in it).")
-    rec = read_json(root / "study.json", "study record", error=ModelFileError)
-    if not isinstance(rec, dict) or not isinstance(rec.get("name"), str) or not rec["name"]:
-        raise ModelFileError(f"{str(root / 'study.json')!r} records no study name; it was not written by surrosim build.")
-    gsbm = _gsbm(root)
+    root, study, gsbm = _built(root)
     return export_fmu(root / "gsbm.npz", out_fmu, initial=initial_state(root, gsbm),
-                      model_name=fmu_model_name(rec["name"]))
+                      model_name=fmu_model_name(study.name), variables=fmu_variables(study))

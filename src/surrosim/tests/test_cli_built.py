@@ -175,6 +175,10 @@ def test_the_fmu_validates_and_equals_simulate(moved, tmp_path):
     md = read_model_description(str(fmu))
     assert md.coSimulation.modelIdentifier == "toy" and float(md.defaultExperiment.stepSize) == 0.001
     assert [(v.name, v.causality) for v in md.modelVariables] == [("force", "input")] + [(c, "output") for c in OUTS]
+    # the original system's interface: the study's force, the judged outputs' ports (toy_model.py)
+    assert [(v.unit, v.min, v.max, v.start) for v in md.modelVariables] == \
+        [("N", "-40.0", "40.0", "0.0"), ("m", "-2.0", "2.0", None), ("m", "-2.0", "2.0", None),
+         ("N", "-60.0", "60.0", None)]
     res = runner.invoke(app, ["simulate", str(RAMPS), "--model", str(moved), "--out", str(table)])
     assert res.exit_code == 0, res.output
     df = pd.read_parquet(table)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -42,4 +43,26 @@ def narrow_build(root: Path, dest: Path, lo: float = -10.0, hi: float = 10.0) ->
                        envelope=Envelope(g.input_names, [lo], [hi])), out / "gsbm.npz")
     doc = json.loads((out / INITIAL_FILE).read_text())
     (out / INITIAL_FILE).write_text(json.dumps({**doc, "model_hash": h}))
+    return out
+
+
+def rest_build(root: Path, dest: Path, rest: float) -> Path:
+    """A copy of the toy build whose study file (written beside ``dest``) gives ``force`` the rest
+    value ``rest``; the GSBM and its recorded start state stay those of the build (at rest 0), which
+    is what a run of the copy starts from whatever the rest. For what the rest value alone decides:
+    the FMU's input starts."""
+    out = copy_build(root, dest)
+    text = (TOY / "study.toml").read_text()
+    edits = {'path = ["."]': f'path = [{json.dumps(str(TOY))}]',
+             'scenarios = ["ramps.json"]': f'scenarios = [{json.dumps(str(RAMPS))}]',
+             "[inputs.force]\n": f"[inputs.force]\nrest = {rest!r}\n"}
+    for old, new in edits.items():
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    study_file = dest.parent / f"{dest.name}-study.toml"
+    study_file.write_text(text)
+    (out / "study.toml").write_text(text)
+    rec = json.loads((out / "study.json").read_text())
+    (out / "study.json").write_text(json.dumps({**rec, "study_file": str(study_file),
+                                                "study_sha256": hashlib.sha256(text.encode()).hexdigest()}))
     return out

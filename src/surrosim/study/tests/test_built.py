@@ -5,14 +5,16 @@ src/surrosim/tests/test_cli_built.py."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from surrosim.errors import ModelFileError, ScenarioError, ValidationError
+from surrosim.errors import ModelFileError, ScenarioError, StudyError, ValidationError
 from surrosim.gsbm import load_gsbm, model_hash
 from surrosim.study import (
     INITIAL_FILE,
+    OutputSpec,
     RealtimeGSBM,
     Study,
     initial_state,
@@ -22,10 +24,10 @@ from surrosim.study import (
     simulate_built,
     simulate_reference,
 )
-from surrosim.study.built import fmu_model_name
-from surrosim.study.engine import _initial, reference_model, run_pair
+from surrosim.study.built import export_built_fmu, fmu_model_name, fmu_variables
+from surrosim.study.engine import _initial, load_built_study, reference_model, run_pair
 
-from ._builds import MOVED, RAMPS, copy_build, moved_build, narrow_build
+from ._builds import MOVED, RAMPS, copy_build, moved_build, narrow_build, rest_build
 
 pytestmark = pytest.mark.slow
 
@@ -152,3 +154,76 @@ def test_fmu_model_names_are_c_identifiers():
     assert fmu_model_name("toy") == "toy"
     assert fmu_model_name("ev-drivetrain.v2") == "ev_drivetrain_v2"
     assert fmu_model_name("2cars") == "gsbm_2cars"
+
+
+# ----------------------------------------------------------------------------------- FMU
+#: The toy's interface as the original system states it: the study's force (unit, range, rest) and the
+#: judged outputs' ports (toy_model.py), none documented, so each description says whose signal it is.
+TOY_INTERFACE = {
+    "force": ("N", -40.0, 40.0, 0.0, "external input of the study 'toy' (rest 0 N)"),
+    "position": ("m", -2.0, 2.0, None, "output of the subsystem 'cart', judged by the study 'toy'"),
+    "measured": ("m", -2.0, 2.0, None, "output of the subsystem 'sensor', judged by the study 'toy'"),
+    "spring_force": ("N", -60.0, 60.0, None, "output of the subsystem 'spring', judged by the study 'toy'"),
+}
+
+
+def _interface(fmu) -> dict[str, tuple]:
+    from fmpy import read_model_description
+
+    def num(x):
+        return None if x is None else float(x)
+
+    return {v.name: (v.unit, num(v.min), num(v.max), num(v.start), v.description)
+            for v in read_model_description(str(fmu)).modelVariables}
+
+
+def test_the_fmu_has_the_studys_units_ranges_and_rest_and_equals_simulate(toy_build, tmp_path):
+    pytest.importorskip("pythonfmu", reason="FMU export needs the fmu extra: pip install 'surrosim[fmu]'")
+    from fmpy import read_model_description
+    from fmpy.validation import validate_fmu
+
+    from surrosim.realtime.fmu import simulate_fmu
+
+    root = toy_build.root
+    fmu = export_built_fmu(root, tmp_path / "toy.fmu")
+    assert validate_fmu(str(fmu)) == []
+    md = read_model_description(str(fmu))
+    assert sorted(u.name for u in md.unitDefinitions) == ["N", "m"]
+    assert _interface(fmu) == TOY_INTERFACE
+    study = load_built_study(root)
+    info = fmu_variables(study)
+    assert {i.name: (i.unit, i.low, i.high, i.rest) for i in study.inputs} == \
+        {c: (v.unit, v.low, v.high, v.start) for c, v in info.items() if c in study.input_names}
+    # the values are unchanged: the FMU over ramps.json is `surrosim simulate --model BUILD`
+    df = simulate_built(root, RAMPS)
+    Y = simulate_fmu(fmu, _ramps_inputs(study), study.system.dt)
+    np.testing.assert_allclose(Y, df[list(study.output_names)].to_numpy(), rtol=0, atol=1e-9)
+
+
+def test_an_fmu_whose_inputs_are_never_set_runs_from_the_rest_values(toy_build, tmp_path):
+    pytest.importorskip("pythonfmu", reason="FMU export needs the fmu extra: pip install 'surrosim[fmu]'")
+    from surrosim.realtime.tests.test_fmu import run_unset
+
+    build = rest_build(toy_build.root, tmp_path / "rest", rest=5.0)
+    assert load_built_study(build).input("force").rest == 5.0
+    fmu = export_built_fmu(build, tmp_path / "rest.fmu")
+    assert _interface(fmu)["force"] == ("N", -40.0, 40.0, 5.0, "external input of the study 'toy' (rest 5 N)")
+    at_rest = simulate_built(build, _scenario(tmp_path, "at-rest", [5.0, 5.0]))
+    assert at_rest.attrs["notes"] == []                       # a scenario at the rest value starts at rest
+    U, Y = run_unset(fmu, len(at_rest))
+    assert (U == 5.0).all()                                   # the importer reads the rest back
+    outs = ["position", "measured", "spring_force"]
+    np.testing.assert_allclose(Y, at_rest[outs].to_numpy(), rtol=0, atol=1e-9)
+    zero = simulate_built(build, _scenario(tmp_path, "zero", [0.0, 0.0]))
+    assert np.max(np.abs(Y[:, 0] - zero["position"].to_numpy())) > 0.01   # 5 N moves the cart: not force 0
+
+
+def test_the_fmus_interface_refuses_a_study_that_no_longer_fits_its_system(toy_build, tmp_path):
+    study = load_built_study(toy_build.root)
+    system = study.build_system()
+    renamed = OutputSpec("pos", 0.05)
+    with pytest.raises(StudyError, match=r"outputs\.pos: is not a signal of the system any more"):
+        fmu_variables(replace(study, outputs=(renamed,)), system)
+    broken = replace(study, system=replace(study.system, factory="toy_model:not_a_system"))
+    with pytest.raises(StudyError, match="system.factory: 'toy_model:not_a_system' raised TypeError"):
+        fmu_variables(broken)

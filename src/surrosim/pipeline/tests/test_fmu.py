@@ -62,6 +62,14 @@ def test_vehicle_fmu_validates_and_exposes_the_fed_road_model(study, vehicle_fmu
     assert names["parameter"] == [INITIAL_SPEED]
     assert float(md.defaultExperiment.stepSize) == g.dt
     assert f"{sine_speed}" in next(v.description for v in md.modelVariables if v.name == INITIAL_SPEED)
+    # the reference's ports: units, ranges; inputs start at zero driver inputs on a flat, dry road
+    var = {v.name: v for v in md.modelVariables}
+    assert [(var[c].unit, float(var[c].min), float(var[c].max), float(var[c].start)) for c in
+            ("throttle", "brake_torque", "road_friction")] == [("%", 0.0, 100.0, 0.0), ("N*m", 0.0, 300.0, 0.0),
+                                                               ("1", 0.1, 1.2, 1.0)]
+    assert (var["longitudinal_velocity"].unit, var["longitudinal_velocity"].start) == ("m/s", None)
+    assert var["road_height_rl"].description.endswith("(rl)")
+    assert all(var[c].unit is not None for c in names["input"] + names["output"])
     with pytest.raises(ValidationError, match="initial speeds"):
         export_vehicle_fmu(study, tmp_path / "bad.fmu", initial_speed=-1.0)
 

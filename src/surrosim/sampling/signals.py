@@ -3,7 +3,8 @@
 A training campaign excites every external input of a model with signals of several kinds
 (steps, ramps, sines, chirps, APRBS, band-limited noise). Each kind has a few unit-free
 parameters (amplitudes as fractions of the channel's half-range, offsets as fractions of its
-range, hold times in s, frequencies in Hz), so one space-filling design per kind
+range, level spans of steps and APRBS as fractions of the way from rest to each end of the range,
+hold times in s, frequencies in Hz), so one space-filling design per kind
 (:func:`surrosim.sampling.design`) covers every channel. Every signal starts at the channel's
 resting value, stays inside its physical range and respects its rate limit.
 """
@@ -36,11 +37,11 @@ GENERATOR_KINDS = ("steps", "ramps", "sine", "chirp", "aprbs", "smooth")
 
 #: The parameters of each kind, in the order of its design's columns.
 KIND_PARAMS: dict[str, tuple[str, ...]] = {
-    "steps": ("delay", "hold_min", "hold_max"),
+    "steps": ("delay", "hold_min", "hold_max", "span"),
     "ramps": ("delay", "ramp_min", "ramp_max", "hold_min", "hold_max"),
     "sine": ("delay", "fade", "offset", "amplitude", "f", "phase"),
     "chirp": ("delay", "fade", "offset", "amplitude", "f0", "f1"),
-    "aprbs": ("delay", "hold_min", "hold_max"),
+    "aprbs": ("delay", "hold_min", "hold_max", "span"),
     "smooth": ("delay", "fade", "offset", "amplitude", "cutoff"),
 }
 
@@ -51,7 +52,7 @@ LOG_PARAMS = frozenset({"f", "f0", "f1", "cutoff"})
 MAX_STEPS = 3_600_000
 
 # Parameters that may be left out of ``params`` in :func:`signal`, and their values then.
-_DEFAULTS = {"delay": 0.0, "fade": 0.0, "offset": 0.5, "amplitude": 1.0, "phase": 0.0}
+_DEFAULTS = {"delay": 0.0, "fade": 0.0, "offset": 0.5, "amplitude": 1.0, "phase": 0.0, "span": 1.0}
 # (smaller, larger) pairs: the smaller may not exceed the larger.
 _PAIRS = (("hold_min", "hold_max"), ("ramp_min", "ramp_max"))
 _F_MAX = 5.0            # Hz, top of the default frequency band
@@ -186,6 +187,8 @@ def _domain_problem(kind: str, name: str, v: float, duration: float, dt: float) 
         return f"delay = {v:g} s must be in [0, duration) = [0, {duration:g}) s"
     if name == "fade" and not 0.0 <= v <= duration:
         return f"fade = {v:g} s must be in [0, duration] = [0, {duration:g}] s"
+    if name == "span" and not 0.0 < v <= 1.0:
+        return f"span = {v:g} must be in (0, 1] (the fraction of the way from rest to each end of the range)"
     if name in ("offset", "amplitude") and not 0.0 <= v <= 1.0:
         what = "the range" if name == "offset" else "the half-range"
         return f"{name} = {v:g} must be in [0, 1] (a fraction of {what})"
@@ -264,7 +267,13 @@ def _n_segments(n: int, shortest: int) -> int:
     return n // max(1, shortest) + 2
 
 
+def _spanned(p, lo, hi, rest):
+    """The levels' interval: ``span`` of the way from rest to each end of the range."""
+    return rest - p["span"] * (rest - lo), rest + p["span"] * (hi - rest)
+
+
 def _gen_steps(n, tau, p, lo, hi, rest, dt, rng):
+    lo, hi = _spanned(p, lo, hi, rest)
     m = _n_segments(n, round(p["hold_min"] / dt))
     holds = rng.uniform(p["hold_min"], p["hold_max"], m)
     ns = np.maximum(1, np.rint(holds / dt)).astype(np.int64)
@@ -273,6 +282,7 @@ def _gen_steps(n, tau, p, lo, hi, rest, dt, rng):
 
 
 def _gen_aprbs(n, tau, p, lo, hi, rest, dt, rng):
+    lo, hi = _spanned(p, lo, hi, rest)
     clock = p["hold_min"]
     k_max = max(1, math.floor(p["hold_max"] / clock * (1.0 + 1e-12)))
     m = _n_segments(n, round(clock / dt))
@@ -500,8 +510,8 @@ def parameter_space(kind: str, duration: float, *, dt: float | None = None) -> d
     common = {"delay": (0.0, d / 20.0)}
     wave = {"fade": (0.0, d / 20.0), "offset": (0.0, 1.0), "amplitude": (0.05, 1.0)}
     spaces = {
-        "steps": {"hold_min": short(1 / 200, 1 / 50, 1), "hold_max": short(1 / 50, 1 / 10, 2)},
-        "aprbs": {"hold_min": short(1 / 200, 1 / 50, 1), "hold_max": short(1 / 50, 1 / 10, 2)},
+        "steps": {"hold_min": short(1 / 200, 1 / 50, 1), "hold_max": short(1 / 50, 1 / 10, 2), "span": (0.1, 1.0)},
+        "aprbs": {"hold_min": short(1 / 200, 1 / 50, 1), "hold_max": short(1 / 50, 1 / 10, 2), "span": (0.1, 1.0)},
         "ramps": {"ramp_min": short(1 / 200, 1 / 50, 1), "ramp_max": short(1 / 50, 1 / 10, 2),
                   "hold_min": (0.0, max(d / 100, h)), "hold_max": short(1 / 100, 1 / 20, 1)},
         "sine": {**wave, "f": (f_lo, f_hi), "phase": (0.0, 2.0 * math.pi)},

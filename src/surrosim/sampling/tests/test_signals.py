@@ -170,6 +170,21 @@ def test_steps_piecewise_constant_with_holds_in_bounds():
     assert len(np.unique(levels)) == len(levels)
 
 
+@pytest.mark.parametrize("kind", ["steps", "aprbs"])
+def test_a_level_span_keeps_the_levels_near_rest(kind):
+    ch = InputChannel("pedal", 0.0, 1.0, rest=0.0)
+    p = {"hold_min": 0.4, "hold_max": 2.0}
+    wide = signal(kind, {**p, "span": 1.0}, 200.0, DT, ch, rng(4))
+    narrow = signal(kind, {**p, "span": 0.2}, 200.0, DT, ch, rng(4))
+    assert wide.max() > 0.8 and narrow.max() <= 0.2 + 1e-12 and narrow.max() > 0.15
+    np.testing.assert_array_equal(signal(kind, p, 200.0, DT, ch, rng(4)), wide)   # span 1 is the default
+    mid = InputChannel("grade", -1.0, 1.0, rest=0.5)
+    u = signal(kind, {**p, "span": 0.5}, 200.0, DT, mid, rng(5))
+    assert u.min() >= -0.25 - 1e-12 and u.max() <= 0.75 + 1e-12        # half way from rest to each end
+    with pytest.raises(ValidationError, match=r"span = 0 must be in \(0, 1\]"):
+        signal(kind, {**p, "span": 0.0}, 200.0, DT, ch, rng(4))
+
+
 def test_aprbs_holds_are_clock_multiples_and_levels_fill_the_range():
     p = {"hold_min": 0.4, "hold_max": 2.0}
     u = signal("aprbs", p, 200.0, DT, CH, rng(4))

@@ -10,13 +10,14 @@ import logging
 import multiprocessing
 import os
 import sys
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from typing import Any, TypeVar
 
 from ..errors import ValidationError
 
-__all__ = ["run_tasks", "batch", "default_workers"]
+__all__ = ["run_tasks", "batch", "default_workers", "dask_client"]
 
 log = logging.getLogger(__name__)
 
@@ -175,14 +176,48 @@ def _run_pool(func: Callable, tasks: list, workers: int, progress: Progress | No
     return results
 
 
-def _run_dask(func: Callable, tasks: list, scheduler: Any, progress: Progress | None) -> list:
+@contextmanager
+def dask_client(scheduler: Any, who: str = "scheduler") -> Iterator[Any]:
+    """A ``distributed.Client`` for ``scheduler``: connected here and closed on exit for an address,
+    passed through (left open) for a ``Client``.
+
+    Parameters
+    ----------
+    scheduler : str or distributed.Client
+        A Dask scheduler address (``"tcp://host:8786"``) or a connected ``Client``.
+    who : str, default="scheduler"
+        Name of the field in the error message (``--scheduler`` on the command line).
+
+    Raises
+    ------
+    ValidationError
+        If no scheduler answers at the address, or the address has no form Dask knows.
+    """
     try:
         import distributed
     except ImportError as exc:  # declared dependency; only missing in a broken install
-        raise ValidationError("run_tasks: scheduler given but the 'distributed' package is not installed.") from exc
-    own = not isinstance(scheduler, distributed.Client)
-    client = distributed.Client(scheduler, set_as_default=False) if own else scheduler
+        raise ValidationError(f"{who}: a scheduler was given but the 'distributed' package is not installed.") from exc
+    if isinstance(scheduler, distributed.Client):
+        yield scheduler
+        return
+    if not isinstance(scheduler, str) or not scheduler.strip():
+        raise ValidationError(f"{who}: {scheduler!r} is not a Dask scheduler; expected an address such as "
+                              f"tcp://host:8786 or a distributed.Client.")
     try:
+        client = distributed.Client(scheduler, set_as_default=False)
+    except (OSError, ValueError, TimeoutError) as exc:
+        raise ValidationError(f"{who}: no Dask scheduler answered at {scheduler!r} ({type(exc).__name__}: {exc}); "
+                              f"start one with `dask scheduler` and give its address, e.g. tcp://host:8786.") from exc
+    try:
+        yield client
+    finally:
+        client.close()
+
+
+def _run_dask(func: Callable, tasks: list, scheduler: Any, progress: Progress | None) -> list:
+    import distributed
+
+    with dask_client(scheduler, "run_tasks: scheduler") as client:
         futures = client.map(func, tasks, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         results: list[Any] = [None] * len(tasks)
@@ -200,6 +235,3 @@ def _run_dask(func: Callable, tasks: list, scheduler: Any, progress: Progress | 
                 if progress is not None:
                     progress(done_n, len(tasks))
         return results
-    finally:
-        if own:
-            client.close()

@@ -42,6 +42,7 @@ from .step_map import (
     load_step_map,
     save_step_map,
 )
+from .studies import STORAGE_FORMS, TrialSeededSampler, check_storage_url, open_storage
 from .symmetric import Symmetric
 from .tree import Tree
 
@@ -52,4 +53,5 @@ __all__ = [
     "StepMap", "StepMapEvaluator", "lagged_matrix", "as_trajectories", "save_step_map", "load_step_map",
     "select", "select_step_map", "SelectionReport", "Candidate", "grouped_folds", "percentage_relative_error",
     "measure_latency", "FAMILY_NAMES", "Symmetric", "Tree", "Residual", "eval_tree",
+    "check_storage_url", "open_storage", "TrialSeededSampler", "STORAGE_FORMS",
 ]

@@ -5,6 +5,12 @@ error is the error on unseen scenarios.  Each family gets one seeded Optuna (TPE
 its hyperparameters; every trial is a candidate with its CV RMSE, R², |PRE|, fit time and
 fast-path single-sample latency.  Without a latency budget the choice is deterministic for
 a seed (``n_trials`` budget); a ``timeout`` or a latency budget make it depend on timing.
+
+Given a Dask ``scheduler``, each trial's folds are fitted as tasks on the cluster and the
+families' studies run side by side (each still sequential, so the trials, scores and choice
+equal the local run's).  Given an Optuna ``storage``, the studies live there under names
+derived from what they search, shared by every process running the same selection
+(:mod:`surrosim.surrogates.studies`).
 """
 
 from __future__ import annotations
@@ -13,6 +19,8 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,13 +29,25 @@ import optuna
 from sklearn.base import clone
 from sklearn.model_selection import GroupKFold
 
+from .. import __version__
 from .._checks import as_2d, check_finite
 from .._pre import pre
 from ..errors import ValidationError
+from ..sampling.parallel import dask_client, run_tasks
 from ._base import Surrogate
 from .polynomial import Polynomial
 from .residual import Residual
 from .step_map import _FAMILIES, StepMap, _lags
+from .studies import (
+    SAMPLERS,
+    candidate_params,
+    describe,
+    fingerprint,
+    make_sampler,
+    open_storage,
+    run_study,
+)
+from .studies import study_name as _name_of
 from .symmetric import Symmetric
 
 __all__ = ["select", "select_step_map", "SelectionReport", "Candidate", "grouped_folds",
@@ -226,38 +246,54 @@ def _metrics(y: np.ndarray, yhat: np.ndarray, std: np.ndarray, pres: list[np.nda
 
 
 def _search(who, bases, n_trials, timeout, seed, outputs, n_train, n_features,
-            evaluate: Callable[[Any], dict[str, Any]]) -> list[Candidate]:
-    """One seeded TPE study per family; ``evaluate(estimator)`` returns a candidate's fields."""
-    cands: list[Candidate] = []
-    for k, (name, base) in enumerate(bases):
+            evaluate: Callable[[Any], dict[str, Any]], *, sampler: str = "tpe", storage: Any = None,
+            name: str | None = None, digest: str = "", side_by_side: bool = False) -> list[Candidate]:
+    """One seeded study per family; ``evaluate(estimator)`` returns a candidate's fields.
+
+    ``storage`` (an Optuna storage or None) holds the studies, each named from ``name``, the
+    family, its seed and a fingerprint of ``digest`` (what is searched) and the family;
+    ``side_by_side`` runs the families' studies in threads (their folds go to a cluster).
+    """
+    prefix = name or who
+
+    def family_study(k: int, fam: str, base: Any) -> list[Candidate]:
         fixed = _fixed(base)
         wrapped = isinstance(base, Symmetric)
         inner = base.estimator if wrapped else base
         searchable = isinstance(inner, Surrogate)
-        prefix = "estimator__" if wrapped else ""
+        pre = "estimator__" if wrapped else ""
 
-        def objective(trial: optuna.Trial, name=name, inner=inner, base=base, fixed=fixed, searchable=searchable,
-                      prefix=prefix) -> float:
+        def suggest(trial: Any) -> dict[str, Any]:
             params = _suggest(inner.family, trial, n_train, n_features) if searchable else {}
-            params = {prefix + p: v for p, v in params.items() if prefix + p not in fixed}
-            est = clone(base).set_params(**params)
-            try:
-                fields = evaluate(est)
-            except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-                log.info("%s: %s trial %d failed: %s", who, name, trial.number, exc)
-                fields = {"score": math.inf, "error": f"{type(exc).__name__}: {exc}"}
-            cands.append(Candidate(family=name, trial=trial.number, params={**fixed, **params},
-                                   outputs=outputs, **fields))
-            return fields["score"]
+            return {pre + p: v for p, v in params.items() if pre + p not in fixed}
 
-        old = optuna.logging.get_verbosity()
-        optuna.logging.set_verbosity(optuna.logging.WARNING)
-        try:
-            study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=seed + k))
-            study.optimize(objective, n_trials=n_trials if searchable else 1, timeout=timeout)
-        finally:
-            optuna.logging.set_verbosity(old)
-    return cands
+        def objective(trial: optuna.Trial) -> dict[str, Any]:
+            est = clone(base).set_params(**suggest(trial))
+            try:
+                return evaluate(est)
+            except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+                log.info("%s: %s trial %d failed: %s", who, fam, trial.number, exc)
+                return {"score": math.inf, "error": f"{type(exc).__name__}: {exc}"}
+
+        key = fingerprint(__version__, digest, fam, describe(base), seed + k, sampler, n_train, n_features)
+        done = run_study(who, objective, sampler=make_sampler(sampler, seed + k, who),
+                         n_trials=n_trials if searchable else 1, timeout=timeout, storage=storage,
+                         name=_name_of(prefix, fam, seed + k, key))
+        return [Candidate(family=fam, trial=t.number, params={**fixed, **candidate_params(suggest, t)},
+                          outputs=outputs, **fields) for t, fields in done]
+
+    old = optuna.logging.get_verbosity()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    try:
+        if side_by_side and len(bases) > 1:
+            with ThreadPoolExecutor(max_workers=len(bases), thread_name_prefix=who) as pool:
+                runs = [pool.submit(family_study, k, fam, base) for k, (fam, base) in enumerate(bases)]
+                per_family = [r.result() for r in runs]
+        else:
+            per_family = [family_study(k, fam, base) for k, (fam, base) in enumerate(bases)]
+    finally:
+        optuna.logging.set_verbosity(old)
+    return [c for cands in per_family for c in cands]
 
 
 #: Scores closer than this (absolute, or relative to the best) are equal for the choice.
@@ -293,7 +329,7 @@ def _static_latency(m: Any, x1: np.ndarray) -> tuple[float, float]:
     return measure_latency(lambda: m.predict(x1[None, :]), n=200, warmup=5)
 
 
-def _check_common(who, cv, n_trials, timeout, budget, weight) -> None:
+def _check_common(who, cv, n_trials, timeout, budget, weight, sampler="tpe") -> None:
     if n_trials is not None and int(n_trials) < 1:
         raise ValidationError(f"{who}: n_trials = {n_trials!r} must be >= 1.")
     if n_trials is None and timeout is None:
@@ -302,11 +338,66 @@ def _check_common(who, cv, n_trials, timeout, budget, weight) -> None:
         raise ValidationError(f"{who}: latency_budget_us = {budget!r} must be > 0 µs.")
     if not weight >= 0:
         raise ValidationError(f"{who}: latency_weight = {weight!r} must be >= 0.")
+    if sampler not in SAMPLERS:
+        raise ValidationError(f"{who}: sampler = {sampler!r} is not one of {list(SAMPLERS)}.")
+
+
+def _static_fold(task: tuple) -> dict[str, Any]:
+    """Fit one fold of :func:`select` and predict its held-out rows (a task: module level, picklable)."""
+    est, data, tr, te, seed, timed = task
+    X, fit_y = data
+    m = clone(est)
+    if "random_state" in m.get_params(deep=False):
+        m.set_params(random_state=seed)
+    t0 = time.perf_counter()
+    m.fit(X[tr], fit_y[tr])
+    fit_s = time.perf_counter() - t0
+    pred = np.asarray(m.predict(X[te])).reshape(len(te), -1)
+    lat = _static_latency(m, np.ascontiguousarray(X[te[0]])) if timed else (math.nan, math.nan)
+    return {"pred": pred, "fit_s": fit_s, "lat": lat}
+
+
+def _step_map_fold(task: tuple) -> dict[str, Any]:
+    """Fit one fold of :func:`select_step_map`; free-run and one-step predictions of its held-out
+    trajectories from row ``n0`` on (a task: module level, picklable)."""
+    template, est, data, tr, te, seed, timed = task
+    us, ys = data
+    sm = clone(template).set_params(estimator=est, random_state=seed)
+    t0 = time.perf_counter()
+    sm.fit([us[j] for j in tr], [ys[j] for j in tr])
+    fit_s = time.perf_counter() - t0
+    n0 = sm.n_initial_
+    sims = sm.simulate([us[j] for j in te], [ys[j][:n0] for j in te])
+    preds = sm.predict([us[j] for j in te], [ys[j] for j in te])
+    lat = (math.nan, math.nan)
+    if timed and hasattr(sm.estimator_, "fast_spec"):
+        ev = sm.fast_evaluator()
+        u0, y0 = us[te[0]], ys[te[0]]
+        ev.reset(u0, y0)
+        u1 = np.ascontiguousarray(u0[n0])
+        lat = measure_latency(lambda: ev.step(u1))
+    return {"n0": n0, "free": [s[n0:] for s in sims], "one": [p[n0:] for p in preds], "fit_s": fit_s, "lat": lat}
+
+
+def _folds_of(func: Callable[[tuple], dict[str, Any]], tasks: list[tuple], client: Any) -> list[dict[str, Any]]:
+    """Every fold's result, in fold order: in this process, or as tasks on the Dask cluster."""
+    if client is None:
+        return [func(t) for t in tasks]
+    return run_tasks(func, tasks, scheduler=client)
+
+
+def _shared(client: Any, data: Any) -> Any:
+    """``data`` itself, or (on a cluster) a future of it scattered once, for every fold task."""
+    if client is None:
+        return data
+    [future] = client.scatter([data], hash=False)
+    return future
 
 
 def select(X, y, groups, *, families: Sequence[Any] = FAMILY_NAMES, cv: int = 5, n_trials: int | None = 8,
            timeout: float | None = None, latency_budget_us: float | None = None, latency_weight: float = 0.0,
-           per_output: bool = True, seed: int = 0) -> SelectionReport:
+           per_output: bool = True, seed: int = 0, scheduler: Any = None, storage: Any = None,
+           study_name: str | None = None, sampler: str = "tpe") -> SelectionReport:
     """Choose a family and its hyperparameters by cross-validation grouped by scenario.
 
     Parameters
@@ -333,13 +424,29 @@ def select(X, y, groups, *, families: Sequence[Any] = FAMILY_NAMES, cv: int = 5,
         One study and one choice per output; False: one model for all outputs (score averaged).
     seed : int, default=0
         Seeds the folds, the samplers and every fit.
+    scheduler : str or distributed.Client or None, default=None
+        A Dask scheduler address (``"tcp://host:8786"``) or ``Client``: every trial's folds are
+        fitted as tasks there and the families' studies run side by side; the candidates'
+        scores equal the local run's (latencies are measured on the workers).
+    storage : str or optuna.storages.BaseStorage or None, default=None
+        Where the Optuna studies live: None (in memory), a journal file
+        (``"journal:///shared/trials.log"`` or a plain path) or a database URL
+        (``"sqlite:///trials.db"``). Processes running the same selection share its trials; see
+        :mod:`surrosim.surrogates.studies` for the budget and what a rerun reuses.
+    study_name : str or None, default=None
+        Prefix of the studies' names in ``storage`` (default ``"select"``); the rest is the
+        family, its seed and a fingerprint of the data, folds, family and settings.
+    sampler : {"tpe", "random"}, default="tpe"
+        Seeded TPE (each trial guided by the earlier ones: with one process and a fresh storage
+        the trials equal the in-memory run's), or random search whose trial ``k`` follows from
+        the seed and ``k`` alone (the same trials however many processes share the study).
 
     Returns
     -------
     SelectionReport
     """
     who = "select"
-    _check_common(who, cv, n_trials, timeout, latency_budget_us, latency_weight)
+    _check_common(who, cv, n_trials, timeout, latency_budget_us, latency_weight, sampler)
     X = check_finite(who, "X", as_2d(who, "X", X))
     Y = check_finite(who, "y", as_2d(who, "y", y))
     groups = np.asarray(groups)
@@ -351,35 +458,35 @@ def select(X, y, groups, *, families: Sequence[Any] = FAMILY_NAMES, cv: int = 5,
     std = np.where(std > 0, std, 1.0)
     targets = [(k,) for k in range(Y.shape[1])] if per_output else [tuple(range(Y.shape[1]))]
     n_train = min(len(tr) for tr, _ in folds)
+    store = open_storage(storage, f"{who}: storage")
     chosen, models, cands_all = [], [], []
-    for outs in targets:
-        Yt = Y[:, list(outs)]
-        fit_y = Yt[:, 0] if len(outs) == 1 else Yt
+    with dask_client(scheduler, f"{who}: scheduler") if scheduler is not None else nullcontext() as client:
+        for outs in targets:
+            Yt = Y[:, list(outs)]
+            fit_y = Yt[:, 0] if len(outs) == 1 else Yt
+            data = _shared(client, (X, fit_y))
 
-        def evaluate(est, Yt=Yt, fit_y=fit_y, outs=outs):
-            oof, times, lat = np.empty_like(Yt), [], (math.nan, math.nan)
-            for i, (tr, te) in enumerate(folds):
-                m = clone(est)
-                if "random_state" in m.get_params(deep=False):
-                    m.set_params(random_state=seed)
-                t0 = time.perf_counter()
-                m.fit(X[tr], fit_y[tr])
-                times.append(time.perf_counter() - t0)
-                oof[te] = np.asarray(m.predict(X[te])).reshape(len(te), -1)
-                if i == 0:
-                    lat = _static_latency(m, np.ascontiguousarray(X[te[0]]))
-            fields = _metrics(Yt, oof, std[list(outs)], [percentage_relative_error(Yt, oof)])
-            return {**fields, "fit_time_s": float(np.mean(times)), "latency_median_us": lat[0], "latency_p99_us": lat[1]}
+            def evaluate(est, Yt=Yt, outs=outs, data=data):
+                tasks = [(est, data, tr, te, seed, i == 0) for i, (tr, te) in enumerate(folds)]
+                res = _folds_of(_static_fold, tasks, client)
+                oof = np.empty_like(Yt)
+                for (_, te), r in zip(folds, res, strict=True):
+                    oof[te] = r["pred"]
+                fields = _metrics(Yt, oof, std[list(outs)], [percentage_relative_error(Yt, oof)])
+                return {**fields, "fit_time_s": float(np.mean([r["fit_s"] for r in res])),
+                        "latency_median_us": res[0]["lat"][0], "latency_p99_us": res[0]["lat"][1]}
 
-        cands = _search(who, bases, n_trials, timeout, seed, outs, n_train, X.shape[1], evaluate)
-        best = _choose(who, cands, latency_budget_us, latency_weight)
-        base = dict(bases)[best.family]
-        model = clone(base).set_params(**{k: v for k, v in best.params.items() if k in base.get_params()})
-        if "random_state" in model.get_params(deep=False):
-            model.set_params(random_state=seed)
-        models.append(model.fit(X, fit_y))
-        chosen.append(best)
-        cands_all += cands
+            digest = fingerprint(who, X, Yt, groups, folds, outs, per_output)
+            cands = _search(who, bases, n_trials, timeout, seed, outs, n_train, X.shape[1], evaluate, sampler=sampler,
+                            storage=store, name=study_name, digest=digest, side_by_side=client is not None)
+            best = _choose(who, cands, latency_budget_us, latency_weight)
+            base = dict(bases)[best.family]
+            model = clone(base).set_params(**{k: v for k, v in best.params.items() if k in base.get_params()})
+            if "random_state" in model.get_params(deep=False):
+                model.set_params(random_state=seed)
+            models.append(model.fit(X, fit_y))
+            chosen.append(best)
+            cands_all += cands
     return SelectionReport(tuple(cands_all), tuple(chosen), tuple(models), len(folds), latency_budget_us,
                            latency_weight, Y.shape[1], tuple(folds))
 
@@ -387,7 +494,8 @@ def select(X, y, groups, *, families: Sequence[Any] = FAMILY_NAMES, cv: int = 5,
 def select_step_map(trajectories: Sequence[tuple[Any, Any]], groups: Any = None, *, step_map: StepMap | None = None,
                     families: Sequence[Any] = FAMILY_NAMES, cv: int = 5, n_trials: int | None = 8,
                     timeout: float | None = None, latency_budget_us: float | None = None,
-                    latency_weight: float = 0.0, seed: int = 0) -> SelectionReport:
+                    latency_weight: float = 0.0, seed: int = 0, scheduler: Any = None, storage: Any = None,
+                    study_name: str | None = None, sampler: str = "tpe") -> SelectionReport:
     """Choose the inner family of a step map by free-run error on held-out scenarios.
 
     Parameters
@@ -401,6 +509,9 @@ def select_step_map(trajectories: Sequence[tuple[Any, Any]], groups: Any = None,
     families, cv, n_trials, timeout, latency_budget_us, latency_weight, seed
         As in :func:`select`; one joint choice for all outputs (they feed each other back).
         Latency is that of one ``StepMapEvaluator.step``.
+    scheduler, storage, study_name, sampler
+        As in :func:`select` (default ``study_name``: ``"select_step_map"``); on a cluster each
+        fold fits, free-runs and one-step predicts its held-out trajectories in one task.
 
     Returns
     -------
@@ -409,7 +520,7 @@ def select_step_map(trajectories: Sequence[tuple[Any, Any]], groups: Any = None,
         (inf if a free run diverges); ``one_step_score`` the same for one-step predictions.
     """
     who = "select_step_map"
-    _check_common(who, cv, n_trials, timeout, latency_budget_us, latency_weight)
+    _check_common(who, cv, n_trials, timeout, latency_budget_us, latency_weight, sampler)
     if len(trajectories) < 2:
         raise ValidationError(f"{who}: {len(trajectories)} trajectories given; free-run CV needs >= 2.")
     us = [check_finite(who, f"trajectories[{i}][0]", as_2d(who, "inputs", t[0])) for i, t in enumerate(trajectories)]
@@ -423,37 +534,34 @@ def select_step_map(trajectories: Sequence[tuple[Any, Any]], groups: Any = None,
     std = Yall.std(axis=0)
     std = np.where(std > 0, std, 1.0)
     n_y = Yall.shape[1]
-
-    def evaluate(est):
-        free, one, truth, pres, times, lat = [], [], [], [], [], (math.nan, math.nan)
-        for i, (tr, te) in enumerate(folds):
-            sm = clone(template).set_params(estimator=est, random_state=seed)
-            t0 = time.perf_counter()
-            sm.fit([us[j] for j in tr], [ys[j] for j in tr])
-            times.append(time.perf_counter() - t0)
-            n0 = sm.n_initial_
-            sims = sm.simulate([us[j] for j in te], [ys[j][:n0] for j in te])
-            preds = sm.predict([us[j] for j in te], [ys[j] for j in te])
-            for j, s, p in zip(te, sims, preds, strict=True):
-                free.append(s[n0:])
-                one.append(p[n0:])
-                truth.append(ys[j][n0:])
-                pres.append(percentage_relative_error(ys[j][n0:], np.nan_to_num(s[n0:], nan=np.inf)))
-            if i == 0 and hasattr(sm.estimator_, "fast_spec"):
-                ev = sm.fast_evaluator()
-                u0, y0 = us[te[0]], ys[te[0]]
-                ev.reset(u0, y0)
-                u1 = np.ascontiguousarray(u0[n0])
-                lat = measure_latency(lambda ev=ev, u1=u1: ev.step(u1))
-        Yt = np.vstack(truth)
-        fields = _metrics(Yt, np.vstack(free), std, pres)
-        fields["one_step_score"] = _metrics(Yt, np.vstack(one), std, [np.zeros((1, n_y))])["score"]
-        return {**fields, "fit_time_s": float(np.mean(times)), "latency_median_us": lat[0], "latency_p99_us": lat[1]}
-
     n_rows = sum(y.shape[0] for y in ys) * (len(folds) - 1) // len(folds)
     n_feat = (len(_lags(who, "input_lags", template.input_lags, 0)) * us[0].shape[1]
               + len(_lags(who, "output_lags", template.output_lags, 1)) * n_y)
-    cands = _search(who, _bases(who, families), n_trials, timeout, seed, tuple(range(n_y)), n_rows, n_feat, evaluate)
+    bases = _bases(who, families)
+    store = open_storage(storage, f"{who}: storage")
+    with dask_client(scheduler, f"{who}: scheduler") if scheduler is not None else nullcontext() as client:
+        data = _shared(client, (us, ys))
+
+        def evaluate(est):
+            tasks = [(template, est, data, tr, te, seed, i == 0) for i, (tr, te) in enumerate(folds)]
+            free, one, truth, pres = [], [], [], []
+            res = _folds_of(_step_map_fold, tasks, client)
+            for (_, te), r in zip(folds, res, strict=True):
+                n0 = r["n0"]
+                for j, s, p in zip(te, r["free"], r["one"], strict=True):
+                    free.append(s)
+                    one.append(p)
+                    truth.append(ys[j][n0:])
+                    pres.append(percentage_relative_error(ys[j][n0:], np.nan_to_num(s, nan=np.inf)))
+            Yt = np.vstack(truth)
+            fields = _metrics(Yt, np.vstack(free), std, pres)
+            fields["one_step_score"] = _metrics(Yt, np.vstack(one), std, [np.zeros((1, n_y))])["score"]
+            return {**fields, "fit_time_s": float(np.mean([r["fit_s"] for r in res])),
+                    "latency_median_us": res[0]["lat"][0], "latency_p99_us": res[0]["lat"][1]}
+
+        digest = fingerprint(who, us, ys, groups, folds, describe(template))
+        cands = _search(who, bases, n_trials, timeout, seed, tuple(range(n_y)), n_rows, n_feat, evaluate,
+                        sampler=sampler, storage=store, name=study_name, digest=digest, side_by_side=client is not None)
     best = _choose(who, cands, latency_budget_us, latency_weight)
     base = dict(_bases(who, families))[best.family]
     inner = clone(base).set_params(**{k: v for k, v in best.params.items() if k in base.get_params(deep=True)})

@@ -323,3 +323,34 @@ def hold_lock(kind: str, target: str | os.PathLike) -> subprocess.Popen:
         p.kill()
         raise SurrosimError(f"hold_lock: the holder process of {str(target)!r} did not take the lock.")
     return p
+
+
+#: Candidate fields of a selection that do not depend on timing: equal wherever the folds run.
+CANDIDATE_SCORES = ("family", "trial", "params", "outputs", "score", "rmse", "r2", "mean_abs_pre", "max_abs_pre",
+                    "one_step_score", "error")
+
+
+def assert_same_candidates(got: list, expected: list, *, rtol: float = 1e-12) -> None:
+    """Assert two selections' candidates (``Candidate`` objects or their ``to_dict`` rows) agree.
+
+    Families, trials, parameters, output groups and errors must be equal; the scores equal to
+    ``rtol``: BLAS rounds the same least squares differently by about 1e-16 when it runs with
+    another number of threads (a Dask worker, a worker thread), and nothing else may differ.
+    """
+    def rows(cands: list) -> list[dict]:
+        return [{f: (c.get(f) if isinstance(c, dict) else getattr(c, f, None)) for f in CANDIDATE_SCORES}
+                for c in cands]
+
+    a, b = rows(got), rows(expected)
+    assert len(a) == len(b), f"{len(a)} candidates, expected {len(b)}"
+    for i, (x, y) in enumerate(zip(a, b, strict=True)):
+        for f in CANDIDATE_SCORES:
+            u, v = x[f], y[f]
+            if f in ("family", "trial", "params", "outputs", "error"):
+                assert json.dumps(u, sort_keys=True, default=repr) == json.dumps(v, sort_keys=True, default=repr), \
+                    f"candidate {i}: {f} = {u!r}, expected {v!r}"
+            elif v is None or u is None:
+                assert u is None and v is None, f"candidate {i}: {f} = {u!r}, expected {v!r}"
+            else:
+                np.testing.assert_allclose(np.asarray(u, dtype=float), np.asarray(v, dtype=float), rtol=rtol,
+                                           atol=0.0, err_msg=f"candidate {i}: {f}")

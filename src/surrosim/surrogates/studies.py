@@ -7,12 +7,15 @@ folds, the template, the family, the seed), so processes or machines that run th
 selection join the same studies and share their trials, and a selection run again on the same
 data reads its finished trials back instead of fitting them again.
 
-Trial budget in a shared study: trials are numbered by the storage, in the order processes ask
-for them; a trial numbered ``n_trials`` or higher is pruned without being evaluated, so the
-study evaluates the trials ``0 .. n_trials - 1``, each once, whichever process runs it.  A
-process that runs out of trials to start waits for the ones the others still run, so that every
-process reports the same candidates (a trial left running by a process that died is given up
-after :data:`STALE_AFTER_S`, with a warning).
+Trial budget in a shared study: trials are numbered by the storage, in the order processes
+start them.  A trial is fitted only while fewer than ``n_trials`` live trials (completed, or
+running in some process) have lower numbers; otherwise it is pruned at once.  So without
+failures the study fits the trials ``0 .. n_trials - 1``, each once, whichever process runs
+it.  A process with nothing left to start waits for the ones the others still fit, so every
+process reports the same candidates: the study's first ``n_trials`` completed trials.  A trial
+that failed (an interrupted process) or that has run for longer than the stale bound
+(:data:`STALE_AFTER_S`, :data:`STALE_FACTOR`; a process that died) is not live: another trial
+is fitted in its place, with a warning for the stale one.
 """
 
 from __future__ import annotations
@@ -209,7 +212,7 @@ def run_study(who: str, objective: Callable[[optuna.Trial], dict[str, Any]], *, 
     n_trials : int or None
         Trials of the study (shared ones included); None: as many as ``timeout`` allows.
     timeout : float or None
-        Seconds this process spends starting trials (Optuna's ``timeout``).
+        Seconds this process spends starting trials.
     storage : optuna.storages.BaseStorage or None, default=None
         None: an in-memory study of this process alone.
     name : str or None, default=None
@@ -218,53 +221,62 @@ def run_study(who: str, objective: Callable[[optuna.Trial], dict[str, Any]], *, 
     Returns
     -------
     list of (FrozenTrial, dict)
-        Completed trials numbered below ``n_trials``, in number order, with their fields.
+        The first ``n_trials`` completed trials by number (every one without a budget), in
+        number order, with their fields.
     """
+    shared = storage is not None and n_trials is not None
+
     def wrapped(trial: optuna.Trial) -> float:
-        if n_trials is not None and trial.number >= n_trials:   # another process took the last ones
-            trial.study.stop()
-            raise optuna.TrialPruned(f"trial {trial.number} is over the budget of {n_trials}")
+        if shared:
+            before = [t for t in _alive(who, trial.study, warn=False) if t.number < trial.number]
+            if len(before) >= n_trials:   # other processes hold the whole budget
+                trial.study.stop()
+                raise optuna.TrialPruned(f"trial {trial.number}: the study holds its {n_trials} trials")
         fields = objective(trial)
         trial.set_user_attr(_FIELDS, _to_attr(fields))
         return fields["score"]
 
-    old = optuna.logging.get_verbosity()
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    try:
-        study = optuna.create_study(direction="minimize", sampler=sampler, storage=storage, study_name=name,
-                                    load_if_exists=storage is not None)
-        todo = n_trials
-        if n_trials is not None and storage is not None:
-            todo = n_trials - len(study.get_trials(deepcopy=False))
-        if todo is None or todo > 0:
-            study.optimize(wrapped, n_trials=todo, timeout=timeout)
-    finally:
-        optuna.logging.set_verbosity(old)
-    if storage is not None and n_trials is not None:
-        _wait_for_others(who, study, n_trials)
-    done = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-            if n_trials is None or t.number < n_trials]
-    return [(t, _from_attr(t.user_attrs[_FIELDS])) for t in sorted(done, key=lambda t: t.number)]
+    study = optuna.create_study(direction="minimize", sampler=sampler, storage=storage, study_name=name,
+                                load_if_exists=storage is not None)
+    if not shared:
+        study.optimize(wrapped, n_trials=n_trials, timeout=timeout)
+    else:
+        end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            alive = _alive(who, study, warn=True)[:n_trials]
+            left = None if end is None else end - time.monotonic()
+            if len(alive) < n_trials and (left is None or left > 0):
+                study.optimize(wrapped, n_trials=n_trials - len(alive), timeout=left)
+                continue
+            if all(t.state == TrialState.COMPLETE for t in alive):
+                break
+            time.sleep(_POLL_S)   # another process still fits one of the budget's trials
+    done = sorted(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)), key=lambda t: t.number)
+    done = done if n_trials is None else done[:n_trials]
+    return [(t, _from_attr(t.user_attrs[_FIELDS])) for t in done]
 
 
-def _wait_for_others(who: str, study: optuna.Study, n_trials: int) -> None:
-    """Wait while trials numbered below ``n_trials`` run in other processes (not for abandoned ones)."""
-    while True:
-        trials = study.get_trials(deepcopy=False)
-        running = [t for t in trials if t.state == TrialState.RUNNING and t.number < n_trials]
-        if not running:
-            return
-        longest = max((t.duration.total_seconds() for t in trials if t.duration is not None), default=0.0)
-        stale_after = max(STALE_AFTER_S, STALE_FACTOR * longest)
-        now = datetime.now()
-        alive = [t for t in running if t.datetime_start is None
-                 or (now - t.datetime_start).total_seconds() < stale_after]
-        if not alive:
-            log.warning("%s: study %r: trials %s have run for over %.0f s in a process that seems to have stopped; "
-                        "the choice is made without them.", who, study.study_name, [t.number for t in running],
-                        stale_after)
-            return
-        time.sleep(_POLL_S)
+def _alive(who: str, study: optuna.Study, *, warn: bool) -> list[FrozenTrial]:
+    """Completed trials and those running for less than the stale bound, in number order.
+
+    A trial that failed (its process raised, or was interrupted) or was left running by a
+    process that died is not alive: another trial is fitted in its place.
+    """
+    trials = study.get_trials(deepcopy=False)
+    longest = max((t.duration.total_seconds() for t in trials if t.duration is not None), default=0.0)
+    stale_after = max(STALE_AFTER_S, STALE_FACTOR * longest)
+    now = datetime.now()
+    out, stale = [], []
+    for t in trials:
+        if t.state == TrialState.RUNNING and t.datetime_start is not None \
+                and (now - t.datetime_start).total_seconds() >= stale_after:
+            stale.append(t.number)
+        elif t.state in (TrialState.COMPLETE, TrialState.RUNNING):
+            out.append(t)
+    if stale and warn:
+        log.warning("%s: study %r: trials %s have run for over %.0f s, in a process that seems to have stopped; "
+                    "other trials are fitted in their place.", who, study.study_name, stale, stale_after)
+    return sorted(out, key=lambda t: t.number)
 
 
 def candidate_params(suggest: Callable[[Any], dict[str, Any]], trial: FrozenTrial) -> dict[str, Any]:

@@ -17,13 +17,13 @@ from surrosim.surrogates import studies
 from surrosim.surrogates.polynomial import Polynomial
 from surrosim.surrogates.selection import select, select_step_map
 from surrosim.surrogates.studies import TrialSeededSampler, check_storage_url, open_storage
+from surrosim.testing import CANDIDATE_SCORES, assert_same_candidates
 
 #: Two families (so that their studies run side by side on a cluster), a few trials each.
 FAMILIES = ("Polynomial", Polynomial(degree=1))
 KW = {"families": FAMILIES, "cv": 2, "n_trials": 3, "seed": 4}
-#: Fields of a candidate that do not depend on timing.
-EXACT = ("family", "trial", "params", "outputs", "score", "rmse", "r2", "mean_abs_pre", "max_abs_pre",
-         "one_step_score", "error")
+#: Fields of a candidate that do not depend on timing (in one process they are bit-equal).
+EXACT = CANDIDATE_SCORES
 
 
 def runs(n: int = 4, T: int = 240) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -59,7 +59,7 @@ def local():
 def test_folds_on_a_cluster_give_the_local_fold_scores_and_choice(cluster, local):
     via = select_step_map(runs(), scheduler=cluster.scheduler_address, **KW)
     assert len(local.candidates) == 2 * KW["n_trials"]
-    assert exact(via) == exact(local)
+    assert_same_candidates(via.candidates, local.candidates)
     assert [c.family for c in via.chosen] == [c.family for c in local.chosen]
     assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
                for a, b in zip(via.folds, local.folds, strict=True))
@@ -76,7 +76,8 @@ def test_static_selection_on_a_cluster_equals_the_local_one(cluster):
     distributed = pytest.importorskip("distributed")
     with distributed.Client(cluster, set_as_default=False) as client:
         there = select(X, y, groups, scheduler=client, **KW)
-    assert exact(there) == exact(here) and len(here.candidates) == 2 * 2 * KW["n_trials"]
+    assert_same_candidates(there.candidates, here.candidates)
+    assert len(here.candidates) == 2 * 2 * KW["n_trials"]
     np.testing.assert_array_equal(there.predict(X), here.predict(X))
 
 
@@ -194,19 +195,21 @@ def test_two_processes_sharing_one_journal_finish_with_the_single_process_trials
         assert sorted(done) == [0, 1, 2, 3]
 
 
-def test_a_trial_left_running_by_a_dead_process_is_given_up_with_a_warning(tmp_path, monkeypatch, caplog):
+def test_failed_and_abandoned_trials_are_replaced_with_a_warning_for_the_abandoned(tmp_path, monkeypatch, caplog):
     url = str(tmp_path / "trials.log")
     kw = {**KW, "families": ("Polynomial",), "sampler": "random"}
     select_step_map(runs(), storage=url, **{**kw, "n_trials": 2})
     storage = open_storage(url)
     [name] = optuna.get_all_study_names(storage)
-    optuna.load_study(study_name=name, storage=storage).ask()   # trial 2, never told: its process "died"
+    study = optuna.load_study(study_name=name, storage=storage)
+    study.tell(study.ask(), state=optuna.trial.TrialState.FAIL)   # trial 2: its process was interrupted
+    study.ask()                                                    # trial 3: its process died while fitting
     monkeypatch.setattr(studies, "STALE_AFTER_S", 0.0)
     monkeypatch.setattr(studies, "STALE_FACTOR", 0.0)
     with caplog.at_level(logging.WARNING, logger="surrosim.surrogates.studies"):
         rep = select_step_map(runs(), storage=url, **{**kw, "n_trials": 4})
-    assert [c.trial for c in rep.candidates] == [0, 1, 3]
-    assert "trials [2]" in caplog.text and "without them" in caplog.text
+    assert [c.trial for c in rep.candidates] == [0, 1, 4, 5]
+    assert "trials [3]" in caplog.text and "in their place" in caplog.text
 
 
 def test_storage_urls_are_checked_before_any_work(tmp_path):

@@ -45,6 +45,19 @@ def _check_count(flag: str, value: int | None, low: int) -> None:
         raise SurrosimError(f"{flag} {value}: expected a whole number >= {low}.")
 
 
+_SCHEDULER_HELP = ("Dask scheduler ADDRESS (tcp://host:8786): run there instead of local processes; the workers "
+                   "need surrosim, the model and the study's paths (docs/build.md, On a Dask cluster).")
+_STORAGE_HELP = ("Optuna storage for the fit's trials, shared by every process fitting the same data: a journal file "
+                 "(journal:///shared/trials.log or a plain path) or a database URL (sqlite:///trials.db).")
+
+
+def _check_storage(flag: str, url: str | None) -> None:
+    """Refuse an Optuna storage of no known form before any long work."""
+    from .surrogates.studies import check_storage_url
+
+    check_storage_url(url, flag)
+
+
 def _probe_folder(flag: str, path: Path, folder: Path) -> None:
     """Make ``folder`` now, as the write would, and prove it writable with a probe file."""
     try:
@@ -356,10 +369,12 @@ def build(
     workers: Annotated[int | None, typer.Option(help="Local sampling processes (default: CPU count).")] = None,
     stage: Annotated[list[str] | None, typer.Option("--stage", help="Run only this stage (repeatable); the earlier ones must have run.")] = None,
     params: Annotated[Path | None, typer.Option("--params", help="With STUDY.toml: the model's parameter file, instead of the study's system.params.")] = None,
+    scheduler: Annotated[str | None, typer.Option("--scheduler", help=_SCHEDULER_HELP)] = None,
+    optuna_storage: Annotated[str | None, typer.Option("--optuna-storage", help=_STORAGE_HELP)] = None,
 ) -> None:
     """The whole pipeline: analyze, sample, fit, assemble, (refine,) validate, bench, report."""
     if study_file is not None:
-        _build_study(study_file, out, quick, workers, stage, params)
+        _build_study(study_file, out, quick, workers, stage, params, scheduler, optuna_storage)
         return
     if params is not None:
         _fail(SurrosimError(f"--params {str(params)!r}: the bundled vehicle's build uses its bundled parameters; "
@@ -377,8 +392,9 @@ def build(
                 bar.start_task(t)
                 bar.update(t, completed=done, total=total, description=escape(f"{name}: {what}" if what else name))
 
-            res = build_vehicle(out, quick=quick, seed=seed, workers=workers,
-                                stages=tuple(stage) if stage else None, progress=update)
+            _check_storage("--optuna-storage", optuna_storage)
+            res = build_vehicle(out, quick=quick, seed=seed, workers=workers, scheduler=scheduler,
+                                optuna_storage=optuna_storage, stages=tuple(stage) if stage else None, progress=update)
     except SurrosimError as exc:
         _fail(exc)
     t = Table(title=escape(f"built {res.root}"))
@@ -392,14 +408,16 @@ def build(
 
 
 def _build_study(study_file: Path, out: Path | None, quick: bool, workers: int | None, stage: list[str] | None,
-                 params: Path | None) -> None:
+                 params: Path | None, scheduler: str | None = None, optuna_storage: str | None = None) -> None:
     from .study import Study, build_study, format_metrics
 
     _check_count("--workers", workers, 1)
     try:
+        _check_storage("--optuna-storage", optuna_storage)
         study = Study.from_toml(study_file, params=params)
         res = build_study(study, out, quick=quick, workers=workers, stages=tuple(stage) if stage else None,
-                                 log_stage=lambda s, what: err.print(escape(f"{s}: {what}")))
+                          log_stage=lambda s, what: err.print(escape(f"{s}: {what}")), scheduler=scheduler,
+                          optuna_storage=optuna_storage)
     except SurrosimError as exc:
         _fail(exc)
     _say(format_metrics(res))
@@ -579,7 +597,7 @@ def sample(
     seed: Annotated[int, typer.Option(help="Seed of the training campaign (never a validation seed).")] = 1,
     dt: Annotated[list[float] | None, typer.Option("--dt", help="Macro step(s) in s; repeatable (paper: 0.1, 0.01, 0.001).")] = None,
     workers: Annotated[int | None, typer.Option(help="Local worker processes (default: CPU count).")] = None,
-    scheduler: Annotated[str | None, typer.Option("--scheduler", help="Dask scheduler ADDRESS instead of local processes.")] = None,
+    scheduler: Annotated[str | None, typer.Option("--scheduler", help=_SCHEDULER_HELP)] = None,
     quick: Annotated[bool, typer.Option("--quick", help="A handful of short scenarios (CI, first tries).")] = False,
 ) -> None:
     """Sample the reference vehicle over the training campaign; one training set per submodel."""
@@ -614,14 +632,18 @@ def fit(
     latency_budget: Annotated[float | None, typer.Option("--latency-budget", help="Largest median single-step latency (µs).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of folds and hyperparameter search.")] = 0,
     quick: Annotated[bool, typer.Option("--quick", help="CI budget: a linear polynomial, one trial, two folds.")] = False,
+    scheduler: Annotated[str | None, typer.Option("--scheduler", help=_SCHEDULER_HELP)] = None,
+    optuna_storage: Annotated[str | None, typer.Option("--optuna-storage", help=_STORAGE_HELP)] = None,
 ) -> None:
     """Fit and select one free-run step map per submodel (grouped CV by scenario, Optuna)."""
     from .pipeline.fit import fit_vehicle
 
     try:
+        _check_storage("--optuna-storage", optuna_storage)
         with _progress("fit") as progress:
             res = fit_vehicle(study, families=family or None, n_trials=trials, timeout=timeout,
-                              latency_budget_us=latency_budget, seed=seed, quick=quick, progress=progress)
+                              latency_budget_us=latency_budget, seed=seed, quick=quick, progress=progress,
+                              scheduler=scheduler, optuna_storage=optuna_storage)
     except SurrosimError as exc:
         _fail(exc)
     t = Table(title=escape(f"fitted into {res.root / 'models'}"))

@@ -60,8 +60,12 @@ def _options_sha(opts: dict[str, Any]) -> str:
 
 
 def _run_stage(name: str, root: Path, quick: bool, seed: int, workers: int | None, budget: float,
-               progress: Callable[[int, int, str], None] | None) -> dict[str, Any]:
-    """Run one stage; returns what ``build.json`` records about it (besides timing)."""
+               progress: Callable[[int, int, str], None] | None, scheduler: Any = None,
+               optuna_storage: str | None = None) -> dict[str, Any]:
+    """Run one stage; returns what ``build.json`` records about it (besides timing).
+
+    ``scheduler`` reaches the sample and fit stages, ``optuna_storage`` the fit stage (the
+    refine stage's refits run here: its fit options are part of its resumable state)."""
     if name == "analyze":
         from .analyze import analyze_vehicle
 
@@ -77,14 +81,15 @@ def _run_stage(name: str, root: Path, quick: bool, seed: int, workers: int | Non
         from .sample import sample_vehicle
 
         dec = analyze_vehicle(sensitivity=False, seconds=3.0 if quick else None).decomposition
-        res = sample_vehicle(root, decomposition=dec, workers=workers, seed=seed + 1, quick=quick,
+        res = sample_vehicle(root, decomposition=dec, workers=workers, scheduler=scheduler, seed=seed + 1, quick=quick,
                              progress=None if progress is None else (lambda d, t: progress(d, t, "scenario tasks")))
         res.write_summary_figure(root / "figures" / "coverage.png")
         return {"scenarios": len(res.scenario_files), "rows": res.summary.get("rows_per_submodel", {})}
     if name == "fit":
         from .fit import fit_vehicle
 
-        res = fit_vehicle(root, quick=quick, seed=seed, progress=progress)
+        res = fit_vehicle(root, quick=quick, seed=seed, progress=progress, scheduler=scheduler,
+                          optuna_storage=optuna_storage)
         return {"chosen": {k: v.get("chosen", {}).get("family") for k, v in res.report["submodels"].items()},
                 "excluded_scenarios": res.report.get("excluded_scenarios", [])}
     if name == "assemble":
@@ -154,7 +159,8 @@ def _read_state(path: Path) -> dict[str, Any]:
 
 
 def build_vehicle(out: str | Path = "runs/vehicle", *, quick: bool = False, seed: int = 0, workers: int | None = None,
-                  stages: tuple[str, ...] | None = None, progress: Progress | None = None) -> BuildResult:
+                  stages: tuple[str, ...] | None = None, progress: Progress | None = None, scheduler: Any = None,
+                  optuna_storage: str | None = None) -> BuildResult:
     """Run the pipeline on the bundled vehicle into ``out``; resume a build interrupted there.
 
     Parameters
@@ -171,11 +177,21 @@ def build_vehicle(out: str | Path = "runs/vehicle", *, quick: bool = False, seed
         Run only these stages (each needs the ones before it to have finished once).
     progress : callable or None, default=None
         ``progress(stage, done, total, label)``.
+    scheduler : str or distributed.Client or None, default=None
+        A Dask scheduler address (``"tcp://host:8786"``) or Client: sampling and the fit's
+        cross-validation folds run there (the same dataset and scores as locally).
+    optuna_storage : str or None, default=None
+        A journal file or database URL holding the fit's Optuna trials, shared by every process
+        fitting the same data. Neither option is part of the build's options: a build resumed
+        with or without them goes on.
 
     Returns
     -------
     BuildResult
     """
+    from ..surrogates.studies import check_storage_url
+
+    check_storage_url(optuna_storage, "build: optuna_storage")
     root = Path(out)
     opts = {"quick": bool(quick), "seed": int(seed)}
     wanted = STAGES if stages is None else tuple(stages)
@@ -188,7 +204,8 @@ def build_vehicle(out: str | Path = "runs/vehicle", *, quick: bool = False, seed
         state = _check_study(root, opts)
         for p in remove_stale_parts(root):
             log.info("build: removed %s, left by an interrupted writer.", p)
-        return _build(root, state, wanted, stages is not None, bool(quick), int(seed), workers, progress)
+        return _build(root, state, wanted, stages is not None, bool(quick), int(seed), workers, progress,
+                      scheduler=scheduler, optuna_storage=optuna_storage)
 
 
 def _check_study(root: Path, opts: dict[str, Any], *, write: bool = True) -> dict[str, Any]:
@@ -222,7 +239,8 @@ def _check_study(root: Path, opts: dict[str, Any], *, write: bool = True) -> dic
 
 
 def _build(root: Path, state: dict[str, Any], wanted: tuple[str, ...], explicit: bool, quick: bool, seed: int,
-           workers: int | None, progress: Progress | None) -> BuildResult:
+           workers: int | None, progress: Progress | None, *, scheduler: Any = None,
+           optuna_storage: str | None = None) -> BuildResult:
     state_path = root / BUILD_FILE
     stages = wanted if explicit else None
     budgets = QUICK_BUDGETS if quick else BUDGETS
@@ -244,7 +262,8 @@ def _build(root: Path, state: dict[str, Any], wanted: tuple[str, ...], explicit:
                 progress(name, done, total, label)
 
         stage_progress(0, 1, "starting")
-        info = _run_stage(name, root, bool(quick), int(seed), workers, float(budgets[name]), stage_progress)
+        info = _run_stage(name, root, bool(quick), int(seed), workers, float(budgets[name]), stage_progress,
+                          scheduler=scheduler, optuna_storage=optuna_storage)
         wall = time.perf_counter() - t0
         info.update({"wall_s": wall, "budget_s": budgets[name], "over_budget": wall > budgets[name]})
         if wall > budgets[name]:

@@ -31,6 +31,7 @@ from ..surrogates.polynomial import Polynomial
 from ..surrogates.residual import Residual
 from ..surrogates.selection import measure_latency, select_step_map
 from ..surrogates.step_map import StepMap, load_step_map
+from ..surrogates.studies import check_storage_url
 from ..surrogates.symmetric import Symmetric
 from ..surrogates.tree import Tree
 from ..vehicle import VehicleModel, build_reference, get_scenario
@@ -354,7 +355,8 @@ def _budget(quick: bool, families: Sequence[Any] | None, n_trials: int | None, c
 def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None, n_trials: int | None = None,
                 timeout: float | None = None, latency_budget_us: float | None = None, cv: int | None = None,
                 seed: int = 0, quick: bool = False, configs: dict[tuple[str, ...], dict[str, Any]] | None = None,
-                progress: Callable[[int, int, str], None] | None = None) -> FitResult:
+                progress: Callable[[int, int, str], None] | None = None, scheduler: Any = None,
+                optuna_storage: str | None = None) -> FitResult:
     """Fit one free-run step map per submodel from the sampled training sets.
 
     Parameters
@@ -381,6 +383,13 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
         StepMap configuration per sorted member tuple (default :data:`STEP_CONFIGS`).
     progress : callable or None, default=None
         ``progress(done, total, label)`` after each submodel.
+    scheduler : str or distributed.Client or None, default=None
+        A Dask scheduler address (``"tcp://host:8786"``) or Client: the cross-validation folds
+        are fitted there (the candidates' scores equal the local run's).
+    optuna_storage : str or None, default=None
+        A journal file or database URL holding the Optuna trials, shared by every process that
+        fits the same study (:func:`surrosim.surrogates.select_step_map`). Neither changes the
+        configuration hash: a map fitted one way is kept when fitted the other.
 
     Returns
     -------
@@ -397,6 +406,7 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
     configuration, families, budget, seed) is skipped; the report keeps its earlier entry.
     """
     root = Path(study_dir)
+    check_storage_url(optuna_storage, "fit_vehicle: optuna_storage")
     files = sorted((root / "training").glob("*.parquet"))
     if not files:
         raise ValidationError(f"fit_vehicle: no training sets in {str(root / 'training')!r} "
@@ -434,7 +444,8 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
             base = {k: v for k, v in key.items() if k not in ("config", "timeout")}
             report["submodels"][data.name] = _fit_submodel(data, config, sha, paths, fams, families is not None or quick,
                                                            trials, folds, timeout, latency_budget_us, int(seed),
-                                                           set(excluded), base=base, prev=prev, quick=bool(quick))
+                                                           set(excluded), base=base, prev=prev, quick=bool(quick),
+                                                           scheduler=scheduler, optuna_storage=optuna_storage)
         write_json(old_path, report)
         if progress is not None:
             progress(i + 1, len(datas), data.name)
@@ -491,7 +502,8 @@ def _family(f: Any) -> Any:
 def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: list[Path], fams: list[Any],
                   forced: bool, trials: int, folds: int, timeout: float | None, budget: float | None, seed: int,
                   excluded: set[str], base: dict[str, Any] | None = None,
-                  prev: dict[str, Any] | None = None, quick: bool = False) -> dict[str, Any]:
+                  prev: dict[str, Any] | None = None, quick: bool = False, scheduler: Any = None,
+                  optuna_storage: str | None = None) -> dict[str, Any]:
     runs = {n: r for n, r in data.runs.items() if n not in excluded}
     if len(runs) < 2:
         raise ValidationError(f"fit_vehicle: submodel {data.name!r} has {len(runs)} training scenario(s) after "
@@ -534,7 +546,8 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
         t0 = time.perf_counter()
         n_trials = trials if forced or not spec.get("n_trials") else int(spec["n_trials"])
         rep = select_step_map(trajs, groups, step_map=template, families=cands, cv=folds, n_trials=n_trials,
-                              timeout=timeout, latency_budget_us=budget, seed=seed)
+                              timeout=timeout, latency_budget_us=budget, seed=seed, scheduler=scheduler,
+                              storage=optuna_storage, study_name=f"vehicle/{data.name}+{k}")
         wall = time.perf_counter() - t0
         model = restride(rep.models[0], stride)
         if spec.get("symmetric", False):

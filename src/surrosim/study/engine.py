@@ -47,7 +47,7 @@ from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary
 from ..gsbm import GSBM, Envelope, Stage, load_gsbm, save_gsbm
 from ..sampling import Scenario, sample_runs
 from ..sampling.signals import bursts, campaign_signals
-from ..surrogates import ANN, Kriging, Polynomial, select_step_map
+from ..surrogates import ANN, Kriging, Polynomial, check_storage_url, select_step_map
 from ..surrogates.files import FAMILIES
 from ..surrogates.step_map import StepMap, load_step_map
 from ..system import System, SystemModel
@@ -234,10 +234,11 @@ COVERAGE_ROUNDS = TRAINING_SEED_SPAN   # each round draws with campaign.seed + i
 
 
 def sample(study: Study, root: Path, quick: bool = False, workers: int | None = None,
-           progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+           progress: Callable[[int, int], None] | None = None, scheduler: Any = None) -> dict[str, Any]:
     """Run the training campaign on the reference into ``dataset/`` (resumable parts), then
     coverage rounds (:func:`coverage_round`) into ``dataset+1/``, ``dataset+2/`` while a judged
-    output is sampled in one bin for most of the rows."""
+    output is sampled in one bin for most of the rows. ``scheduler`` (a Dask address or Client)
+    runs the scenarios on a cluster instead of ``workers`` local processes (same dataset)."""
     scenarios = campaign(study, quick)
     dec = read_json(root / "decomposition.json", "decomposition", error=ModelFileError)
     keep = sorted(c for r in submodel_roles(dec, study.build_system()).values() for c in r["states"])
@@ -250,7 +251,7 @@ def sample(study: Study, root: Path, quick: bool = False, workers: int | None = 
     for k in range(COVERAGE_ROUNDS + 1):
         folder = root / ("dataset" if k == 0 else f"dataset+{k}")
         run = sample_runs(_factory(study), scenarios, out_dir=folder, config={**config, "round": k},
-                          workers=workers, progress=progress, states=keep)
+                          workers=workers, scheduler=scheduler, progress=progress, states=keep)
         written, skipped, sim_s = written + len(run.written), skipped + len(run.skipped), sim_s + run.simulate_s
         cov = coverage(root, study.output_names, upto=k)
         rounds.append({"round": k, "runs": [s.id for s in scenarios],
@@ -610,8 +611,13 @@ def _restride(model: StepMap, stride: int) -> StepMap:
     return StepMap.from_arrays(meta, arrays)
 
 
-def fit(study: Study, root: Path, quick: bool = False, progress: Callable[[int, int, str], None] | None = None) -> dict[str, Any]:
-    """Configure and fit every submodel's maps (``models/<submodel>+<k>.npz``, ``fit.json``)."""
+def fit(study: Study, root: Path, quick: bool = False, progress: Callable[[int, int, str], None] | None = None,
+        scheduler: Any = None, optuna_storage: str | None = None) -> dict[str, Any]:
+    """Configure and fit every submodel's maps (``models/<submodel>+<k>.npz``, ``fit.json``).
+
+    ``scheduler`` (a Dask address or Client) fits the cross-validation folds there;
+    ``optuna_storage`` (a journal file or database URL) holds the trials, shared by every
+    process fitting the same study (:func:`surrosim.surrogates.select_step_map`)."""
     system = study.build_system()
     dec = read_json(root / "decomposition.json", "decomposition", error=ModelFileError)
     roles = submodel_roles(dec, system)
@@ -631,7 +637,8 @@ def fit(study: Study, root: Path, quick: bool = False, progress: Callable[[int, 
         for k, m in enumerate(plan.maps):
             if k > 0:   # a static map runs at its submodel's chosen rate
                 m = dataclasses.replace(m, stride=entries[0]["stride"])
-            entries.append(_fit_map(root, name, k, m, runs, study, quick, budget))
+            entries.append(_fit_map(root, name, k, m, runs, study, quick, budget, scheduler=scheduler,
+                                    optuna_storage=optuna_storage))
         report["submodels"][name] = {"members": list(plan.members), "evidence": plan.evidence,
                                      "override": plan.override, "maps": entries}
         write_json(root / "fit.json", report)
@@ -670,7 +677,7 @@ def _check_fit_inputs(study: Study, roles: dict[str, dict[str, list[str]]], runs
 
 
 def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str, np.ndarray]], study: Study,
-             quick: bool, budget: float) -> dict[str, Any]:
+             quick: bool, budget: float, *, scheduler: Any = None, optuna_storage: str | None = None) -> dict[str, Any]:
     static = m.kind == "static"
     template = StepMap(Polynomial(), input_lags=[0] if static else 1, output_lags=0 if static else 1,
                        target="next" if static else "increment", discrete=[m.outputs.index(c) for c in m.discrete],
@@ -682,13 +689,14 @@ def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str
         decimate = max(stride, 10) if static else stride
         trajs, groups = row_budget(trajectories(runs, m.inputs, m.outputs, m.torn, decimate=decimate), list(runs),
                                    MAX_ROWS, seed=study.campaign.seed)
+        where = {"scheduler": scheduler, "storage": optuna_storage, "study_name": f"{study.name}/{name}+{k}/stride{stride}"}
         try:
             tried[stride] = select_step_map(trajs, groups, step_map=template, families=cands, cv=study.fit.cv,
                                             n_trials=study.fit.trials, latency_budget_us=budget,
-                                            seed=study.campaign.seed)
+                                            seed=study.campaign.seed, **where)
         except ValidationError:   # nothing under the per-map budget: the best candidate, reported as such
             tried[stride] = select_step_map(trajs, groups, step_map=template, families=cands, cv=study.fit.cv,
-                                            n_trials=study.fit.trials, seed=study.campaign.seed)
+                                            n_trials=study.fit.trials, seed=study.campaign.seed, **where)
     scores = {st: float(r.chosen[0].score) for st, r in tried.items()}
     best = min(scores, key=lambda st: (scores[st] if math.isfinite(scores[st]) else math.inf, -st))
     rep = tried[best]
@@ -984,13 +992,19 @@ def load_built_study(root: str | Path) -> Study:
 
 
 def build_study(study: Study, root: str | Path | None = None, *, quick: bool = False, workers: int | None = None,
-          stages: Sequence[str] | None = None, log_stage: Callable[[str, str], None] | None = None) -> BuildResult:
-    """Run the pipeline into ``root`` (default ``runs/<name>``), resuming from the last finished stage."""
+          stages: Sequence[str] | None = None, log_stage: Callable[[str, str], None] | None = None,
+          scheduler: Any = None, optuna_storage: str | None = None) -> BuildResult:
+    """Run the pipeline into ``root`` (default ``runs/<name>``), resuming from the last finished stage.
+
+    ``scheduler`` (a Dask address such as ``"tcp://host:8786"``, or a Client) runs the sampling
+    and the fit's folds on that cluster; ``optuna_storage`` (a journal file or database URL)
+    holds the fit's Optuna trials (see :func:`sample` and :func:`fit`)."""
     root = Path(root) if root is not None else default_out(study)
     wanted = tuple(stages) if stages else STAGES
     for s in wanted:
         if s not in STAGES:
             raise ValidationError(f"build: stage {s!r} is not one of {', '.join(STAGES)}.")
+    check_storage_url(optuna_storage, "build: optuna_storage")
     if not study.validation.scenarios and any(st in wanted for st in ("validate", "bench", "report")):
         raise StudyError(str(study.path), ["validation.scenarios: no validation scenario; write held-out scenario files "
                                            "(surrosim-scenario version 2) before the first fit and list them"])
@@ -1013,9 +1027,9 @@ def build_study(study: Study, root: str | Path | None = None, *, quick: bool = F
             if s == "analyze":
                 analyze(study, root, quick)
             elif s == "sample":
-                sample(study, root, quick, workers)
+                sample(study, root, quick, workers, scheduler=scheduler)
             elif s == "fit":
-                fit(study, root, quick)
+                fit(study, root, quick, scheduler=scheduler, optuna_storage=optuna_storage)
             elif s == "assemble":
                 assemble(study, root)
             elif s == "validate":

@@ -51,11 +51,13 @@ _STORAGE_HELP = ("Optuna storage for the fit's trials, shared by every process f
                  "(journal:///shared/trials.log or a plain path) or a database URL (sqlite:///trials.db).")
 
 
-def _check_storage(flag: str, url: str | None) -> None:
-    """Refuse an Optuna storage of no known form before any long work."""
+def _check_cluster(scheduler: str | None, storage: str | None) -> None:
+    """Refuse a scheduler address or an Optuna storage of no known form before any long work."""
+    from .sampling.parallel import check_scheduler_address
     from .surrogates.studies import check_storage_url
 
-    check_storage_url(url, flag)
+    check_scheduler_address(scheduler, "--scheduler")
+    check_storage_url(storage, "--optuna-storage")
 
 
 def _probe_folder(flag: str, path: Path, folder: Path) -> None:
@@ -392,7 +394,7 @@ def build(
                 bar.start_task(t)
                 bar.update(t, completed=done, total=total, description=escape(f"{name}: {what}" if what else name))
 
-            _check_storage("--optuna-storage", optuna_storage)
+            _check_cluster(scheduler, optuna_storage)
             res = build_vehicle(out, quick=quick, seed=seed, workers=workers, scheduler=scheduler,
                                 optuna_storage=optuna_storage, stages=tuple(stage) if stage else None, progress=update)
     except SurrosimError as exc:
@@ -413,7 +415,7 @@ def _build_study(study_file: Path, out: Path | None, quick: bool, workers: int |
 
     _check_count("--workers", workers, 1)
     try:
-        _check_storage("--optuna-storage", optuna_storage)
+        _check_cluster(scheduler, optuna_storage)
         study = Study.from_toml(study_file, params=params)
         res = build_study(study, out, quick=quick, workers=workers, stages=tuple(stage) if stage else None,
                           log_stage=lambda s, what: err.print(escape(f"{s}: {what}")), scheduler=scheduler,
@@ -605,6 +607,7 @@ def sample(
     from .pipeline.sample import sample_vehicle
 
     try:
+        _check_cluster(scheduler, None)
         with _progress("analyze") as progress:
             dec = analyze_vehicle(sensitivity=False, progress=progress).decomposition
         with _progress("sample") as progress:
@@ -639,7 +642,7 @@ def fit(
     from .pipeline.fit import fit_vehicle
 
     try:
-        _check_storage("--optuna-storage", optuna_storage)
+        _check_cluster(scheduler, optuna_storage)
         with _progress("fit") as progress:
             res = fit_vehicle(study, families=family or None, n_trials=trials, timeout=timeout,
                               latency_budget_us=latency_budget, seed=seed, quick=quick, progress=progress,

@@ -17,7 +17,7 @@ from typing import Any, TypeVar
 
 from ..errors import ValidationError
 
-__all__ = ["run_tasks", "batch", "default_workers", "dask_client"]
+__all__ = ["run_tasks", "batch", "default_workers", "dask_client", "check_scheduler_address"]
 
 log = logging.getLogger(__name__)
 
@@ -176,6 +176,39 @@ def _run_pool(func: Callable, tasks: list, workers: int, progress: Progress | No
     return results
 
 
+def check_scheduler_address(scheduler: Any, who: str = "scheduler") -> None:
+    """Refuse, without connecting, a scheduler that is not an address of a form Dask knows.
+
+    Parameters
+    ----------
+    scheduler : str or distributed.Client or None
+        None and a ``Client`` pass; a string must be ``scheme://host:port`` (tcp, tls, ws,
+        wss; ``host:port`` means tcp) or another Dask scheme (inproc, ucx).
+    who : str, default="scheduler"
+        Name of the field in the error message (``--scheduler`` on the command line).
+
+    Raises
+    ------
+    ValidationError
+    """
+    if scheduler is None or type(scheduler).__name__ == "Client":
+        return
+    if not isinstance(scheduler, str) or not scheduler.strip():
+        raise ValidationError(f"{who}: {scheduler!r} is not a Dask scheduler; expected an address such as "
+                              f"tcp://host:8786 or a distributed.Client.")
+    import distributed.comm
+
+    address = scheduler.strip()
+    try:
+        scheme = distributed.comm.parse_address(address)[0]
+        distributed.comm.registry.get_backend(scheme)
+        if scheme in ("tcp", "tls", "ws", "wss"):
+            distributed.comm.get_address_host_port(address)
+    except ValueError as exc:
+        raise ValidationError(f"{who}: {scheduler!r} is not a Dask address ({exc}); expected e.g. "
+                              f"tcp://host:8786.") from None
+
+
 @contextmanager
 def dask_client(scheduler: Any, who: str = "scheduler") -> Iterator[Any]:
     """A ``distributed.Client`` for ``scheduler``: connected here and closed on exit for an address,
@@ -191,7 +224,8 @@ def dask_client(scheduler: Any, who: str = "scheduler") -> Iterator[Any]:
     Raises
     ------
     ValidationError
-        If no scheduler answers at the address, or the address has no form Dask knows.
+        If the address has no form Dask knows (:func:`check_scheduler_address`), or no
+        scheduler answers there.
     """
     try:
         import distributed
@@ -200,11 +234,10 @@ def dask_client(scheduler: Any, who: str = "scheduler") -> Iterator[Any]:
     if isinstance(scheduler, distributed.Client):
         yield scheduler
         return
-    if not isinstance(scheduler, str) or not scheduler.strip():
-        raise ValidationError(f"{who}: {scheduler!r} is not a Dask scheduler; expected an address such as "
-                              f"tcp://host:8786 or a distributed.Client.")
+    # an address of no known form is refused before a Client exists (a half-made one hangs at exit)
+    check_scheduler_address(scheduler, who)
     try:
-        client = distributed.Client(scheduler, set_as_default=False)
+        client = distributed.Client(scheduler.strip(), set_as_default=False)
     except (OSError, ValueError, TimeoutError) as exc:
         raise ValidationError(f"{who}: no Dask scheduler answered at {scheduler!r} ({type(exc).__name__}: {exc}); "
                               f"start one with `dask scheduler` and give its address, e.g. tcp://host:8786.") from exc

@@ -26,3 +26,12 @@ def test_a_storage_of_no_known_form_is_refused_naming_the_option(tmp_path, args)
 def test_a_journal_in_a_missing_folder_is_refused(tmp_path):
     r = runner.invoke(app, ["fit", str(tmp_path), "--optuna-storage", str(tmp_path / "no" / "t.log")])
     assert r.exit_code == 2 and "does not exist" in " ".join(r.output.split())
+
+
+@pytest.mark.parametrize("cmd", [["fit", "STUDY"], ["build", "--out", "OUT"], ["sample", "--out", "OUT"]])
+def test_a_scheduler_address_of_no_known_form_is_refused_before_any_work(tmp_path, cmd):
+    args = [str(tmp_path / a) if a.isupper() else a for a in cmd]
+    r = runner.invoke(app, [*args, "--scheduler", "tcp://host-without-port"])
+    out = " ".join(r.output.split())
+    assert r.exit_code == 2 and "--scheduler" in out and "missing port" in out and "tcp://host:8786" in out
+    assert not (tmp_path / "OUT").exists()

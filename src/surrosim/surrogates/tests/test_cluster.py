@@ -227,3 +227,10 @@ def test_storage_urls_are_checked_before_any_work(tmp_path):
         check_storage_url("journal://")
     with pytest.raises(ValidationError, match=r"sampler = 'grid' is not one of \['tpe', 'random'\]"):
         select_step_map(runs(), sampler="grid", **KW)
+
+
+def test_a_scheduler_of_no_known_form_is_refused_naming_the_field():
+    with pytest.raises(ValidationError, match=r"select_step_map: scheduler: 'nonsense://x' is not a Dask address"):
+        select_step_map(runs(), scheduler="nonsense://x", **KW)
+    with pytest.raises(ValidationError, match=r"select: scheduler: 'h' is not a Dask address .*missing port"):
+        select(np.zeros((20, 1)), np.zeros(20), np.repeat(np.arange(4), 5), scheduler="h", **KW)

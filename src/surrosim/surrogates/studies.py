@@ -43,13 +43,13 @@ log = logging.getLogger(__name__)
 #: What ``optuna_storage`` accepts, for error messages and help texts.
 STORAGE_FORMS = ("a journal file ('journal:///shared/trials.log' or a plain path such as /shared/trials.log) or a "
                  "database URL (sqlite:///trials.db, postgresql://user@host/db, mysql://user@host/db)")
-_RDB_SCHEMES = ("sqlite", "postgresql", "postgres", "mysql", "mariadb", "oracle", "mssql")
+_RDB_SCHEMES = ("sqlite", "postgresql", "mysql", "mariadb", "oracle", "mssql")
 #: Samplers by name: ``"tpe"`` (seeded TPE, each trial guided by the earlier ones) and
 #: ``"random"`` (:class:`TrialSeededSampler`: a trial's parameters follow from its number).
 SAMPLERS = ("tpe", "random")
 #: A trial of another process still running this long after it started (and after
 #: :data:`STALE_FACTOR` times the longest finished trial) is taken for abandoned: the others
-#: stop waiting for it.
+#: stop waiting for it and fit another trial in its place.
 STALE_AFTER_S = 600.0
 STALE_FACTOR = 20.0
 _POLL_S = 0.2
@@ -89,11 +89,17 @@ def check_storage_url(url: str | None, who: str = "optuna_storage") -> None:
     Raises
     ------
     ValidationError
-        If the form is unknown, or the journal's folder does not exist or the path is a folder.
+        If the form is unknown, the journal's (or SQLite database's) folder does not exist, or
+        the journal's path is a folder.
     """
     if url is None:
         return
     kind, where = _parse(url, who)
+    if kind == "rdb" and where.lower().startswith("sqlite:///") and where[len("sqlite:///"):] not in ("", ":memory:"):
+        db = Path(where[len("sqlite:///"):].split("?", 1)[0])
+        if not db.parent.is_dir():
+            raise ValidationError(f"{who}: the folder {str(db.parent)!r} of the database {str(db)!r} does not exist; "
+                                  f"create it first.")
     if kind == "journal":
         path = Path(where).expanduser()
         if path.is_dir():

@@ -221,6 +221,8 @@ def test_storage_urls_are_checked_before_any_work(tmp_path):
         check_storage_url("redis://host:6379", "--optuna-storage")
     with pytest.raises(ValidationError, match="does not exist"):
         check_storage_url(str(tmp_path / "missing" / "t.log"))
+    with pytest.raises(ValidationError, match="folder .*missing.* of the database"):
+        check_storage_url(f"sqlite:///{tmp_path}/missing/t.db")
     with pytest.raises(ValidationError, match="is a folder"):
         check_storage_url(str(tmp_path))
     with pytest.raises(ValidationError, match="names no journal file"):

@@ -318,7 +318,8 @@ def sample_runs(make_model: Callable[..., Any], scenarios: Sequence[Scenario], *
     if scheduler is None and workers is None:
         workers = default_workers()
     nb = n_batches if n_batches is not None else 4 * (workers or default_workers())
-    folder = str(dataset.path) if dataset is not None else ""
+    # absolute: a Dask worker (or a pool started elsewhere) resolves a relative path in its own folder
+    folder = str(dataset.path.absolute()) if dataset is not None else ""
     sha = dataset.config_sha256 if dataset is not None else ""
     keep = states if isinstance(states, bool) else tuple(states)
     tasks = [_Task(make_model, simulate, folder, sha, keep, bool(record), tuple(b))

@@ -43,6 +43,7 @@ from .step_map import (
     load_step_map,
     save_step_map,
 )
+from .studies import STORAGE_FORMS, TrialSeededSampler, check_storage_url, open_storage
 from .symmetric import Symmetric
 from .tree import Tree
 
@@ -54,4 +55,5 @@ __all__ = [
     "select", "select_step_map", "SelectionReport", "Candidate", "grouped_folds", "percentage_relative_error",
     "measure_latency", "FAMILY_NAMES", "Symmetric", "Tree", "Residual", "eval_tree",
     "REGISTRY", "Family", "DEFAULT_FAMILIES", "QUICK_FAMILIES",
+    "check_storage_url", "open_storage", "TrialSeededSampler", "STORAGE_FORMS",
 ]

@@ -281,14 +281,16 @@ def coverage_round(study: Study, root: Path, cov: dict[str, Any], k: int, n: int
     their fullest bin; ``n`` branch rows (between :data:`BRANCH_SPAN` of a run) are drawn with
     probability in proportion to that score (seed ``campaign.seed + k``). A branch replays its
     parent's inputs up to that row, so the reference is in the parent's state there, and goes
-    on with a fresh run's inputs (new generator parameters and an input subset of its own, from
-    rest, in bursts as in :func:`generate_runs`): a car braking alone from speed, which a
+    on with the first rows of a fresh run's inputs (new generator parameters and an input subset
+    of its own unless ``campaign.subsets`` is off, from rest, in bursts as in
+    :func:`generate_runs`; a chirp there does not reach its last frequencies): a car braking alone from speed, which a
     campaign from standstill rarely reaches. The replayed rows are the parent's: training
     leaves them out (``prefix_rows`` in the run's metadata; :func:`training_runs`).
     """
     seed = study.campaign.seed + k
     warned = [c for c, v in cov.items() if v["warn"]] or list(cov)
     runs = training_runs(root, columns=[*study.input_names, *warned], upto=k - 1, whole=True)
+    own = {name: r[warned[0]].size for name, r in training_runs(root, columns=warned[:1], upto=k - 1).items()}
     names = sorted(runs)
     dt = study.system.dt
     T = max(int(round(duration / dt)), 1)
@@ -296,16 +298,18 @@ def coverage_round(study: Study, root: Path, cov: dict[str, Any], k: int, n: int
     cand, weight = [], []
     for j, name in enumerate(names):
         r = runs[name]
-        m = min(hi_b, r[warned[0]].size)
-        if m <= lo_b:
+        size = r[warned[0]].size
+        first = max(lo_b, size - own[name])   # an earlier branch's replayed rows are its parent's states
+        m = min(hi_b, size)
+        if m <= first:
             continue
-        out = np.zeros(m - lo_b)
+        out = np.zeros(m - first)
         for c in warned:
             lo, hi, full = cov[c]["min"], cov[c]["max"], cov[c]["fullest_bin"]
             edges = np.linspace(lo, hi if hi > lo else lo + 1.0, COVERAGE_BINS + 1)
-            bins = np.clip(np.searchsorted(edges, r[c][lo_b:m], side="right") - 1, 0, COVERAGE_BINS - 1)
+            bins = np.clip(np.searchsorted(edges, r[c][first:m], side="right") - 1, 0, COVERAGE_BINS - 1)
             out += bins != full
-        cand.append(np.column_stack([np.full(m - lo_b, j), np.arange(lo_b, m)]))
+        cand.append(np.column_stack([np.full(m - first, j), np.arange(first, m)]))
         weight.append(out / len(warned))
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xB4A2C4]))
     C, W = np.concatenate(cand), np.concatenate(weight)
@@ -313,7 +317,8 @@ def coverage_round(study: Study, root: Path, cov: dict[str, Any], k: int, n: int
         W = np.ones_like(W)
     keys = np.where(W > 0, -np.log(rng.random(W.size)) / np.where(W > 0, W, 1.0), np.inf)
     picks = C[np.argsort(keys, kind="stable")[:n]]
-    fresh = generate_runs(study, excited_subsets(study.input_names, n, seed), duration, seed, prefix=f"more{k}")
+    subsets = excited_subsets(study.input_names, n, seed) if study.campaign.subsets else [study.input_names] * n
+    fresh = generate_runs(study, subsets, duration, seed, prefix=f"more{k}")
     channels = [i.channel() for i in study.inputs]
     out_runs = []
     for f, (j, row) in zip(fresh, picks, strict=False):
@@ -585,16 +590,10 @@ def rarity(trajs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
     lo, hi = allz.min(axis=0), allz.max(axis=0)
     span = np.where(hi > lo, hi - lo, 1.0)
 
-    def cells(z: np.ndarray) -> np.ndarray:
-        b = np.clip(((z - lo) / span * RARITY_BINS).astype(np.int64), 0, RARITY_BINS - 1)
-        key = np.zeros(z.shape[0], dtype=np.int64)
-        for j in range(z.shape[1]):   # a mixed-radix code, folded to stay in int64
-            key = (key * RARITY_BINS + b[:, j]) % np.int64(2**61 - 1)
-        return key
-
-    keys = [cells(z) for z in Z]
-    uniq, counts = np.unique(np.concatenate(keys), return_counts=True)
-    return [1.0 / counts[np.searchsorted(uniq, k)] for k in keys]
+    b = np.clip(((allz - lo) / span * RARITY_BINS).astype(np.int8), 0, RARITY_BINS - 1)
+    _, cell, counts = np.unique(b, axis=0, return_inverse=True, return_counts=True)
+    w = 1.0 / counts[cell.reshape(-1)]
+    return np.split(w, np.cumsum([z.shape[0] for z in Z])[:-1])
 
 
 def row_budget(trajs: list[tuple[np.ndarray, np.ndarray]], groups: Sequence[str], max_rows: int, *,

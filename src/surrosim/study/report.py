@@ -169,8 +169,8 @@ def write_report(root: str | Path) -> Path:
             parts.append(f"<h3>resting check</h3><p>skipped: {_e(rest['skipped'])}</p>")
         elif rest:
             parts.append(f"<h3>resting check</h3><p>{_e(rest['starts'])} starts (the first undisturbed, the others "
-                         f"after a {_num(rest.get('pulse_s'))} s pulse of the inputs), {_num(rest['seconds'])} s each, "
-                         f"then inputs held at rest: passed <b>{_e(rest['passed'])}</b>.</p>")
+                         f"after a {_num(rest.get('pulse_s'))} s pulse of the inputs, then the inputs at rest), "
+                         f"{_num(rest['seconds'])} s each in all: passed <b>{_e(rest['passed'])}</b>.</p>")
             parts.append(_table(["output", "reference end", "GSBM end (worst start)", "tolerance"],
                                 [[o["output"], _num(o["reference"]), _num(o["worst_end"]), _num(o["tolerance"])]
                                  for o in rest["outputs"]], [not o["returned"] for o in rest["outputs"]]))

@@ -154,6 +154,26 @@ def test_validation_holds_the_resting_check_and_acceptance_needs_it(toy_build):
     assert val["accepted"] == (scen_ok and rest["passed"])
 
 
+@pytest.mark.slow
+def test_the_resting_check_fails_a_gsbm_that_settles_elsewhere_than_the_reference(toy_build, toy_file, tmp_path):
+    from surrosim.study.engine import reference_model, resting
+    from surrosim.system import SystemModel
+
+    study = Study.from_toml(toy_file)
+    gsbm = load_gsbm(toy_build.root / "gsbm.npz")
+    own = resting(study, gsbm, reference_model(study))
+    # the same GSBM against a reference with a four times stiffer spring: after a pulse the
+    # reference settles elsewhere than the GSBM does
+    stiff = tmp_path / "stiff.json"
+    stiff.write_text(json.dumps({"k": 160.0, "k3": 1600.0, "c": 0.5}))
+    other = SystemModel(study.build_system(stiff), inputs=study.input_names)
+    res = resting(study, gsbm, other)
+    worst = {o["output"]: o for o in res["outputs"]}
+    assert not res["passed"] and worst["position"]["worst_start"] > 0
+    assert worst["position"]["worst_deviation"] > max(o["worst_deviation"] for o in own["outputs"]
+                                                      if o["output"] == "position")
+
+
 def test_many_states_are_reduced_to_the_state_carried_outputs():
     rng = np.random.default_rng(1)
     T = 2000
@@ -301,7 +321,8 @@ def test_inputs_excited_together_act_in_bursts(toy_file):
     assert out[0] == 0.25 and np.all(np.abs(np.diff(out)) <= 50.0 * 1e-3 + 1e-12)
     share = np.mean(out == 0.9)
     assert 0.2 < share < 0.8                                      # bursts and pauses at rest
-    assert np.all((out == 0.9) | (out == 0.25) | (np.abs(np.diff(out, prepend=0.25)) > 0))
+    between = (out != 0.9) & (out != 0.25)                        # on a ramp of the rate limit
+    assert between.any() and np.allclose(np.abs(np.diff(out))[between[1:]], 50.0 * 1e-3)
     assert np.array_equal(out, bursts(u, ch, 1e-3, np.random.default_rng(3), duty=0.5, hold_min=0.5, hold_max=2.0))
     assert np.array_equal(bursts(u, ch, 1e-3, np.random.default_rng(3), duty=0.0, hold_min=0.5, hold_max=2.0),
                           np.full(20000, 0.25))

@@ -157,22 +157,30 @@ class SystemModel:
             raise ValidationError(f"SystemModel: u has {U.shape[0]} rows for {self.n} instances.")
         return U
 
-    def reset(self, u0: Any = None, x0: np.ndarray | None = None, t0: float = 0.0) -> None:
+    def reset(self, u0: Any = None, x0: np.ndarray | None = None, t0: float = 0.0, *,
+              start: Any = None) -> None:
         """Initial states (each subsystem's ``initial_state``, or ``x0``) and consistent signals.
 
         Outputs are solved twice so that torn couplings start from their consistent value
         rather than zero. Subsystems that keep their own state are reset first (an FMU is
         reset and initialized at ``t0`` with its parameters, from its own start values:
-        ``x0`` holds no FMU state).
+        ``x0`` holds no FMU state). ``start`` (``{"<subsystem>.<variable>": value}``, for this
+        reset only) sets start values of such subsystems' own variables before they are
+        initialized (an FMU's locals with ``initial="exact"``: ``FMUSubsystem.check_start``).
         """
+        per = self._start_by_subsystem(start)
         if x0 is None:
             self._X[:] = np.hstack([s.initial_state(self.n) for s in self.system.subsystems]) \
                 if self._c["nx"] else np.zeros((self.n, 0))
         else:
             self._X[:] = np.asarray(x0, dtype=np.float64).reshape(self.n, -1)
         self.t = float(t0)
-        for held in self._held.values():
-            held.reset(self.t)
+        for k, held in self._held.items():
+            vals = per.get(self.system.subsystems[k].name)
+            if vals:
+                held.reset(self.t, start=vals)
+            else:
+                held.reset(self.t)
         self._V[:] = 0.0
         if u0 is not None:
             self._V[:, self._ext_cols] = self._ext(u0)
@@ -181,6 +189,32 @@ class SystemModel:
             self._c["outputs"](self.P, self.t, self.dt, self._V, self._VP, self._X, self._W, self._ITER,
                                self._FAIL, self._RES, *self._sargs)
         self._VP[:] = self._V
+
+    def _start_by_subsystem(self, start: Any) -> dict[str, dict[str, Any]]:
+        """``{"sub.var": v}`` -> ``{sub: {var: v}}``, refusing names of no subsystem that keeps its own state."""
+        if start is None:
+            return {}
+        if not hasattr(start, "items"):
+            raise ValidationError(f"SystemModel.reset: start = {start!r} must be a mapping "
+                                  f"{{'<subsystem>.<variable>': value}}.")
+        own = [self.system.subsystems[k].name for k in self._held]
+        names = [s.name for s in self.system.subsystems]
+        per: dict[str, dict[str, Any]] = {}
+        problems = []
+        for key, value in start.items():
+            sub, dot, var = str(key).partition(".")
+            if not dot or not var:
+                problems.append(f"{key!r} must be '<subsystem>.<variable>'")
+            elif sub not in own:
+                why = (f"subsystem {sub!r} keeps its state in the System's arrays (give x0 instead)" if sub in names
+                       else f"{sub!r} is not a subsystem{did_you_mean(sub, own)}")
+                problems.append(f"{key!r}: {why}; start values are for subsystems that keep their own state "
+                                f"({', '.join(own) or 'none here'})")
+            else:
+                per.setdefault(sub, {})[var] = value
+        if problems:
+            raise ValidationError("SystemModel.reset: start " + "; ".join(problems) + ".")
+        return per
 
     def step(self, u: Any) -> np.ndarray:
         """Set the external inputs at ``t``, return the outputs at ``t`` and advance to ``t + dt``."""

@@ -97,7 +97,9 @@ class HeldInstances(Protocol):
     A :class:`~surrosim.system.SystemModel` of ``n`` instances gets one from
     :meth:`Subsystem.open_instances`, hands ``params`` to the subsystem's kernels as ``p``, calls
     ``reset(t0)`` from its own ``reset`` (before the outputs at ``t0`` are solved), and keeps
-    ``get_state()`` in its :class:`~surrosim.system.ModelState` for ``set_state``.
+    ``get_state()`` in its :class:`~surrosim.system.ModelState` for ``set_state``. One that
+    takes start values for a run (an FMU's) accepts ``reset(t0, start={variable: value})``,
+    called so when ``SystemModel.reset(start=...)`` names the subsystem.
     """
 
     params: Any
@@ -131,6 +133,10 @@ class Subsystem:
         every System holding the subsystem run interpreted (see :attr:`compiled`).
     Params : type or None
         The kernel parameter type (a NamedTuple); ``Params()`` must give the defaults.
+    keeps_own_state : bool
+        True for subsystems whose state lives outside the System's arrays (an FMU's, inside
+        the FMU; see :meth:`open_instances`): no state column stands for it, so a surrogate
+        feeds back the outputs such a subsystem computes from its state alone.
 
     Parameters
     ----------
@@ -156,6 +162,7 @@ class Subsystem:
     feedthrough: Mapping[str, tuple[str, ...]] = {}
     tearable: Mapping[str, str] = {}
     Params: ClassVar[Any] = None
+    keeps_own_state: ClassVar[bool] = False
     output_kernel: ClassVar[Any] = None
     update_kernel: ClassVar[Any] = None
 

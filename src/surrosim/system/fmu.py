@@ -124,6 +124,8 @@ class FMUVariable:
         Declared bounds (or those of its declared type).
     start : float or None
     description : str
+    initial : str or None
+        ``"exact"``, ``"approx"`` or ``"calculated"`` (FMPy fills in the FMI 2.0 default).
     """
 
     name: str
@@ -136,6 +138,7 @@ class FMUVariable:
     max: float | None
     start: float | None
     description: str
+    initial: str | None = None
 
 
 def _number(text: Any) -> float | None:
@@ -156,7 +159,7 @@ def _variable(v: Any) -> FMUVariable:
     hi = v.max if v.max is not None else (dt.max if dt is not None else None)
     return FMUVariable(name=v.name, value_reference=int(v.valueReference), type=v.type, causality=v.causality,
                        variability=v.variability, unit=unit, min=_number(lo), max=_number(hi), start=_number(v.start),
-                       description=(v.description or "").strip())
+                       description=(v.description or "").strip(), initial=v.initial)
 
 
 def _port_name(name: str) -> str:
@@ -235,6 +238,13 @@ class FMUSubsystem(Subsystem):
     tearable : mapping of str to str or None, default=None
         Inputs that may be taken from the previous step, each with a one-line reason (FMI
         cannot say so); keys as for ``ports``.
+    start : mapping of str to float or None, default=None
+        Start values of the FMU's local or output variables (its states, e.g. OpenModelica's
+        ``_D_outputAlias_x1``), by the FMU's names, set after every instantiation or reset,
+        before initialization, in place of the FMU's own start values. Only variables with
+        ``initial="exact"`` or ``"approx"`` and variability continuous or discrete may be set
+        (FMI 2.0: what ``fmi2Set*`` may set before ``fmi2EnterInitializationMode``); see
+        :attr:`start_info`. ``SystemModel.reset(start=...)`` overrides them for one run.
     debug_logging : bool, default=False
         Keep every message the FMU logs (and pass them to Python logging at DEBUG level).
         Otherwise an FMU that logs routine messages while it is instantiated is asked, with
@@ -258,10 +268,12 @@ class FMUSubsystem(Subsystem):
 
     output_kernel = staticmethod(_output_kernel)
     update_kernel = staticmethod(_update_kernel)
+    #: the FMU's state lives inside the FMU (none of it in the System's state arrays)
+    keeps_own_state = True
 
     def __init__(self, path: str | Path, *, name: str | None = None, parameters: Mapping[str, Any] | None = None,
                  ports: Mapping[str, str] | None = None, tearable: Mapping[str, str] | None = None,
-                 debug_logging: bool = False):
+                 start: Mapping[str, Any] | None = None, debug_logging: bool = False):
         fmpy, _, _ = _fmpy()
         self.path = Path(path)
         md = _read(self.path, fmpy)
@@ -325,6 +337,16 @@ class FMUSubsystem(Subsystem):
         #: the FMU's parameters (causality ``parameter``) by name
         self.parameter_info: dict[str, FMUVariable] = {v.name: v for v in variables if v.causality == "parameter"}
         self.parameters: dict[str, float] = self._check_parameters(parameters, variables)
+        #: the FMU's continuous states (ModelStructure/Derivatives), by the FMU's names
+        self.state_variables: tuple[str, ...] = tuple(
+            d.variable.derivative.name for d in (md.derivatives or ()) if d.variable.derivative is not None)
+        #: variables whose start value may be set before initialization (``start=``), by name
+        self.start_info: dict[str, FMUVariable] = {
+            v.name: v for v in variables if v.causality in ("local", "output") and v.variability in
+            ("continuous", "discrete") and v.initial in ("exact", "approx") and v.type in _PORT_TYPES}
+        self._variables: dict[str, FMUVariable] = {v.name: v for v in variables}
+        #: start values set at every reset (``start=``), by the FMU's names
+        self.start: dict[str, float] = self.check_start(start)
         self._tmp: str | None = None
         #: the first Fatal status of any instance of this FMU (its library copy), described; then no call is allowed
         self._fatal: list[str] = []
@@ -376,6 +398,61 @@ class FMUSubsystem(Subsystem):
             if not lo <= x <= hi:
                 u = f" {v.unit}" if v.unit else ""
                 problems.append(f"parameter {key!r} = {x:g}{u} is outside its declared range [{lo:g}, {hi:g}]{u}")
+                continue
+            out[key] = x
+        if problems:
+            raise ValidationError(f"{who}: " + "; ".join(problems) + ".")
+        return out
+
+    def check_start(self, start: Mapping[str, Any] | None) -> dict[str, float]:
+        """Start values checked against :attr:`start_info`; every problem in one ValidationError.
+
+        Names are the FMU's variable names; a name that is a parameter, an input or a calculated
+        variable is refused saying what it is; values must be finite (integral for Integer ones,
+        0/1 or bool for Boolean ones) and inside the variable's declared ``min``/``max``.
+        """
+        who = f"FMUSubsystem {self.name!r} ({str(self.path)!r})"
+        if start is None:
+            return {}
+        if not isinstance(start, Mapping):
+            raise ValidationError(f"{who}: start = {start!r} must be a mapping of the FMU's variable names to values.")
+        problems: list[str] = []
+        out: dict[str, float] = {}
+        settable = sorted(self.start_info)
+        for key, value in start.items():
+            v = self.start_info.get(key)
+            if v is None:
+                w = self._variables.get(key)
+                if w is None:
+                    problems.append(f"start {key!r} is not a variable of the FMU{did_you_mean(str(key), settable)} "
+                                    f"(variables whose start value can be set: {settable})")
+                elif w.causality == "parameter":
+                    problems.append(f"start {key!r} is a parameter: set it with parameters=")
+                elif w.causality == "input":
+                    problems.append(f"start {key!r} is an input: it is a port, fed through the System")
+                else:
+                    problems.append(f"start {key!r} cannot be set before initialization (causality {w.causality!r}, "
+                                    f"variability {w.variability!r}, initial {w.initial!r}; FMI 2.0 sets start values "
+                                    f"of variables with initial=\"exact\" or \"approx\" only)")
+                continue
+            if v.type == "Boolean":
+                if not (isinstance(value, bool) or (is_finite_number(value) and value in (0, 1))):
+                    problems.append(f"start {key!r} = {value!r} must be a bool (Boolean variable)")
+                    continue
+                out[key] = float(bool(value))
+                continue
+            if not is_finite_number(value):
+                problems.append(f"start {key!r} = {value!r} must be a finite number")
+                continue
+            if v.type in ("Integer", "Enumeration") and float(value) != int(value):
+                problems.append(f"start {key!r} = {value!r} must be an integer ({v.type} variable)")
+                continue
+            x = float(value)
+            lo = -math.inf if v.min is None else v.min
+            hi = math.inf if v.max is None else v.max
+            if not lo <= x <= hi:
+                u = f" {v.unit}" if v.unit else ""
+                problems.append(f"start {key!r} = {x:g}{u} is outside its declared range [{lo:g}, {hi:g}]{u}")
                 continue
             out[key] = x
         if problems:
@@ -573,6 +650,7 @@ class FMUInstances:
             v = sub.parameter_info[pname]
             kind = "Integer" if v.type == "Enumeration" else v.type
             self._params.append((kind, v.value_reference, value))
+        self._starts: dict[str, float] = dict(sub.start)
         self._slaves: list[_Slave | None] = [None] * n
         self._state_finalizers: list[Any] = []
         self._finalizer = weakref.finalize(self, _close, self._slaves, self._state_finalizers)
@@ -643,13 +721,21 @@ class FMUInstances:
         for s in self._slaves:
             self._bind(s)
 
-    def reset(self, t0: float) -> None:
+    def reset(self, t0: float, start: Mapping[str, Any] | None = None) -> None:
         """Reset every instance (``fmi2Reset``, or a new instance where that fails) and initialize it at ``t0``.
 
-        Initialization: ``fmi2SetupExperiment(t0)``, the parameters, ``fmi2EnterInitializationMode``,
+        Initialization: ``fmi2SetupExperiment(t0)``, the parameters, the start values (the
+        subsystem's ``start``, updated by ``start`` for this run only: the FMU's variable names,
+        checked by :meth:`FMUSubsystem.check_start`), ``fmi2EnterInitializationMode``,
         ``fmi2ExitInitializationMode``; inputs keep their start values until the first step sets them.
         """
         t0 = float(t0)
+        starts = {**self.sub.start, **self.sub.check_start(start)} if start else self.sub.start
+        values = list(self._params)
+        for name, value in starts.items():
+            v = self.sub.start_info[name]
+            values.append(("Integer" if v.type == "Enumeration" else v.type, v.value_reference, value))
+        self._starts = starts
         _check_alive(self.sub)
         _claim_logger()
         for i in range(self.n):
@@ -671,7 +757,7 @@ class FMUInstances:
             fmu = s.fmu
             try:
                 fmu.setupExperiment(tolerance=self.sub.tolerance, startTime=t0)
-                for kind, vr, value in self._params:
+                for kind, vr, value in values:
                     if kind == "Real":
                         fmu.setReal([vr], [value])
                     elif kind == "Integer":
@@ -684,9 +770,12 @@ class FMUInstances:
                 raise self._fail(i, t0, exc, f"initialization{self._param_note()}") from exc
 
     def _param_note(self) -> str:
-        if not self.sub.parameters:
-            return ""
-        return ", with parameters " + ", ".join(f"{k} = {v:g}" for k, v in self.sub.parameters.items())
+        note = ""
+        if self.sub.parameters:
+            note = ", with parameters " + ", ".join(f"{k} = {v:g}" for k, v in self.sub.parameters.items())
+        if self._starts:
+            note += ", with start values " + ", ".join(f"{k} = {v:g}" for k, v in self._starts.items())
+        return note
 
     def close(self) -> None:
         """Free every saved state and FMU instance now (``fmi2Terminate``, ``fmi2FreeInstance``)."""

@@ -512,3 +512,50 @@ def test_time_driven_and_direct_wheel_fmus_with_parameters(wheel_fmus):
     add = SystemModel(System([FMUSubsystem(linux(wheel_fmus, "add"), parameters={"add.k1": 3.0})], dt=0.1))
     y = add.simulate(np.array([[1.0, 2.0], [3.0, 4.0], [-1.0, 0.5]])).signal("y")[:, 0]
     np.testing.assert_allclose(y, [5.0, 13.0, -2.5])  # y = k1 u1 + k2 u2 within the step
+
+
+def test_start_values_of_fmu_states_are_set_before_initialization(wheel_fmus):
+    """OpenModelica's mass-spring FMUs keep their states in locals with initial="exact"."""
+    left = FMUSubsystem(linux(wheel_fmus, "MassSpringSubSystem1"), name="left", start={"_D_outputAlias_x1": 0.25})
+    right = FMUSubsystem(linux(wheel_fmus, "MassSpringSubSystem2"), name="right")
+    assert left.state_variables == ("_D_outputAlias_v1", "_D_outputAlias_x1")
+    assert sorted(left.start_info) == ["_D_outputAlias_v1", "_D_outputAlias_x1"]
+    assert left.start_info["_D_outputAlias_x1"].initial == "exact" and left.start_info["_D_outputAlias_x1"].start == 0.0
+    m = SystemModel(System([left, right], dt=1e-3))
+    E = np.tile([2.0, 1.5, 1.0, 3.0, 0.5], (200, 1))
+    rec = m.simulate(E)
+    assert rec.signal("x1")[0, 0] == 0.25 and rec.signal("v1")[0, 0] == 1.0  # the FMU's own start for v1
+    # one run's start values, over the subsystem's own; the next plain reset is back to them
+    m.reset(start={"right._D_outputAlias_x2": -0.5, "left._D_outputAlias_v1": 0.0})
+    run = m.simulate(E)
+    assert run.signal("x2")[0, 0] == -0.5 and run.signal("v1")[0, 0] == 0.0 and run.signal("x1")[0, 0] == 0.25
+    assert np.abs(run.signal("x1") - rec.signal("x1")).max() > 1e-3   # another trajectory
+    m.reset()
+    np.testing.assert_array_equal(m.simulate(E).signals, rec.signals)
+    # the same start values at construction give the same run bit for bit
+    twin = SystemModel(System([
+        FMUSubsystem(linux(wheel_fmus, "MassSpringSubSystem1"), name="left",
+                     start={"_D_outputAlias_x1": 0.25, "_D_outputAlias_v1": 0.0}),
+        FMUSubsystem(linux(wheel_fmus, "MassSpringSubSystem2"), name="right", start={"_D_outputAlias_x2": -0.5})],
+        dt=1e-3))
+    np.testing.assert_array_equal(twin.simulate(E).signals, run.signals)
+
+
+def test_start_values_that_cannot_be_set_are_refused(wheel_fmus):
+    path = linux(wheel_fmus, "MassSpringSubSystem1")
+    with pytest.raises(ValidationError) as e:
+        FMUSubsystem(path, name="left", start={"_D_outputAlias_x": 1.0, "x1": 0.0, "k1": 2.0,
+                                              "der(_D_outputAlias_x1)": 0.0, "_D_outputAlias_v1": float("nan")})
+    msg = str(e.value)
+    assert "start '_D_outputAlias_x' is not a variable of the FMU; did you mean '_D_outputAlias_x1'" in msg
+    assert "start 'x1' cannot be set before initialization (causality 'output'" in msg and "initial 'calculated'" in msg
+    assert "start 'k1' is an input" in msg and "start 'der(_D_outputAlias_x1)' cannot be set" in msg
+    assert "start '_D_outputAlias_v1' = nan must be a finite number" in msg
+    m = SystemModel(System([FMUSubsystem(path, name="left"),
+                            FMUSubsystem(linux(wheel_fmus, "MassSpringSubSystem2"), name="right")], dt=1e-3))
+    with pytest.raises(ValidationError, match=r"'lft' is not a subsystem; did you mean 'left'"):
+        m.reset(start={"lft._D_outputAlias_x1": 1.0})
+    with pytest.raises(ValidationError, match=r"'left' must be '<subsystem>.<variable>'"):
+        m.reset(start={"left": 1.0})
+    with pytest.raises(ValidationError, match=r"start 'k2' is an input"):
+        m.reset(start={"right.k2": 1.0})

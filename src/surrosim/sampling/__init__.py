@@ -22,6 +22,7 @@ from .signals import (
     GENERATOR_KINDS,
     KIND_PARAMS,
     LOG_PARAMS,
+    VARYING_KINDS,
     CampaignRun,
     InputChannel,
     campaign_signals,
@@ -37,7 +38,7 @@ __all__ = [
     "canonical_json", "config_hash",
     "Scenario", "SampleRun", "sample_runs", "simulate_scenario", "resample",
     "TrainingSet", "training_set", "lag_name", "next_name",
-    "GENERATOR_KINDS", "KIND_PARAMS", "LOG_PARAMS", "InputChannel", "CampaignRun",
+    "GENERATOR_KINDS", "VARYING_KINDS", "KIND_PARAMS", "LOG_PARAMS", "InputChannel", "CampaignRun",
     "signal", "parameter_space", "campaign_signals",
     "bench_sampling",
 ]

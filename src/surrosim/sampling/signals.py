@@ -1,11 +1,13 @@
 """Excitation signals for system identification: one signal against time per external input.
 
 A training campaign excites every external input of a model with signals of several kinds
-(steps, ramps, sines, chirps, APRBS, band-limited noise). Each kind has a few unit-free
+(steps, ramps, sines, chirps, APRBS, band-limited noise), or holds it at one level per run
+(``constant``: a parameter exported as an input, such as a stiffness). Each kind has a few unit-free
 parameters (amplitudes as fractions of the channel's half-range, offsets as fractions of its
 range, hold times in s, frequencies in Hz), so one space-filling design per kind
-(:func:`surrosim.sampling.design`) covers every channel. Every signal starts at the channel's
-resting value, stays inside its physical range and respects its rate limit.
+(:func:`surrosim.sampling.design`) covers every channel. Every time-varying signal starts at
+the channel's resting value; every signal stays inside its physical range and respects its
+rate limit.
 """
 
 from __future__ import annotations
@@ -28,11 +30,14 @@ from .doe import METHODS, design
 from .runs import Scenario
 
 __all__ = [
-    "GENERATOR_KINDS", "KIND_PARAMS", "LOG_PARAMS", "MAX_STEPS",
+    "GENERATOR_KINDS", "VARYING_KINDS", "KIND_PARAMS", "LOG_PARAMS", "MAX_STEPS",
     "InputChannel", "CampaignRun", "signal", "parameter_space", "campaign_signals",
 ]
 
-GENERATOR_KINDS = ("steps", "ramps", "sine", "chirp", "aprbs", "smooth")
+#: The kinds that move an input during a run (an input's default kinds).
+VARYING_KINDS = ("steps", "ramps", "sine", "chirp", "aprbs", "smooth")
+#: Every kind: the time-varying ones and ``constant`` (one level held over the whole run).
+GENERATOR_KINDS = VARYING_KINDS + ("constant",)
 
 #: The parameters of each kind, in the order of its design's columns.
 KIND_PARAMS: dict[str, tuple[str, ...]] = {
@@ -42,6 +47,7 @@ KIND_PARAMS: dict[str, tuple[str, ...]] = {
     "chirp": ("delay", "fade", "offset", "amplitude", "f0", "f1"),
     "aprbs": ("delay", "hold_min", "hold_max"),
     "smooth": ("delay", "fade", "offset", "amplitude", "cutoff"),
+    "constant": ("level",),
 }
 
 #: Parameters that a campaign draws log-uniformly (the design is drawn over their log10).
@@ -112,9 +118,9 @@ class InputChannel:
     rest : float or None, default=None
         Value at rest, where every signal starts; inside ``[low, high]``. ``None`` means
         ``0.0`` if ``low <= 0 <= high``, else ``low``.
-    kinds : tuple of str, default=GENERATOR_KINDS
+    kinds : tuple of str, default=VARYING_KINDS
         The generators that may excite this input (a non-empty subset of
-        :data:`GENERATOR_KINDS`, without repeats).
+        :data:`GENERATOR_KINDS`, without repeats); by default the six time-varying ones.
 
     Raises
     ------
@@ -127,7 +133,7 @@ class InputChannel:
     high: float
     rate_limit: float | None = None
     rest: float | None = None
-    kinds: tuple[str, ...] = GENERATOR_KINDS
+    kinds: tuple[str, ...] = VARYING_KINDS
 
     def __post_init__(self) -> None:
         problems = []
@@ -186,8 +192,8 @@ def _domain_problem(kind: str, name: str, v: float, duration: float, dt: float) 
         return f"delay = {v:g} s must be in [0, duration) = [0, {duration:g}) s"
     if name == "fade" and not 0.0 <= v <= duration:
         return f"fade = {v:g} s must be in [0, duration] = [0, {duration:g}] s"
-    if name in ("offset", "amplitude") and not 0.0 <= v <= 1.0:
-        what = "the range" if name == "offset" else "the half-range"
+    if name in ("offset", "amplitude", "level") and not 0.0 <= v <= 1.0:
+        what = "the half-range" if name == "amplitude" else "the range"
         return f"{name} = {v:g} must be in [0, 1] (a fraction of {what})"
     if name in LOG_PARAMS and not 0.0 < v < nyq:
         return f"{name} = {v:g} Hz must be in (0, {nyq:g}) Hz (below the Nyquist frequency 0.5/dt)"
@@ -329,8 +335,12 @@ def _gen_smooth(n, tau, p, lo, hi, rest, dt, rng):
     return c + a * z
 
 
+def _gen_constant(n, tau, p, lo, hi, rest, dt, rng):
+    return np.full(n, lo + p["level"] * (hi - lo))
+
+
 _GENERATORS = {"steps": _gen_steps, "ramps": _gen_ramps, "sine": _gen_sine,
-               "chirp": _gen_chirp, "aprbs": _gen_aprbs, "smooth": _gen_smooth}
+               "chirp": _gen_chirp, "aprbs": _gen_aprbs, "smooth": _gen_smooth, "constant": _gen_constant}
 _FADED = ("sine", "chirp", "smooth")
 
 
@@ -340,9 +350,10 @@ def signal(kind: str, params: Mapping[str, float], duration: float, dt: float, c
 
     Parameters
     ----------
-    kind : {"steps", "ramps", "sine", "chirp", "aprbs", "smooth"}
+    kind : {"steps", "ramps", "sine", "chirp", "aprbs", "smooth", "constant"}
         The generator; it must be one of ``channel.kinds``. See the docs' table for what each
-        does and its parameters (:data:`KIND_PARAMS`).
+        does and its parameters (:data:`KIND_PARAMS`). ``constant`` is ``low + level * (high -
+        low)`` at every sample, the first included: a level held over the whole run.
     params : mapping of str to float
         The generator's parameters. ``delay`` (s, default 0), ``fade`` (s, default 0),
         ``offset`` (default 0.5), ``amplitude`` (default 1) and ``phase`` (rad, default 0) may
@@ -357,7 +368,7 @@ def signal(kind: str, params: Mapping[str, float], duration: float, dt: float, c
     Returns
     -------
     ndarray of shape (round(duration / dt) + 1,), float64
-        Starts at ``channel.rest``; stays at rest until ``delay``; inside ``[low, high]``;
+        Starts at ``channel.rest`` (but ``constant``); stays at rest until ``delay``; inside ``[low, high]``;
         its steps are at most ``rate_limit * dt``.
 
     Raises
@@ -378,10 +389,10 @@ def signal(kind: str, params: Mapping[str, float], duration: float, dt: float, c
     duration, dt = float(duration), float(dt)
     p = _check_params(kind, params, duration, dt)
     lo, hi, rest = channel.low, channel.high, channel.rest
-    k0 = max(1, math.ceil(p["delay"] / dt - 1e-9))
+    k0 = 0 if kind == "constant" else max(1, math.ceil(p["delay"] / dt - 1e-9))
     u = np.full(n_samples, rest, dtype=np.float64)
     if k0 < n_samples:
-        tau = np.arange(k0, n_samples) * dt - p["delay"]
+        tau = np.arange(k0, n_samples) * dt - p.get("delay", 0.0)
         g = _GENERATORS[kind](n_samples - k0, tau, p, lo, hi, rest, dt, rng)
         if kind in _FADED:
             g = rest + _fade(tau, p["fade"]) * (g - rest)
@@ -403,7 +414,7 @@ def parameter_space(kind: str, duration: float, *, dt: float | None = None) -> d
 
     Parameters
     ----------
-    kind : {"steps", "ramps", "sine", "chirp", "aprbs", "smooth"}
+    kind : {"steps", "ramps", "sine", "chirp", "aprbs", "smooth", "constant"}
         The generator.
     duration : float
         Length of a run (s); hold, ramp, delay and fade times scale with it.
@@ -443,6 +454,7 @@ def parameter_space(kind: str, duration: float, *, dt: float | None = None) -> d
         "sine": {**wave, "f": (f_lo, f_hi), "phase": (0.0, 2.0 * math.pi)},
         "chirp": {**wave, "f0": (f_lo, f_mid), "f1": (f_mid, f_hi)},
         "smooth": {**wave, "cutoff": (min(5.0 / d, f_hi / 5.0), f_hi)},
+        "constant": {"level": (0.0, 1.0)},
     }
     space = {**common, **spaces[kind]}
     return {name: (float(space[name][0]), float(space[name][1])) for name in KIND_PARAMS[kind]}
@@ -601,7 +613,7 @@ def campaign_signals(channels: Sequence[InputChannel], n_runs: int, duration: fl
     that many points over the kind's parameter space (frequencies over their log10), so the
     parameters fill their ranges. Seeds: ``runs, designs, kinds = SeedSequence(seed).spawn(3)``;
     run ``r``'s seed comes from ``runs.spawn(n_runs)[r]``, the design of kind ``GENERATOR_KINDS[j]``
-    from ``designs.spawn(6)[j]``, the rotations from ``kinds``.
+    from ``designs.spawn(7)[j]`` (the first six as with ``spawn(6)``: adding ``constant`` changed no campaign), the rotations from ``kinds``.
 
     Raises
     ------

@@ -12,6 +12,7 @@ from surrosim.sampling import (
     GENERATOR_KINDS,
     KIND_PARAMS,
     LOG_PARAMS,
+    VARYING_KINDS,
     CampaignRun,
     InputChannel,
     Scenario,
@@ -59,7 +60,8 @@ def slew_reference(x, max_step):
 
 def test_input_channel_defaults_and_coercion():
     a = InputChannel("throttle", 0, 1)
-    assert a.rest == 0.0 and a.kinds == GENERATOR_KINDS and a.rate_limit is None
+    assert a.rest == 0.0 and a.kinds == VARYING_KINDS and a.rate_limit is None
+    assert GENERATOR_KINDS == VARYING_KINDS + ("constant",)     # held levels only where asked for
     assert isinstance(a.low, float) and isinstance(a.high, float)
     assert InputChannel("steer", -0.5, 0.5).rest == 0.0
     assert InputChannel("load", 5.0, 10.0).rest == 5.0          # 0 outside the range: low
@@ -99,7 +101,7 @@ def test_input_channel_lists_every_problem():
 
 # --- signal: the contract every kind keeps -------------------------------------------------------
 
-@pytest.mark.parametrize("kind", GENERATOR_KINDS)
+@pytest.mark.parametrize("kind", VARYING_KINDS)
 @pytest.mark.parametrize("rate", [None, 0.8])
 def test_signal_in_range_starts_at_rest_and_respects_rate(kind, rate):
     ch = InputChannel("u", -1.0, 2.0, rate_limit=rate, rest=0.5)
@@ -123,7 +125,7 @@ def test_clipping_holds_the_range_bounds():
     assert 0.3 < np.mean(u == 2.0) < 0.5
 
 
-@pytest.mark.parametrize("kind", GENERATOR_KINDS)
+@pytest.mark.parametrize("kind", VARYING_KINDS)
 def test_signal_rests_until_delay(kind):
     delay = 2.345
     u = signal(kind, {**PARAMS[kind], "delay": delay}, D, DT, InputChannel("u", -1.0, 2.0, rest=0.25), rng(2))
@@ -256,6 +258,41 @@ def test_smooth_is_band_limited_and_spans_its_amplitude():
 
 # --- signal: errors -----------------------------------------------------------------------------
 
+def test_constant_holds_one_level_over_the_whole_run_and_draws_nothing():
+    ch = InputChannel("k", 0.5, 2.5, rest=1.0, rate_limit=0.1, kinds=("constant",))
+    g = rng(4)
+    u = signal("constant", {"level": 0.25}, D, DT, ch, g)
+    assert u.shape == (N,)
+    assert np.all(u == 1.0)            # 0.5 + 0.25 * (2.5 - 0.5), from the first sample on (no rest, no slew)
+    assert signal("constant", {"level": 1.0}, D, DT, ch, g)[0] == 2.5
+    assert g.random() == rng(4).random()   # nothing drawn
+    with pytest.raises(ValidationError, match=r"level = 1.5 must be in \[0, 1\] \(a fraction of the range\)"):
+        signal("constant", {"level": 1.5}, D, DT, ch, rng())
+    with pytest.raises(ValidationError, match=r"params\['level'\] is missing"):
+        signal("constant", {}, D, DT, ch, rng())
+    with pytest.raises(ValidationError, match=r"params\['delay'\] is not a parameter of 'constant'"):
+        signal("constant", {"level": 0.5, "delay": 1.0}, D, DT, ch, rng())
+    with pytest.raises(ValidationError, match=r"kind 'constant' is not among channel 'u'"):
+        signal("constant", {"level": 0.5}, D, DT, CH, rng())     # only where the channel allows it
+
+
+def test_campaign_constant_levels_fill_the_range_one_lhs_and_change_with_the_seed():
+    ch = InputChannel("k", 1.0, 3.0, kinds=("constant",))
+    runs = campaign_signals([ch, InputChannel("m", 0.5, 2.0, kinds=("constant",))], 20, 5.0, DT, seed=6)
+    assert parameter_space("constant", 5.0) == {"level": (0.0, 1.0)}
+    levels = np.array([r.params["k"]["level"] for r in runs])
+    for r, lv in zip(runs, levels, strict=True):
+        assert r.kinds == {"k": "constant", "m": "constant"}
+        assert np.all(r.inputs[:, 0] == 1.0 + 2.0 * lv) and np.ptp(r.inputs[:, 1]) == 0.0
+    # one design over every use of the kind (both channels): one level in each of 40 strata
+    both = np.concatenate([levels, [r.params["m"]["level"] for r in runs]])
+    assert sorted(np.floor(both * 40).astype(int).tolist()) == list(range(40))
+    again = campaign_signals([ch], 20, 5.0, DT, seed=6)
+    other = campaign_signals([ch], 20, 5.0, DT, seed=7)
+    assert [r.params["k"] for r in again] == [r.params["k"] for r in campaign_signals([ch], 20, 5.0, DT, seed=6)]
+    assert {r.params["k"]["level"] for r in other}.isdisjoint(r.params["k"]["level"] for r in again)
+
+
 @pytest.mark.parametrize("args, match", [
     (("sin", {}, D, DT), r"kind = 'sin' is not one of .*did you mean 'sine'"),
     (("steps", PARAMS["steps"], 0.0, DT), r"duration = 0.0 must be a finite number of seconds > 0"),
@@ -316,8 +353,9 @@ def test_parameter_space_ranges(kind):
     # the corners of the space are valid parameters of the generator
     for corner in ("lo", "hi"):
         p = {k: (v[0] if corner == "lo" else v[1]) for k, v in space.items()}
-        p["delay"] = min(p["delay"], D / 2)
-        u = signal(kind, p, D, dt, CH, rng())
+        if "delay" in p:
+            p["delay"] = min(p["delay"], D / 2)
+        u = signal(kind, p, D, dt, InputChannel("u", -1.0, 2.0, kinds=GENERATOR_KINDS), rng())
         assert u.shape == (round(D / dt) + 1,)
 
 
@@ -408,7 +446,7 @@ def test_campaign_parameters_fill_their_ranges_one_lhs_per_kind():
     for r in runs:
         for ch in CHANNELS[:3]:
             by_kind.setdefault(r.kinds[ch.name], []).append(r.params[ch.name])
-    assert set(by_kind) == set(GENERATOR_KINDS)
+    assert set(by_kind) == set(VARYING_KINDS)
     for kind, sets in by_kind.items():
         n = len(sets)
         assert n == 18

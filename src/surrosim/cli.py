@@ -409,19 +409,34 @@ def _build_study(study_file: Path, out: Path | None, quick: bool, workers: int |
 
 @app.command()
 def init(
-    system: Annotated[str, typer.Option("--system", help="The system factory, 'package.module:function' (importable from the current folder).")],
     out: Annotated[Path, typer.Option("--out", help="Study file to write (refused if it exists).")],
-    name: Annotated[str | None, typer.Option("--name", help="Study name (default: the factory's module).")] = None,
+    system: Annotated[str | None, typer.Option("--system", help="The system factory, 'package.module:function' (importable from the current folder).")] = None,
+    fmu: Annotated[list[Path] | None, typer.Option("--fmu", help="A co-simulation FMU of the system (repeat for each; instead of --system).")] = None,
+    name: Annotated[str | None, typer.Option("--name", help="Study name (default: the factory's module, or the study file's folder).")] = None,
+    scenarios: Annotated[int, typer.Option("--scenarios", help="With --fmu: held-out validation scenarios to write into validation/ beside the study.")] = 4,
 ) -> None:
-    """Write a commented study file for a system: its inputs, units and ranges taken from the ports."""
-    from .study import init_study
+    """Write a commented study file for a system (--system) or for FMUs (--fmu a.fmu --fmu b.fmu): inputs,
+    units and ranges from the ports; with --fmu, outputs connected to inputs of the same name and held-out
+    scenarios written."""
+    from .study import init_fmu_study, init_study
 
+    if (system is None) == (not fmu):
+        _fail(SurrosimError("init: give either --system module:function or --fmu file.fmu (repeated), not both "
+                            "and not neither."))
     try:
-        path = init_study(system, out, name=name)
+        _check_count("--scenarios", scenarios, 0)
+        if fmu:
+            path = init_fmu_study(list(fmu), out, name=name, scenarios=scenarios)
+        else:
+            path = init_study(system, out, name=name)
     except SurrosimError as exc:
         _fail(exc)
-    _say(f"wrote {path}: fill in the outputs to judge, the campaign and the validation scenarios, then "
-         f"`surrosim build {path}`")
+    if fmu:
+        _say(f"wrote {path}" + (f" and {scenarios} held-out scenarios in {path.parent / 'validation'}" if scenarios else "")
+             + f": check the ranges, the connections and the judged outputs, then `surrosim build {path}`")
+    else:
+        _say(f"wrote {path}: fill in the outputs to judge, the campaign and the validation scenarios, then "
+             f"`surrosim build {path}`")
 
 
 @app.command("export-fmu")

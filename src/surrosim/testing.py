@@ -30,7 +30,8 @@ from .errors import SurrosimError, ValidationError
 from .system import Port, State, Subsystem, System, layout
 
 __all__ = ["TwoMassParams", "MassOne", "MassTwo", "PlainMassOne", "PlainMassTwo", "two_mass_system", "two_mass_exact",
-           "two_mass_implicit_euler", "check_subsystem", "make_fifo", "rehash_model_file", "hold_lock"]
+           "two_mass_implicit_euler", "check_subsystem", "make_fifo", "rehash_model_file", "hold_lock",
+           "GEMSEO_FMU_WHEEL", "gemseo_fmus"]
 
 
 class TwoMassParams(NamedTuple):
@@ -323,3 +324,50 @@ def hold_lock(kind: str, target: str | os.PathLike) -> subprocess.Popen:
         p.kill()
         raise SurrosimError(f"hold_lock: the holder process of {str(target)!r} did not take the lock.")
     return p
+
+
+#: The wheel whose OpenModelica FMUs the FMU tests and examples use (LGPL: never committed here).
+GEMSEO_FMU_WHEEL = "gemseo_fmu-3.1.1-py3-none-any.whl"
+_GEMSEO_FMU_DIR = "gemseo_fmu/problems/fmu_files/"
+
+
+def gemseo_fmus(dest: str | os.PathLike, names: tuple[str, ...] | None = None) -> Path:
+    """The gemseo-fmu 3.1.1 wheel's FMUs, unzipped into ``dest`` (``dest/linux/*.fmu``, ``dest/win32/*.fmu``).
+
+    The wheel is taken from the surrosim cache (``$SURROSIM_CACHE/fmu-wheels``), downloaded there
+    first from the package registry (``pip download --no-deps gemseo-fmu==3.1.1``) when absent.
+    ``names``: FMUs (without ``.fmu``) that must be under ``linux/``.
+
+    Raises
+    ------
+    SurrosimError
+        When the wheel cannot be obtained (the pip command and its output quoted, with how to put
+        the wheel there by hand) or lacks one of ``names``.
+    """
+    from ._cache import cache_dir
+
+    folder = cache_dir("fmu-wheels")
+    wheel = folder / GEMSEO_FMU_WHEEL
+    if not wheel.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "gemseo-fmu==3.1.1", "-d", str(folder)]
+        try:
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+            why = (r.stdout + r.stderr)[-1500:]
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            why = str(exc)
+        if not wheel.is_file():
+            raise SurrosimError(f"the gemseo-fmu 3.1.1 wheel (third-party LGPL FMUs, not committed) could not be "
+                                f"downloaded with `{' '.join(cmd)}` (no network or registry?): {why}\n"
+                                f"Put {GEMSEO_FMU_WHEEL} into {folder} by hand to work offline.")
+    out = Path(dest)
+    with zipfile.ZipFile(wheel) as z:
+        for name in z.namelist():
+            if name.startswith(_GEMSEO_FMU_DIR) and name.endswith(".fmu"):
+                target = out / name[len(_GEMSEO_FMU_DIR):]
+                target.parent.mkdir(parents=True, exist_ok=True)
+                target.write_bytes(z.read(name))
+    missing = [f for f in names or () if not (out / "linux" / f"{f}.fmu").is_file()]
+    if missing:
+        raise SurrosimError(f"{wheel} lacks {missing} under {_GEMSEO_FMU_DIR}linux/; delete it to download it again.")
+    return out

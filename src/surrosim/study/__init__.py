@@ -16,7 +16,7 @@ from .engine import (
     load_built_study,
     validate_built,
 )
-from .init import init_study
+from .init import init_fmu_study, init_study
 from .scenario import InputScenario, load_input_scenario, save_input_scenario
 from .spec import (
     CampaignSpec,
@@ -26,11 +26,12 @@ from .spec import (
     MapOverride,
     OutputSpec,
     RealtimeSpec,
+    StartSpec,
     Study,
     SystemSpec,
     ValidationSpec,
 )
 
-__all__ = ["Study", "SystemSpec", "InputSpec", "OutputSpec", "CampaignSpec", "DecompositionSpec", "FitSpec",
-           "ValidationSpec", "RealtimeSpec", "MapOverride", "build_study", "format_metrics", "init_study", "BuildResult", "STAGES", "default_out",
+__all__ = ["Study", "SystemSpec", "StartSpec", "InputSpec", "OutputSpec", "CampaignSpec", "DecompositionSpec", "FitSpec",
+           "ValidationSpec", "RealtimeSpec", "MapOverride", "build_study", "format_metrics", "init_study", "init_fmu_study", "BuildResult", "STAGES", "default_out",
            "load_built_study", "validate_built", "bench_built", "format_validation", "InputScenario", "load_input_scenario", "save_input_scenario"]

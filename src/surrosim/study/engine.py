@@ -54,6 +54,7 @@ from ..system import System, SystemModel
 from .report import FIGURES, _file_name, plot_run, write_report
 from .scenario import load_input_scenario
 from .spec import TRAINING_SEED_SPAN, Study
+from .starts import simulate_run, start_values, with_starts
 
 __all__ = ["STAGES", "build_study", "format_metrics", "validate_built", "bench_built", "format_validation", "analyze", "sample", "fit", "assemble", "validate", "bench", "MapSpec",
            "SubmodelPlan", "configure_submodel", "choose_stride", "training_runs", "StudyModelFactory",
@@ -159,7 +160,7 @@ def generate_runs(study: Study, subsets: Sequence[Sequence[str]], duration: floa
                 U[:, j] = i.rest
         out.append(Scenario(f"{prefix}-{k:03d}", np.ascontiguousarray(U), seed=r.seed,
                             meta={"kinds": r.kinds, "params": r.params, "excited": list(sub)}))
-    return out
+    return with_starts(study, out, seed)   # start values (study.starts) drawn per run, in meta["start"]
 
 
 # --------------------------------------------------------------------------- 1. analyze
@@ -205,6 +206,10 @@ def submodel_roles(decomposition: dict[str, Any], system: System) -> dict[str, d
         states = [f"{m}.{x}" for m in s["members"] for x in system.subsystem(m).state_names()]
         carried = [c for m in s["members"] for p in system.subsystem(m).outputs
                    if not system.subsystem(m).direct_inputs(p.name) for c in cols[p.name]]
+        # members whose state lives inside them (FMUs): no state column; their state-carried outputs stand for it
+        held = [c for m in s["members"] if getattr(system.subsystem(m), "keeps_own_state", False)
+                for p in system.subsystem(m).outputs if not system.subsystem(m).direct_inputs(p.name)
+                for c in cols[p.name]]
         n_states = len(states)
         if n_states > MAX_FED_STATES:   # a detailed model: its states are neither stored nor fed back
             states = []
@@ -212,7 +217,7 @@ def submodel_roles(decomposition: dict[str, Any], system: System) -> dict[str, d
                           "n_states": n_states,
                           "coupled": flat([p for _, p in s["coupled_inputs"] if p is not None]),
                           "torn": flat([t["port"] for t in s["torn_inputs"]]), "outputs": flat(s["outputs"]),
-                          "states": states}
+                          "states": states, "held": held}
     return out
 
 
@@ -229,8 +234,10 @@ def sample(study: Study, root: Path, quick: bool = False, workers: int | None = 
     scenarios = campaign(study, quick)
     dec = read_json(root / "decomposition.json", "decomposition", error=ModelFileError)
     keep = sorted(c for r in submodel_roles(dec, study.build_system()).values() for c in r["states"])
-    config = {"study": study.name, "system": study.system.factory, "params": _file_sha(study.system.params),
+    config = {"study": study.name, "system": study.system.identity(), "params": _file_sha(study.system.params),
               "dt": study.system.dt, "inputs": [i.__dict__ for i in study.inputs], "quick": quick}
+    if study.starts:
+        config["starts"] = [s.__dict__ for s in study.starts]
     t0 = time.perf_counter()
     written, skipped, sim_s = 0, 0, 0.0
     rounds = []
@@ -238,7 +245,7 @@ def sample(study: Study, root: Path, quick: bool = False, workers: int | None = 
     for k in range(COVERAGE_ROUNDS + 1):
         folder = root / ("dataset" if k == 0 else f"dataset+{k}")
         run = sample_runs(_factory(study), scenarios, out_dir=folder, config={**config, "round": k},
-                          workers=workers, progress=progress, states=keep)
+                          workers=workers, progress=progress, states=keep, simulate=simulate_run)
         written, skipped, sim_s = written + len(run.written), skipped + len(run.skipped), sim_s + run.simulate_s
         cov = coverage(root, study.output_names, upto=k)
         rounds.append({"round": k, "runs": [s.id for s in scenarios],
@@ -459,6 +466,13 @@ def configure_submodel(name: str, roles: dict[str, list[str]], runs: dict[str, d
                                        "equals it")
             continue
         fed.append(c)
+    for c in roles.get("held", ()):   # an FMU's state is inside it: the outputs it computes from it alone
+        if c in outputs and c not in fed:
+            fed.append(c)
+            evidence.setdefault("held_state", []).append(c)
+    if evidence.get("held_state"):
+        evidence["held_state_reason"] = ("members keep their state inside (an FMU): the outputs they compute from "
+                                         "their state alone are fed back for it")
     n_states = int(roles.get("n_states", len(roles["states"])))
     if len(fed) > MAX_FED_STATES or n_states > MAX_FED_STATES:
         carried = [c for c in roles.get("carried", ()) if c in outputs]
@@ -697,9 +711,14 @@ def _record_frame(record: Any) -> dict[str, np.ndarray]:
     return out
 
 
-def run_pair(study: Study, gsbm: GSBM, inputs: np.ndarray, ref: SystemModel) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """The reference record and the GSBM's free run from the reference's start, same inputs."""
-    ref.reset(u0=inputs[0])
+def run_pair(study: Study, gsbm: GSBM, inputs: np.ndarray, ref: SystemModel,
+             start: dict[str, float] | None = None) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The reference record and the GSBM's free run from the reference's start, same inputs.
+
+    ``start``: the run's start values (``study.starts``), set on the reference before it is
+    initialized; the GSBM starts from the reference's first frame.
+    """
+    ref.reset(u0=inputs[0], start=start or None)
     frame = _record_frame(ref.simulate(inputs))
     y = gsbm.simulate(inputs, initial=_initial(gsbm, frame))
     return frame, y
@@ -730,21 +749,30 @@ def _figure(root: Path, name: str, study: Study, frame: dict[str, np.ndarray], y
 def held_out_run(study: Study) -> tuple[np.ndarray, dict[str, Any]]:
     """The long free run's inputs: a generated run of another recipe and seed than training.
 
-    Each input is excited by the generator kinds its training campaign does not use (steps
-    and ramps if it uses all six), seeded by ``validation.free_run_seed``.
+    Each input is excited by the time-varying generator kinds its training campaign does not
+    use (steps and ramps if it uses all six); an input trained only ``constant`` is held at a
+    new level (its held-out recipe is another level, not a motion it never saw). Seeded by
+    ``validation.free_run_seed``, which also draws the run's start values (``study.starts``,
+    ``recipe["start"]``).
     """
-    from ..sampling.signals import GENERATOR_KINDS, InputChannel
+    from ..sampling.signals import VARYING_KINDS, InputChannel
 
     channels, recipe = [], {}
     for i in study.inputs:
-        kinds = tuple(k for k in GENERATOR_KINDS if k not in i.excite) or ("steps", "ramps")
+        if i.excite == ("constant",):
+            kinds: tuple[str, ...] = ("constant",)
+        else:
+            kinds = tuple(k for k in VARYING_KINDS if k not in i.excite) or ("steps", "ramps")
         channels.append(InputChannel(i.name, i.low, i.high, rate_limit=i.rate_limit, rest=i.rest, kinds=kinds))
         recipe[i.name] = list(kinds)
     d = study.validation.free_run_duration
     run = campaign_signals(channels, 1, d, study.system.dt, seed=study.validation.free_run_seed)[0]
     T = max(int(round(d / study.system.dt)), 1)
-    return np.ascontiguousarray(run.inputs[:T]), {"kinds": recipe, "seed": study.validation.free_run_seed,
-                                                  "duration_s": d, "drawn": run.kinds}
+    out = {"kinds": recipe, "seed": study.validation.free_run_seed, "duration_s": d, "drawn": run.kinds,
+           "params": run.params}
+    if study.starts:
+        out["start"] = start_values(study, 1, study.validation.free_run_seed)[0]
+    return np.ascontiguousarray(run.inputs[:T]), out
 
 
 def resting(study: Study, gsbm: GSBM, ref: SystemModel) -> dict[str, Any]:
@@ -782,7 +810,7 @@ def validate(study: Study, root: Path) -> dict[str, Any]:
                                            "files (surrosim-scenario version 2) before the first fit and list them"])
     result: dict[str, Any] = {"format": 1, "acceptance": {"max_abs_pre": acc.max_abs_pre, "mean_abs_pre": acc.mean_abs_pre},
                               "scenarios": {}}
-    loaded = [load_input_scenario(path, study.inputs) for path in acc.scenarios]
+    loaded = [load_input_scenario(path, study.inputs, starts=study.starts) for path in acc.scenarios]
     names = [sc.name for sc in loaded]
     clash = sorted({n for n in names if names.count(n) > 1} | ({"long free run"} & set(names)))
     if clash:
@@ -790,7 +818,7 @@ def validate(study: Study, root: Path) -> dict[str, Any]:
                                            f"reserved): each scenario needs its own name"])
     for path, sc in zip(acc.scenarios, loaded, strict=True):
         U = sc.inputs(study.inputs, study.system.dt)
-        frame, y = run_pair(study, gsbm, U, ref)
+        frame, y = run_pair(study, gsbm, U, ref, start=sc.start)
         exc = gsbm.envelope.excursions(U) if gsbm.envelope is not None else []
         judged = _judge(study, frame, y, gsbm)
         result["scenarios"][sc.name] = {"file": str(path), "duration_s": U.shape[0] * study.system.dt, **judged,
@@ -799,7 +827,7 @@ def validate(study: Study, root: Path) -> dict[str, Any]:
     parts = [s["accepted"] for s in result["scenarios"].values()]
     if acc.free_run_duration > 0:
         U, recipe = held_out_run(study)
-        frame, y = run_pair(study, gsbm, U, ref)
+        frame, y = run_pair(study, gsbm, U, ref, start=recipe.get("start"))
         result["free_run"] = {"recipe": recipe, **_judge(study, frame, y, gsbm)}
         _figure(root, "long free run", study, frame, y, gsbm, result["free_run"])
         parts.append(result["free_run"]["accepted"])
@@ -817,7 +845,7 @@ def bench(study: Study, root: Path, quick: bool = False) -> dict[str, Any]:
     gsbm = load_gsbm(root / "gsbm.npz")
     if not study.validation.scenarios:
         raise StudyError(str(study.path), ["validation.scenarios: the bench needs at least one validation scenario"])
-    sc = load_input_scenario(study.validation.scenarios[0], study.inputs)
+    sc = load_input_scenario(study.validation.scenarios[0], study.inputs, starts=study.starts)
     U = sc.inputs(study.inputs, study.system.dt)
     if quick:
         U = U[: min(U.shape[0], 3000)]

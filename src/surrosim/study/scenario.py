@@ -9,6 +9,9 @@
 Columns are named after the study's external inputs; an omitted input holds its ``rest``
 value. Values are linearly interpolated in time, a repeated time stamp is a step (as in
 version 1, docs/scenario-format.md), and every value must lie within the input's range.
+An optional ``"start": {"<instance>.<variable>": value}`` gives the run's start values of the
+study's ``[start.*]`` variables (an FMU's states), each within its range; one left out keeps
+the FMU's own start value.
 The vehicle's version-1 files are read by :mod:`surrosim.vehicle.scenario`.
 """
 
@@ -16,7 +19,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -27,13 +30,13 @@ from .._jsonio import MAX_BYTES, read_json
 from .._safeio import atomic_write_text
 from .._tables import interp_steps
 from ..errors import ScenarioError
-from .spec import MAX_DURATION, InputSpec
+from .spec import MAX_DURATION, InputSpec, StartSpec
 
 __all__ = ["InputScenario", "load_input_scenario", "save_input_scenario", "scenario_from_doc", "FORMAT", "VERSION"]
 
 FORMAT = "surrosim-scenario"
 VERSION = 2
-_TOP = ("format", "version", "name", "description", "duration", "inputs")
+_TOP = ("format", "version", "name", "description", "duration", "inputs", "start")
 MAX_POINTS = 100_000
 
 
@@ -46,6 +49,8 @@ class InputScenario:
     time: np.ndarray
     values: dict[str, np.ndarray]
     description: str = ""
+    #: start values of the study's ``[start.*]`` variables for this run (``"instance.variable"`` -> value)
+    start: dict[str, float] = field(default_factory=dict)
 
     def n_steps(self, dt: float) -> int:
         """``T = round(duration / dt)`` steps (at least one)."""
@@ -61,13 +66,18 @@ class InputScenario:
         return np.column_stack(cols)
 
     def to_doc(self) -> dict[str, Any]:
-        return {"format": FORMAT, "version": VERSION, "name": self.name, "description": self.description,
-                "duration": self.duration,
-                "inputs": {"time": self.time.tolist(), **{k: v.tolist() for k, v in self.values.items()}}}
+        doc = {"format": FORMAT, "version": VERSION, "name": self.name, "description": self.description,
+               "duration": self.duration,
+               "inputs": {"time": self.time.tolist(), **{k: v.tolist() for k, v in self.values.items()}}}
+        if self.start:
+            doc["start"] = dict(self.start)
+        return doc
 
 
-def scenario_from_doc(doc: Any, inputs: Sequence[InputSpec], source: str) -> InputScenario:
-    """Check a parsed version-2 document against a study's inputs; every problem in one ScenarioError."""
+def scenario_from_doc(doc: Any, inputs: Sequence[InputSpec], source: str,
+                      starts: Sequence[StartSpec] = ()) -> InputScenario:
+    """Check a parsed version-2 document against a study's inputs (and start values, ``starts``);
+    every problem in one ScenarioError."""
     p: list[str] = []
     if not isinstance(doc, dict):
         raise ScenarioError(f"scenario {source}: must be a JSON object with keys {', '.join(_TOP)}.")
@@ -119,21 +129,45 @@ def scenario_from_doc(doc: Any, inputs: Sequence[InputSpec], source: str) -> Inp
                 p.append(f"inputs.{k}[{int(bad[0])}] = {a[bad[0]]:g} {spec.unit} is outside the input's range "
                          f"[{spec.low:g}, {spec.high:g}]")
         cols[k] = a
+    start = _start(doc.get("start", {}), starts, p)
     if p:
         raise ScenarioError(f"scenario {source}: {len(p)} problem{'s' if len(p) != 1 else ''}:\n"
                             + "\n".join(f"  - {x}" for x in p))
     time = cols.pop("time")
-    return InputScenario(name=str(name), duration=float(d), time=time, values=cols, description=str(desc))
+    return InputScenario(name=str(name), duration=float(d), time=time, values=cols, description=str(desc),
+                         start=start)
 
 
-def load_input_scenario(path: str | Path, inputs: Sequence[InputSpec]) -> InputScenario:
-    """Read a version-2 scenario file and check it against the study's ``inputs``."""
+def _start(table: Any, starts: Sequence[StartSpec], p: list[str]) -> dict[str, float]:
+    by = {s.name: s for s in starts}
+    if not isinstance(table, dict):
+        p.append('start must be a table {"<instance>.<variable>": value} of the study\'s [start.*] variables')
+        return {}
+    out = {}
+    for k, v in table.items():
+        spec = by.get(k)
+        if spec is None:
+            known = ", ".join(by) or "none: the study declares no [start.*]"
+            p.append(f"start.{k} is not a start value of the study{did_you_mean(k, by)} (its start values: {known})")
+        elif not is_finite_number(v):
+            p.append(f"start.{k} = {v!r} must be a finite number")
+        elif not spec.low <= float(v) <= spec.high:
+            p.append(f"start.{k} = {float(v):g} is outside its range [{spec.low:g}, {spec.high:g}]")
+        else:
+            out[k] = float(v)
+    return out
+
+
+def load_input_scenario(path: str | Path, inputs: Sequence[InputSpec], *,
+                        starts: Sequence[StartSpec] = ()) -> InputScenario:
+    """Read a version-2 scenario file and check it against the study's ``inputs`` (and ``starts``)."""
     doc = read_json(path, "scenario file", error=ScenarioError, max_bytes=MAX_BYTES)
-    return scenario_from_doc(doc, inputs, repr(str(path)))
+    return scenario_from_doc(doc, inputs, repr(str(path)), starts)
 
 
-def save_input_scenario(scenario: InputScenario, path: str | Path, inputs: Sequence[InputSpec]) -> Path:
+def save_input_scenario(scenario: InputScenario, path: str | Path, inputs: Sequence[InputSpec], *,
+                        starts: Sequence[StartSpec] = ()) -> Path:
     """Write a scenario atomically after checking it reads back."""
     doc = scenario.to_doc()
-    scenario_from_doc(json.loads(json.dumps(doc)), inputs, repr(str(path)))
+    scenario_from_doc(json.loads(json.dumps(doc)), inputs, repr(str(path)), starts)
     return atomic_write_text(path, json.dumps(doc, indent=1, allow_nan=False) + "\n")

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import dataclasses
 import glob
+import hashlib
 import importlib
+import keyword
 import math
 import re
 import sys
@@ -28,13 +30,15 @@ from pathlib import Path
 from typing import Any
 
 from .._checks import did_you_mean, is_finite_number, is_version
-from ..errors import StudyError
-from ..sampling.signals import GENERATOR_KINDS, InputChannel
+from ..errors import StudyError, SurrosimError
+from ..sampling.signals import GENERATOR_KINDS, VARYING_KINDS, InputChannel
 from ..surrogates.files import FAMILIES as _FAMILIES
-from ..system import System
+from ..system import Port, System
+from .fmus import ConnectionSpec, FMUSpec, FMUWiring, wire_fmus
 
 __all__ = ["FORMAT", "VERSION", "Study", "SystemSpec", "InputSpec", "OutputSpec", "CampaignSpec", "DecompositionSpec",
-           "FitSpec", "ValidationSpec", "RealtimeSpec", "MapOverride", "TEAR_MODES", "DESIGNS", "MAX_FILE_BYTES"]
+           "FitSpec", "ValidationSpec", "RealtimeSpec", "MapOverride", "StartSpec", "FMUSpec", "ConnectionSpec",
+           "TEAR_MODES", "DESIGNS", "MAX_FILE_BYTES"]
 
 FORMAT = "surrosim-study"
 VERSION = 1
@@ -53,17 +57,37 @@ TRAINING_SEED_SPAN = 2
 
 @dataclass(frozen=True)
 class SystemSpec:
-    """The reference: ``factory`` (``"package.module:function"``) returning a System.
+    """The reference: ``factory`` (``"package.module:function"``) returning a System, or the
+    ``fmus`` (``[[fmus]]``) wired by ``connections`` (``[[connections]]``).
 
     ``path``: folders put in front of ``sys.path`` while the factory is imported (absolute);
     ``params``: a parameter file handed to the factory as ``factory(params=str(path))``, or None
     (then the factory is called with no argument); ``dt``: the macro step (s).
     """
 
-    factory: str
+    factory: str | None = None
     path: tuple[Path, ...] = ()
     params: Path | None = None
     dt: float = 1e-3
+    fmus: tuple[FMUSpec, ...] = ()
+    connections: tuple[ConnectionSpec, ...] = ()
+
+    def identity(self) -> Any:
+        """What identifies the reference in a dataset's configuration: the factory, or every
+        FMU file's SHA-256 with its instance, parameters and start values, and the connections."""
+        if not self.fmus:
+            return self.factory
+        return {"fmus": [{"sha256": hashlib.sha256(f.path.read_bytes()).hexdigest(), "name": f.name,
+                          "parameters": dict(f.parameters), "start": dict(f.start), "ports": dict(f.ports)}
+                         for f in self.fmus],
+                "connections": [[c.source, c.target, c.tearable] for c in self.connections]}
+
+    def wire(self) -> FMUWiring:
+        """The System of the FMUs and how it is wired (a StudyError lists every problem)."""
+        wiring, problems = wire_fmus(self.fmus, self.connections, self.dt)
+        if wiring is None:
+            raise StudyError("(fmus)", problems)
+        return wiring
 
     @contextmanager
     def _on_path(self) -> Iterator[None]:
@@ -87,7 +111,10 @@ class SystemSpec:
         return fn
 
     def build(self, params: Path | None = None) -> System:
-        """Call the factory (with ``params``, default this spec's parameter file) and check it returns a System."""
+        """Call the factory (with ``params``, default this spec's parameter file) and check it returns a
+        System; or wire the FMUs."""
+        if self.fmus:
+            return self.wire().system
         fn = self.resolve()
         p = params if params is not None else self.params
         with self._on_path():   # a factory may import its siblings when called
@@ -111,12 +138,31 @@ class InputSpec:
     high: float
     rate_limit: float | None = None
     rest: float = 0.0
-    excite: tuple[str, ...] = GENERATOR_KINDS
+    excite: tuple[str, ...] = VARYING_KINDS
 
     def channel(self) -> InputChannel:
         """The sampling stage's view of this input."""
         return InputChannel(self.name, self.low, self.high, rate_limit=self.rate_limit, rest=self.rest,
                             kinds=self.excite)
+
+
+@dataclass(frozen=True)
+class StartSpec:
+    """A start value drawn per run: ``name`` is ``"<instance>.<variable>"`` (an FMU's local with
+    ``initial="exact"``, e.g. ``left._D_outputAlias_x1``), drawn in ``[low, high]`` by the
+    campaign's design and set before the FMU is initialized."""
+
+    name: str
+    low: float
+    high: float
+
+    @property
+    def instance(self) -> str:
+        return self.name.partition(".")[0]
+
+    @property
+    def variable(self) -> str:
+        return self.name.partition(".")[2]
 
 
 @dataclass(frozen=True)
@@ -208,10 +254,15 @@ class Study:
     validation: ValidationSpec = field(default_factory=ValidationSpec)
     realtime: RealtimeSpec = field(default_factory=RealtimeSpec)
     overrides: tuple[MapOverride, ...] = ()
+    starts: tuple[StartSpec, ...] = ()
 
     @property
     def input_names(self) -> tuple[str, ...]:
         return tuple(i.name for i in self.inputs)
+
+    @property
+    def start_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.starts)
 
     @property
     def output_names(self) -> tuple[str, ...]:
@@ -350,8 +401,8 @@ def _range_text(lo: float | None, hi: float | None, open_lo: bool) -> str:
     return f" (expected a number in {a}{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}])"
 
 
-_TOP = ("format", "version", "name", "description", "system", "decomposition", "inputs", "outputs", "campaign",
-        "fit", "validation", "realtime", "overrides")
+_TOP = ("format", "version", "name", "description", "system", "fmus", "connections", "decomposition", "inputs",
+        "outputs", "start", "campaign", "fit", "validation", "realtime", "overrides")
 
 
 def _parse(path: Path, *, check_system: bool, params: str | Path | None = None) -> Study:
@@ -383,8 +434,17 @@ def _parse(path: Path, *, check_system: bool, params: str | Path | None = None) 
         name = None
     description = r.string(doc, "", "description", "") or ""
 
-    system = _system(r, doc, base)
-    if params is not None and system is not None:
+    fmus, connections = _fmus(r, doc, base)
+    system = _system(r, doc, base, fmus, connections)
+    wiring = None
+    if system is not None and system.fmus and not any(x.startswith(("fmus", "connections")) and ".path" not in x
+                                                      for x in r.problems):
+        wiring, problems = wire_fmus(system.fmus, system.connections, system.dt)
+        said = {x.split(":", 1)[0] for x in r.problems}   # a missing file is said once, by its key
+        r.problems += [x for x in problems if x.split(":", 1)[0] not in said]
+    if params is not None and system is not None and system.fmus:
+        r.bad("system.params", "--params is for a system factory; an FMU's parameters go in its [[fmus]] table")
+    elif params is not None and system is not None:
         p = Path(params).resolve()
         if not p.is_file():
             r.bad("system.params", f"--params {str(params)!r} is not a file")
@@ -393,8 +453,11 @@ def _parse(path: Path, *, check_system: bool, params: str | Path | None = None) 
     decomposition = DecompositionSpec(tear=r.string(dec_t, "decomposition", "tear", "measured", choices=TEAR_MODES) or "measured",
                                       threshold=r.number(dec_t, "decomposition", "threshold", 1.0, lo=0.0, hi=100.0,
                                                          open_lo=True) or 1.0)
-    inputs = _inputs(r, doc)
+    ports = {c: p for p in wiring.system.external_inputs for c in p.columns} if wiring is not None else None
+    # FMUs that cannot be wired: their inputs cannot be known (the FMUs' problems are listed already)
+    inputs = () if system is not None and system.fmus and wiring is None else _inputs(r, doc, ports)
     outputs = _outputs(r, doc)
+    starts = _starts(r, doc)
     campaign = _campaign(r, doc)
     fit = _fit(r, doc)
     validation = _validation(r, doc, base, campaign)
@@ -402,22 +465,35 @@ def _parse(path: Path, *, check_system: bool, params: str | Path | None = None) 
     realtime = RealtimeSpec(dt=r.number(rt, "realtime", "dt", 1e-3, lo=MIN_DT, hi=MAX_DT) or 1e-3,
                             budget_us=r.number(rt, "realtime", "budget_us", 100.0, lo=0.0, hi=1e6, open_lo=True) or 100.0)
     overrides = _overrides(r, doc)
-    if system is None and "system" in doc and not any(x.startswith("system") for x in r.problems):
+    if system is None and "system" in doc and not any(x.startswith(("system", "fmus")) for x in r.problems):
         r.bad("system", "missing")
     study = None
     if system is not None:
         study = Study(path=path.resolve(), name=name or "study", description=description, system=system,
                       inputs=inputs, outputs=outputs, campaign=campaign, decomposition=decomposition, fit=fit,
-                      validation=validation, realtime=realtime, overrides=overrides)
-        if check_system:   # also when other keys are wrong: one error lists every problem
+                      validation=validation, realtime=realtime, overrides=overrides, starts=starts)
+        if check_system and (not system.fmus or wiring is not None):   # one error lists every problem
             declared = set(doc["inputs"]) if isinstance(doc.get("inputs"), dict) else set()
-            _check_against_system(r, study, declared)
+            if ports is not None:   # every external input is one (its range missing is said above)
+                declared |= set(ports)
+            _check_against_system(r, study, declared, wiring.system if wiring is not None else None)
     if r.problems or study is None:
         raise StudyError(where, r.problems)
     return study
 
 
-def _system(r: _Reader, doc: Mapping[str, Any], base: Path) -> SystemSpec | None:
+def _system(r: _Reader, doc: Mapping[str, Any], base: Path, fmus: tuple[FMUSpec, ...] | None,
+            connections: tuple[ConnectionSpec, ...]) -> SystemSpec | None:
+    if fmus is not None:   # [[fmus]]: exactly one of the two ways to give the system
+        t = r.table(doc, "system", ("factory", "path", "params", "dt"))
+        for k in ("factory", "path", "params"):
+            if k in t:
+                r.bad(f"system.{k}", "is for a system factory; this study gives its system as [[fmus]] tables "
+                                     "(give either [system] factory or [[fmus]], not both)")
+        dt = r.number(t, "system", "dt", 1e-3, lo=MIN_DT, hi=MAX_DT)
+        return SystemSpec(dt=dt or 1e-3, fmus=fmus, connections=connections)
+    if "connections" in doc:
+        r.bad("connections", "connect the variables of [[fmus]] tables; this study has none")
     t = r.table(doc, "system", ("factory", "path", "params", "dt"), required=True)
     if not t:
         return None
@@ -444,6 +520,85 @@ def _system(r: _Reader, doc: Mapping[str, Any], base: Path) -> SystemSpec | None
     return SystemSpec(factory=factory, path=tuple(folders), params=params, dt=dt or 1e-3)
 
 
+def _fmus(r: _Reader, doc: Mapping[str, Any], base: Path) -> tuple[tuple[FMUSpec, ...] | None, tuple[ConnectionSpec, ...]]:
+    """``[[fmus]]`` (None when absent) and ``[[connections]]``, their keys and types checked."""
+    v = doc.get("fmus")
+    if v is None:
+        return None, ()
+    if not isinstance(v, list) or not v or not all(isinstance(x, dict) for x in v):
+        r.bad("fmus", "must be a non-empty array of tables ([[fmus]] with path, name, parameters)")
+        return (), ()
+    fmus = []
+    for k, t in enumerate(v):
+        key = f"fmus[{k}]"
+        r.keys(t, key, ("path", "name", "parameters", "start", "ports"))
+        ps = r.string(t, key, "path", None, required=True)
+        name = r.string(t, key, "name", None)
+        if name is not None and (not name.isidentifier() or keyword.iskeyword(name)):
+            r.bad(f"{key}.name", f"{name!r} must be an identifier (letters, digits, '_'; it names the instance)")
+            name = None
+        tables = {}
+        for sub in ("parameters", "start", "ports"):
+            x = t.get(sub, {})
+            if not isinstance(x, dict):
+                r.bad(f"{key}.{sub}", f"must be a table {{name = value}}, got {type(x).__name__}")
+                x = {}
+            tables[sub] = x
+        if ps is None:
+            fmus.append(FMUSpec(path=base / f"fmus[{k}]", name=name))   # keeps the indices; not wired
+            continue
+        f = (base / ps).resolve()
+        if not f.is_file():
+            r.bad(f"{key}.path", f"{ps!r} is not a file (relative to the study file: {str(f)!r})")
+        fmus.append(FMUSpec(path=f, name=name, **tables))
+    conns = []
+    c = doc.get("connections", [])
+    if not isinstance(c, list) or not all(isinstance(x, dict) for x in c):
+        r.bad("connections", "must be an array of tables ([[connections]] with from, to, tearable)")
+        c = []
+    for k, t in enumerate(c):
+        key = f"connections[{k}]"
+        r.keys(t, key, ("from", "to", "tearable"))
+        src = r.string(t, key, "from", None, required=True)
+        dst = r.string(t, key, "to", None, required=True)
+        why = r.string(t, key, "tearable", None)
+        if why is not None and not why.strip():
+            r.bad(f"{key}.tearable", "must say why the coupling may be taken from the previous step")
+            why = None
+        if src is not None and dst is not None:
+            conns.append(ConnectionSpec(src, dst, why))
+    return tuple(fmus), tuple(conns)
+
+
+def _starts(r: _Reader, doc: Mapping[str, Any]) -> tuple[StartSpec, ...]:
+    """``[start.<instance>.<variable>]`` (or ``[start."<instance>.<variable>"]``) tables, each a ``range``."""
+    t = doc.get("start")
+    if t is None:
+        return ()
+    if not isinstance(t, dict):
+        r.bad("start", f"must be tables [start.<instance>.<variable>], got {type(t).__name__}")
+        return ()
+    leaves: list[tuple[str, str, Any]] = []
+    for inst, sub in t.items():
+        if isinstance(sub, dict) and "range" in sub and "." in inst:
+            leaves.append((inst, f"start.{inst}", sub))
+        elif isinstance(sub, dict) and "range" not in sub:
+            for var, spec in sub.items():
+                leaves.append((f"{inst}.{var}", f"start.{inst}.{var}", spec))
+        else:
+            r.bad(f"start.{inst}", "must be [start.<instance>.<variable>] tables, each with range = [low, high]")
+    out = []
+    for name, key, spec in leaves:
+        if not isinstance(spec, dict):
+            r.bad(key, f"must be a table with range = [low, high], got {type(spec).__name__}")
+            continue
+        r.keys(spec, key, ("range",))
+        lo_hi = _pair(r, spec, key, "range")
+        if lo_hi is not None:
+            out.append(StartSpec(name, *lo_hi))
+    return tuple(out)
+
+
 def _named_tables(r: _Reader, doc: Mapping[str, Any], table: str, what: str,
                   allowed: Sequence[str]) -> Iterator[tuple[str, str, dict[str, Any]]]:
     """``(name, key, table)`` of every ``[<table>.<name>]``, its keys checked; a missing one is a problem."""
@@ -460,15 +615,44 @@ def _named_tables(r: _Reader, doc: Mapping[str, Any], table: str, what: str,
         yield name, key, spec
 
 
-def _inputs(r: _Reader, doc: Mapping[str, Any]) -> tuple[InputSpec, ...]:
+def _inputs(r: _Reader, doc: Mapping[str, Any], ports: Mapping[str, Port] | None = None) -> tuple[InputSpec, ...]:
+    """``[inputs.<name>]`` tables; with ``ports`` (a System of FMUs: its external inputs), every
+    external input is one, its unit and range defaulting to the port's (a table may narrow it)."""
     out = []
-    for name, key, spec in _named_tables(r, doc, "inputs", "external input of the system",
-                                         ("unit", "range", "rate_limit", "rest", "excite")):
-        unit = r.string(spec, key, "unit", None, required=True)
-        lo_hi = _pair(r, spec, key, "range")
+    allowed = ("unit", "range", "rate_limit", "rest", "excite")
+    if ports is None:
+        tables = _named_tables(r, doc, "inputs", "external input of the system", allowed)
+    else:
+        given = doc.get("inputs", {})
+        if not isinstance(given, dict):
+            r.bad("inputs", f"must be tables [inputs.<name>], got {type(given).__name__}")
+            given = {}
+        tables = []
+        for name in list(ports) + [n for n in given if n not in ports]:
+            spec = given.get(name, {})
+            if not isinstance(spec, dict):
+                r.bad(f"inputs.{name}", f"must be a table, got {type(spec).__name__}")
+                continue
+            r.keys(spec, f"inputs.{name}", allowed)
+            tables.append((name, f"inputs.{name}", spec))
+    for name, key, spec in tables:
+        port = ports.get(name) if ports is not None else None
+        if port is not None and "unit" not in spec:
+            unit: str | None = port.unit
+        else:
+            unit = r.string(spec, key, "unit", None, required=True)
+        if port is not None and "range" not in spec:
+            if port.range is None:
+                r.bad(f"{key}.range", f"missing: the FMU declares no min/max for input {name!r}; give the range the "
+                                      f"GSBM must cover, [low, high] {port.unit}")
+                lo_hi = None
+            else:
+                lo_hi = (float(port.range[0]), float(port.range[1]))
+        else:
+            lo_hi = _pair(r, spec, key, "range")
         rate = r.number(spec, key, "rate_limit", None, lo=0.0, open_lo=True)
-        excite = r.strings(spec, key, "excite", choices=GENERATOR_KINDS) or GENERATOR_KINDS
-        excite = tuple(k for k in excite if k in GENERATOR_KINDS) or GENERATOR_KINDS
+        excite = r.strings(spec, key, "excite", choices=GENERATOR_KINDS) or VARYING_KINDS
+        excite = tuple(k for k in excite if k in GENERATOR_KINDS) or VARYING_KINDS
         if lo_hi is None or unit is None:
             continue
         lo, hi = lo_hi
@@ -581,11 +765,11 @@ def _overrides(r: _Reader, doc: Mapping[str, Any]) -> tuple[MapOverride, ...]:
     return tuple(out)
 
 
-def _check_against_system(r: _Reader, study: Study, declared: set[str]) -> None:
+def _check_against_system(r: _Reader, study: Study, declared: set[str], built: System | None = None) -> None:
     if any(p.startswith(("system.path", "system.params")) for p in r.problems):
         return   # the factory cannot be called as the file says
     try:
-        system = study.system.build()
+        system = built if built is not None else study.system.build()
     except (ImportError, AttributeError) as exc:
         r.bad("system.factory", f"{study.system.factory!r} cannot be imported: {exc}")
         return
@@ -619,9 +803,29 @@ def _check_against_system(r: _Reader, study: Study, declared: set[str]) -> None:
         elif o.name not in columns:
             r.bad(f"outputs.{o.name}", f"is not a signal of the system{did_you_mean(o.name, sorted(columns))}")
     names = {s.name for s in system.subsystems}
+    _check_starts(r, study, system)
     for k, o in enumerate(study.overrides):
         for m in o.members:
             if m not in names:
                 r.bad(f"overrides[{k}].submodel", f"{m!r} is not a subsystem{did_you_mean(m, sorted(names))}")
     if not math.isclose(round(study.realtime.dt / study.system.dt) * study.system.dt, study.realtime.dt, rel_tol=1e-9):
         r.bad("realtime.dt", f"{study.realtime.dt:g} s must be a whole multiple of system.dt = {study.system.dt:g} s")
+
+
+def _check_starts(r: _Reader, study: Study, system: System) -> None:
+    """Every ``[start.*]`` names a settable start value of a subsystem that keeps its own state."""
+    subs = {s.name: s for s in system.subsystems}
+    own = [n for n, s in subs.items() if getattr(s, "keeps_own_state", False) and hasattr(s, "check_start")]
+    for st in study.starts:
+        key = f"start.{st.name}"
+        sub = subs.get(st.instance)
+        if sub is None or st.instance not in own:
+            why = (f"subsystem {st.instance!r} keeps its state in the System's arrays (no start values to set)"
+                   if sub is not None else f"{st.instance!r} is not a subsystem{did_you_mean(st.instance, own)}")
+            r.bad(key, f"{why}; start values are for FMU instances ({', '.join(own) or 'none here'})")
+            continue
+        try:
+            sub.check_start({st.variable: st.low})
+            sub.check_start({st.variable: st.high})
+        except SurrosimError as exc:
+            r.bad(key, str(exc))

@@ -22,3 +22,16 @@ def toy_build(tmp_path_factory, toy_file):
     root = tmp_path_factory.mktemp("toy-build")
     res = build_study(Study.from_toml(toy_file), root, quick=True, workers=1)
     return res
+
+
+@pytest.fixture(scope="session")
+def gemseo_linux(tmp_path_factory) -> Path:
+    """The gemseo-fmu 3.1.1 wheel's linux FMUs (LGPL, downloaded into the cache, never committed)."""
+    from surrosim.errors import SurrosimError
+    from surrosim.testing import gemseo_fmus
+
+    try:
+        return gemseo_fmus(tmp_path_factory.mktemp("gemseo"), ("MassSpringSubSystem1", "MassSpringSubSystem2",
+                                                              "MassSpringSystem")) / "linux"
+    except SurrosimError as exc:
+        pytest.fail(f"the FMU study tests need {exc}")

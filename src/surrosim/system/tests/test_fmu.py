@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import ctypes
 import logging
-import subprocess
 import sys
 import zipfile
 from pathlib import Path
@@ -19,43 +18,19 @@ import fmpy
 import numpy as np
 import pytest
 
-from surrosim._cache import cache_dir
 from surrosim.errors import MissingDependencyError, SurrosimError, ValidationError, WiringError
 from surrosim.system import FMUSubsystem, Port, Subsystem, System, SystemModel
-
-WHEEL = "gemseo_fmu-3.1.1-py3-none-any.whl"
-FMU_DIR = "gemseo_fmu/problems/fmu_files/"
+from surrosim.testing import gemseo_fmus
 
 
 @pytest.fixture(scope="session")
 def wheel_fmus(tmp_path_factory) -> Path:
     """The wheel's FMUs, ``linux/*.fmu`` and ``win32/*.fmu``, unzipped into a session folder."""
-    folder = cache_dir("fmu-wheels")
-    wheel = folder / WHEEL
-    if not wheel.is_file():
-        folder.mkdir(parents=True, exist_ok=True)
-        cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "gemseo-fmu==3.1.1", "-d", str(folder)]
-        try:
-            r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-            why = (r.stdout + r.stderr)[-1500:]
-        except (OSError, subprocess.TimeoutExpired) as exc:
-            why = str(exc)
-        if not wheel.is_file():
-            pytest.fail(f"the FMU tests need the gemseo-fmu 3.1.1 wheel (third-party LGPL FMUs, not committed) and "
-                        f"could not download it with `{' '.join(cmd)}` (no network or registry?): {why}\n"
-                        f"Put {WHEEL} into {folder} by hand to run them offline.")
-    out = tmp_path_factory.mktemp("gemseo_fmus")
-    with zipfile.ZipFile(wheel) as z:
-        for name in z.namelist():
-            if name.startswith(FMU_DIR) and name.endswith(".fmu"):
-                dest = out / name[len(FMU_DIR):]
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                dest.write_bytes(z.read(name))
-    missing = [f for f in ("MassSpringSubSystem1", "MassSpringSubSystem2", "MassSpringSystem", "Mass_Damper",
-                           "FMU3Model") if not (out / "linux" / f"{f}.fmu").is_file()]
-    if missing:
-        pytest.fail(f"{wheel} lacks {missing} under {FMU_DIR}linux/; delete it to download it again.")
-    return out
+    try:
+        return gemseo_fmus(tmp_path_factory.mktemp("gemseo_fmus"), ("MassSpringSubSystem1", "MassSpringSubSystem2",
+                                                                   "MassSpringSystem", "Mass_Damper", "FMU3Model"))
+    except SurrosimError as exc:
+        pytest.fail(f"the FMU tests need {exc}")
 
 
 def linux(wheel_fmus: Path, name: str) -> Path:

@@ -1,0 +1,321 @@
+"""Systems of FMUs in the study file: [[fmus]], [[connections]], [start.*], constant inputs, init --fmu.
+
+The FMUs are the gemseo-fmu 3.1.1 wheel's OpenModelica mass-spring pair (LGPL, downloaded into
+the cache by the ``gemseo_linux`` fixture, never committed).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tomllib
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from surrosim.decompose import decompose
+from surrosim.errors import ScenarioError, StudyError
+from surrosim.study import Study, init_fmu_study, load_input_scenario
+from surrosim.study.engine import campaign, held_out_run, reference_model
+from surrosim.study.starts import simulate_run, start_values
+from surrosim.system import FMUSubsystem, System, SystemModel
+
+LEVELS = '''
+[inputs.k1]
+range = [0.5, 2.0]
+excite = ["constant"]
+
+[inputs.k2]
+range = [0.5, 2.0]
+excite = ["constant"]
+
+[inputs.m1]
+range = [0.5, 2.0]
+excite = ["constant"]
+
+[inputs.m2]
+range = [0.5, 2.0]
+excite = ["constant"]
+'''
+
+PAIR = '''format = "surrosim-study"
+version = 1
+name = "pair"
+
+[system]
+dt = 0.001
+
+[[fmus]]
+path = "MassSpringSubSystem1.fmu"
+name = "left"
+
+[[fmus]]
+path = "MassSpringSubSystem2.fmu"
+name = "right"
+
+[[connections]]
+from = "left.x1"
+to = "right.x1"
+
+[[connections]]
+from = "right.x2"
+to = "left.x2"
+''' + LEVELS + '''
+[inputs.k3]
+range = [0.5, 2.0]
+excite = ["constant"]
+
+[start.left._D_outputAlias_x1]
+range = [-1.0, 1.0]
+
+[start."right._D_outputAlias_x2"]
+range = [0.0, 2.0]
+
+[outputs.x1]
+floor = 0.1
+
+[outputs.x2]
+floor = 0.1
+
+[campaign]
+runs = 8
+quick_runs = 4
+duration = 2.0
+quick_duration = 2.0
+subsets = false
+
+[validation]
+scenarios = []
+free_run_duration = 2.0
+'''
+
+
+def _folder(tmp_path: Path, gemseo_linux: Path, text: str = PAIR) -> Path:
+    for f in ("MassSpringSubSystem1", "MassSpringSubSystem2"):
+        shutil.copy(gemseo_linux / f"{f}.fmu", tmp_path / f"{f}.fmu")
+    p = tmp_path / "study.toml"
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def _rewritten(src: Path, dest: Path, edit) -> Path:
+    """A copy of the FMU ``src`` whose modelDescription.xml is ``edit(text)``."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
+        for info in zin.infolist():
+            data = zin.read(info)
+            if info.filename == "modelDescription.xml":
+                data = edit(data.decode("utf-8")).encode("utf-8")
+            zout.writestr(info, data)
+    return dest
+
+
+def _with_units_and_k3_range(xml: str) -> str:
+    """MassSpringSubSystem2 with its input x1 in metres and k3 declared in [0.1, 5]."""
+    xml = xml.replace("<LogCategories>", '<UnitDefinitions><Unit name="m"/></UnitDefinitions>\n<LogCategories>', 1)
+    head, sep, tail = xml.partition('name="x1"')
+    tail = tail.replace('<Real start="0.0"/>', '<Real start="0.0" unit="m"/>', 1)
+    xml = head + sep + tail
+    head, sep, tail = xml.partition('name="k3"')
+    return head + sep + tail.replace('<Real start="1.0"/>', '<Real start="1.0" min="0.1" max="5.0"/>', 1)
+
+
+def test_a_pair_of_fmus_in_the_study_file_builds_the_wired_system(tmp_path, gemseo_linux):
+    s = Study.from_toml(_folder(tmp_path, gemseo_linux))
+    assert s.system.factory is None and [f.name for f in s.system.fmus] == ["left", "right"]
+    assert s.input_names == ("k1", "k2", "m1", "k3", "m2")            # the system's external inputs
+    assert all(i.unit == "1" and (i.low, i.high) == (0.5, 2.0) and i.excite == ("constant",) for i in s.inputs)
+    assert s.start_names == ("left._D_outputAlias_x1", "right._D_outputAlias_x2")
+    ident = s.system.identity()
+    assert [len(f["sha256"]) for f in ident["fmus"]] == [64, 64] and ident["connections"][0][:2] == ["left.x1", "right.x1"]
+    system = s.build_system()
+    assert sorted((c.producer, c.consumer, c.port) for c in system.couplings) == [("left", "right", "x1"),
+                                                                                 ("right", "left", "x2")]
+    assert [p.name for p in system.external_inputs] == ["k1", "k2", "m1", "k3", "m2"]   # k2: one, shared by both
+    # the study's reference with start values equals the pair built by hand with the same start values
+    ref = reference_model(s)
+    E = np.tile([2.0, 1.5, 1.0, 3.0, 0.5], (300, 1))
+    ref.reset(start={"left._D_outputAlias_x1": 0.4, "right._D_outputAlias_x2": 1.5})
+    rec = ref.simulate(E)
+    hand = SystemModel(System([
+        FMUSubsystem(tmp_path / "MassSpringSubSystem1.fmu", name="left", start={"_D_outputAlias_x1": 0.4}),
+        FMUSubsystem(tmp_path / "MassSpringSubSystem2.fmu", name="right", start={"_D_outputAlias_x2": 1.5})], dt=1e-3))
+    np.testing.assert_array_equal(rec.signal("x1"), hand.simulate(E).signal("x1"))
+    assert rec.signal("x1")[0, 0] == 0.4 and rec.signal("x2")[0, 0] == 1.5
+
+
+def test_input_ranges_come_from_the_fmu_unless_the_study_narrows_them(tmp_path, gemseo_linux):
+    p = _folder(tmp_path, gemseo_linux, PAIR.replace('[inputs.k3]\nrange = [0.5, 2.0]\nexcite = ["constant"]\n', ""))
+    with pytest.raises(StudyError) as e:
+        Study.from_toml(p)
+    assert len(e.value.problems) == 1, str(e.value)
+    assert "inputs.k3.range: missing: the FMU declares no min/max for input 'k3'" in str(e.value)
+    # an FMU that declares k3 in [0.1, 5]: its range, unless narrowed, never widened
+    _rewritten(gemseo_linux / "MassSpringSubSystem2.fmu", tmp_path / "MassSpringSubSystem2.fmu",
+               lambda x: _with_units_and_k3_range(x).replace('unit="m"', ""))
+    s = Study.from_toml(p)
+    assert (s.input("k3").low, s.input("k3").high, s.input("k3").excite) == (0.1, 5.0, ("steps", "ramps", "sine",
+                                                                                     "chirp", "aprbs", "smooth"))
+    narrowed = p.read_text(encoding="utf-8") + '\n[inputs.k3]\nrange = [0.5, 4.0]\nexcite = ["constant"]\n'
+    p.write_text(narrowed, encoding="utf-8")
+    assert (Study.from_toml(p).input("k3").low, Study.from_toml(p).input("k3").high) == (0.5, 4.0)
+    p.write_text(narrowed.replace("range = [0.5, 4.0]", "range = [0.0, 6.0]"), encoding="utf-8")
+    with pytest.raises(StudyError, match=r"inputs.k3.range: \[0, 6\] reaches outside the port's range \[0.1, 5\]"):
+        Study.from_toml(p)
+
+
+def test_files_that_are_not_co_simulation_fmus_are_named_all_at_once(tmp_path, gemseo_linux):
+    p = _folder(tmp_path, gemseo_linux)
+    (tmp_path / "notes.fmu").write_text("not a zip", encoding="utf-8")
+
+    def me_only(xml: str) -> str:
+        start, end = xml.index("<CoSimulation"), xml.index("</CoSimulation>") + len("</CoSimulation>")
+        return xml[:start] + xml[end:]
+
+    _rewritten(gemseo_linux / "MassSpringSubSystem1.fmu", tmp_path / "me.fmu", me_only)
+    text = PAIR.replace('path = "MassSpringSubSystem1.fmu"', 'path = "me.fmu"').replace(
+        'path = "MassSpringSubSystem2.fmu"', 'path = "notes.fmu"')
+    text += '\n[[fmus]]\npath = "gone.fmu"\n'
+    p.write_text(text, encoding="utf-8")
+    with pytest.raises(StudyError) as e:
+        Study.from_toml(p)
+    msg = str(e.value)
+    assert "fmus[0].path: " in msg and "Model Exchange FMU only" in msg and "Export the model for co-simulation" in msg
+    assert "fmus[1].path: " in msg and "is not an FMU" in msg and "not a zip archive" in msg
+    assert "fmus[2].path: 'gone.fmu' is not a file" in msg
+
+
+def test_wiring_mistakes_are_named_with_their_keys_all_at_once(tmp_path, gemseo_linux):
+    p = _folder(tmp_path, gemseo_linux)
+    _rewritten(gemseo_linux / "MassSpringSubSystem2.fmu", tmp_path / "MassSpringSubSystem2.fmu", _with_units_and_k3_range)
+    text = PAIR.replace('to = "left.x2"', 'to = "left.x2"\n\n[[connections]]\nfrom = "left.v1"\nto = "left.x2"\n')
+    text += ('\n[[connections]]\nfrom = "left.vv1"\nto = "right.k3"\n'
+             '\n[[connections]]\nfrom = "left.k1"\nto = "lft.m1"\n')
+    p.write_text(text.replace("[system]\n", '[system]\nfactory = "toy_model:make_system"\n'), encoding="utf-8")
+    with pytest.raises(StudyError) as e:
+        Study.from_toml(p)
+    msg = str(e.value)
+    assert "system.factory: is for a system factory; this study gives its system as [[fmus]] tables" in msg
+    p.write_text(text, encoding="utf-8")
+    with pytest.raises(StudyError) as e:
+        Study.from_toml(p)
+    msg = str(e.value)
+    assert "connections[0]: 'left.x1' is in '1' but 'right.x1' in 'm'; connected variables must have the same unit" in msg
+    assert "connections[2].to: 'left.x2' is connected twice (connections[1] feeds it already)" in msg
+    assert "connections[3].from: 'left' has no output 'vv1'; did you mean 'v1'? (its outputs: v1, x1)" in msg
+    assert "connections[4].from: 'left.k1' is an input of 'left'; a connection goes from an output to an input" in msg
+    assert "connections[4].to: 'lft' is not an FMU instance; did you mean 'left'?" in msg
+    assert len(e.value.problems) == 5, msg
+
+
+def test_an_unconnected_input_stays_external_under_its_instance_name(tmp_path, gemseo_linux):
+    text = PAIR.replace('[[connections]]\nfrom = "right.x2"\nto = "left.x2"\n', "")
+    p = _folder(tmp_path, gemseo_linux, text)
+    with pytest.raises(StudyError, match=r"inputs.left_x2.range: missing: the FMU declares no min/max"):
+        Study.from_toml(p)
+    p.write_text(text + '\n[inputs.left_x2]\nrange = [-2.0, 2.0]\nexcite = ["steps"]\n', encoding="utf-8")
+    s = Study.from_toml(p)
+    assert "left_x2" in s.input_names
+    assert [(c.producer, c.consumer, c.port) for c in s.build_system().couplings] == [("left", "right", "x1")]
+
+
+def test_declared_tearable_connections_are_torn_when_their_lag_error_is_measured(tmp_path, gemseo_linux):
+    text = PAIR.replace('to = "left.x2"', 'to = "left.x2"\ntearable = "positions move by O(dt) a step"')
+    s = Study.from_toml(_folder(tmp_path, gemseo_linux, text))
+    system = s.build_system()
+    assert {c.port: c.tearable for c in system.couplings} == {"x1": None, "x2": "positions move by O(dt) a step"}
+    U = np.tile([2.0, 1.5, 1.0, 3.0, 0.5], (2000, 1))
+    dec = decompose(system, tear="declared", threshold=1.0, inputs=[U])
+    assert [(t.consumer, t.provider, t.port) for t in dec.torn] == [("left", "right", "x2")]
+    assert 0 < dec.torn[0].lag_max_pre < 1.0            # measured, as for a native subsystem's declared tear
+    assert sorted(m for sm in dec.submodels for m in sm.members) == ["left", "right"] and len(dec.submodels) == 2
+
+
+def test_start_sections_are_checked_against_the_fmus(tmp_path, gemseo_linux):
+    text = PAIR + ('\n[start.lft._D_outputAlias_v1]\nrange = [0.0, 1.0]\n'
+                   '\n[start.left.x1]\nrange = [0.0, 1.0]\n'
+                   '\n[start.right._D_outputAlias_v2]\nrange = [1.0, -1.0]\n')
+    with pytest.raises(StudyError) as e:
+        Study.from_toml(_folder(tmp_path, gemseo_linux, text))
+    msg = str(e.value)
+    assert "start.lft._D_outputAlias_v1: 'lft' is not a subsystem; did you mean 'left'?" in msg
+    assert "start.left.x1: FMUSubsystem 'left'" in msg and "start 'x1' cannot be set before initialization" in msg
+    assert "start.right._D_outputAlias_v2.range: [1, -1] is reversed" in msg
+
+
+def test_runs_draw_start_values_by_a_seeded_design_and_the_reference_starts_there(tmp_path, gemseo_linux):
+    s = Study.from_toml(_folder(tmp_path, gemseo_linux))
+    runs = campaign(s, quick=False)
+    starts = [r.meta["start"] for r in runs]
+    x1 = np.array([v["left._D_outputAlias_x1"] for v in starts])
+    assert len(set(x1.tolist())) == 8 and x1.min() >= -1.0 and x1.max() <= 1.0
+    assert sorted(np.floor((x1 + 1.0) / 2.0 * 8).astype(int).tolist()) == list(range(8))   # LHS: one per stratum
+    assert [r.meta["start"] for r in campaign(s, quick=False)] == starts                     # seeded
+    assert start_values(s, 8, 1)[0] != starts[0]
+    # every level is held over the whole run
+    assert all(np.ptp(r.inputs, axis=0).max() == 0.0 for r in runs)
+    rec = simulate_run(reference_model(s), runs[3])
+    assert rec.signal("x1")[0, 0] == starts[3]["left._D_outputAlias_x1"]
+    assert rec.signal("x2")[0, 0] == starts[3]["right._D_outputAlias_x2"]
+
+
+def test_the_held_out_free_run_of_a_constant_only_study_draws_new_levels_and_starts(tmp_path, gemseo_linux):
+    s = Study.from_toml(_folder(tmp_path, gemseo_linux))
+    U, recipe = held_out_run(s)
+    assert U.shape == (2000, 5) and np.ptp(U, axis=0).max() == 0.0      # constant, as in training
+    assert recipe["kinds"] == {c: ["constant"] for c in s.input_names} and recipe["seed"] == s.validation.free_run_seed
+    trained = {tuple(r.inputs[0]) for r in campaign(s, quick=False) + campaign(s, quick=True)}
+    assert tuple(U[0]) not in trained
+    assert all(0.5 <= u <= 2.0 for u in U[0])
+    assert set(recipe["start"]) == set(s.start_names)
+    assert recipe["start"] not in [r.meta["start"] for r in campaign(s, quick=False)]
+
+
+def test_scenario_files_give_start_values(tmp_path, gemseo_linux):
+    s = Study.from_toml(_folder(tmp_path, gemseo_linux))
+    doc = {"format": "surrosim-scenario", "version": 2, "name": "h", "duration": 3.0,
+           "inputs": {"time": [0.0], "k1": [1.2], "m2": [0.7]}, "start": {"left._D_outputAlias_x1": 0.3}}
+    (tmp_path / "h.json").write_text(json.dumps(doc), encoding="utf-8")
+    sc = load_input_scenario(tmp_path / "h.json", s.inputs, starts=s.starts)
+    assert sc.start == {"left._D_outputAlias_x1": 0.3}
+    assert sc.inputs(s.inputs, 1e-3)[0].tolist() == [1.2, 0.5, 0.5, 0.5, 0.7]   # others at rest
+    bad = {**doc, "start": {"left._D_outputAlias_x": 0.3, "right._D_outputAlias_x2": 5.0}}
+    (tmp_path / "bad.json").write_text(json.dumps(bad), encoding="utf-8")
+    with pytest.raises(ScenarioError) as e:
+        load_input_scenario(tmp_path / "bad.json", s.inputs, starts=s.starts)
+    msg = str(e.value)
+    assert "start.left._D_outputAlias_x is not a start value of the study; did you mean 'left._D_outputAlias_x1'?" in msg
+    assert "start.right._D_outputAlias_x2 = 5 is outside its range [0, 2]" in msg
+    with pytest.raises(ScenarioError, match=r"the study declares no \[start"):
+        load_input_scenario(tmp_path / "h.json", s.inputs)
+
+
+def test_init_fmu_writes_a_study_that_loads_with_every_connection_and_held_out_scenarios(tmp_path, gemseo_linux):
+    folder = tmp_path / "pair"
+    folder.mkdir()
+    for f in ("MassSpringSubSystem1", "MassSpringSubSystem2"):
+        shutil.copy(gemseo_linux / f"{f}.fmu", folder / f"{f}.fmu")
+    out = init_fmu_study([folder / "MassSpringSubSystem1.fmu", folder / "MassSpringSubSystem2.fmu"],
+                         folder / "study.toml", scenarios=3)
+    text = out.read_text(encoding="utf-8")
+    doc = tomllib.loads(text)
+    assert [c["from"] for c in doc["connections"]] == ["mass_spring_sub_system2.x2", "mass_spring_sub_system1.x1"]
+    assert "[inputs.k2]   # feeds mass_spring_sub_system1.k2, mass_spring_sub_system2.k2" in text
+    assert doc["inputs"]["m1"] == {"unit": "1", "range": [0.5, 2.0], "rest": 1.0, "excite": ["constant"]}
+    assert doc["start"]["mass_spring_sub_system1"]["_D_outputAlias_x1"] == {"range": [-1.0, 1.0]}
+    assert set(doc["outputs"]) == {"x1", "v1", "x2", "v2"}
+    s = Study.from_toml(out)
+    assert s.name == "pair" and len(s.starts) == 4 and s.campaign.quick_runs == 36 and not s.campaign.subsets
+    assert [p.name for p in s.validation.scenarios] == ["held-out-1.json", "held-out-2.json", "held-out-3.json"]
+    held = [load_input_scenario(p, s.inputs, starts=s.starts) for p in s.validation.scenarios]
+    assert all(len(h.start) == 4 for h in held) and len({h.start["mass_spring_sub_system1._D_outputAlias_x1"]
+                                                          for h in held}) == 3
+    trained = {tuple(r.inputs[0]) for r in campaign(s, quick=True) + campaign(s, quick=False)}
+    assert not trained & {tuple(h.inputs(s.inputs, s.system.dt)[0]) for h in held}
+    with pytest.raises(StudyError, match="exists already"):
+        init_fmu_study([folder / "MassSpringSubSystem1.fmu"], out)
+    (tmp_path / "notes.fmu").write_text("x", encoding="utf-8")
+    with pytest.raises(StudyError, match=r"--fmu '.*notes.fmu': FMUSubsystem: .* is not an FMU"):
+        init_fmu_study([tmp_path / "notes.fmu"], tmp_path / "other.toml")
+    assert not (tmp_path / "other.toml").exists()

@@ -527,9 +527,9 @@ def _needed(roles: dict[str, dict[str, list[str]]], judged: Sequence[str]) -> se
 
 
 def _family(name: str, quick: bool) -> Any:
-    if quick:
+    if quick:   # Kriging: 200 centres, as in a full build (100 could not resolve the mass-spring FMU pair's 6-input maps)
         return {"Polynomial": Polynomial(degree=1), "ANN": ANN(hidden_layer_sizes=(16,), max_iter=300),
-                "Kriging": Kriging(max_points=100)}.get(name, FAMILIES[name]())
+                "Kriging": Kriging(max_points=200)}.get(name, FAMILIES[name]())
     if name == "Kriging":
         return Kriging(max_points=200)
     return FAMILIES[name]()

@@ -276,7 +276,7 @@ def fmu_study_text(fmus: Sequence[str | Path], *, folder: Path, name: str | None
             lines += ["", f"[outputs.{p.name}]   # {p.unit}, from {inst}" + (f": {p.doc}" if p.doc else ""),
                       f"floor = {floor:.6g}"]
     dims = len(ports) + len(starts)
-    runs, quick = max(32, 8 * dims), max(6, 4 * dims)
+    runs, quick = min(max(32, 32 * dims), 2000), min(max(6, 16 * dims), 1000)
     lines += ["", f"# {dims} campaign dimensions (levels and start values): {runs} runs, {quick} with --quick.",
               "[campaign]", "seed = 0", f"runs = {runs}", f"duration = {_num(duration)}   # s", 'design = "lhs"',
               f"quick_runs = {quick}", f"quick_duration = {_num(duration)}"]

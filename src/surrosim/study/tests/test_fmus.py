@@ -306,7 +306,7 @@ def test_init_fmu_writes_a_study_that_loads_with_every_connection_and_held_out_s
     assert doc["start"]["mass_spring_sub_system1"]["_D_outputAlias_x1"] == {"range": [-1.0, 1.0]}
     assert set(doc["outputs"]) == {"x1", "v1", "x2", "v2"}
     s = Study.from_toml(out)
-    assert s.name == "pair" and len(s.starts) == 4 and s.campaign.quick_runs == 36 and not s.campaign.subsets
+    assert s.name == "pair" and len(s.starts) == 4 and s.campaign.quick_runs == 144 and s.campaign.runs == 288 and not s.campaign.subsets
     assert [p.name for p in s.validation.scenarios] == ["held-out-1.json", "held-out-2.json", "held-out-3.json"]
     held = [load_input_scenario(p, s.inputs, starts=s.starts) for p in s.validation.scenarios]
     assert all(len(h.start) == 4 for h in held) and len({h.start["mass_spring_sub_system1._D_outputAlias_x1"]
@@ -319,3 +319,23 @@ def test_init_fmu_writes_a_study_that_loads_with_every_connection_and_held_out_s
     with pytest.raises(StudyError, match=r"--fmu '.*notes.fmu': FMUSubsystem: .* is not an FMU"):
         init_fmu_study([tmp_path / "notes.fmu"], tmp_path / "other.toml")
     assert not (tmp_path / "other.toml").exists()
+
+
+def test_ports_rename_external_inputs_and_fixed_start_values_hold_in_every_run(tmp_path, gemseo_linux):
+    text = PAIR.replace('name = "left"\n', 'name = "left"\nports = {k2 = "k2_left"}\nstart = {_D_outputAlias_v1 = 0.0}\n')
+    p = _folder(tmp_path, gemseo_linux, text)
+    with pytest.raises(StudyError, match=r"inputs.k2_left.range: missing"):
+        Study.from_toml(p)
+    p.write_text(text + '\n[inputs.k2_left]\nrange = [0.5, 1.0]\nexcite = ["constant"]\n', encoding="utf-8")
+    s = Study.from_toml(p)
+    assert s.input_names == ("k1", "k2_left", "m1", "k2", "k3", "m2")     # the two springs apart now
+    ref = reference_model(s)
+    ref.reset(start={"left._D_outputAlias_x1": 0.2})
+    rec = ref.simulate(np.tile([1.0, 0.5, 1.0, 2.0, 1.0, 1.0], (3, 1)))
+    assert rec.signal("v1")[0, 0] == 0.0 and rec.signal("x1")[0, 0] == 0.2   # fixed start, and this run's
+    # two instances of one FMU produce the same outputs unless one is renamed
+    twice = PAIR.replace('path = "MassSpringSubSystem2.fmu"', 'path = "MassSpringSubSystem1.fmu"')
+    p.write_text(twice, encoding="utf-8")
+    with pytest.raises(StudyError, match=r"fmus: output signal 'v1' is produced by 'left' and 'right' \(fmus\[0\], "
+                                         r"fmus\[1\]\); rename it on all but one with ports"):
+        Study.from_toml(p)

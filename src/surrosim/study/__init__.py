@@ -30,7 +30,7 @@ from .engine import (
     load_built_study,
     validate_built,
 )
-from .init import init_study
+from .init import init_fmu_study, init_study
 from .scenario import InputScenario, load_input_scenario, save_input_scenario
 from .spec import (
     CampaignSpec,
@@ -40,13 +40,15 @@ from .spec import (
     MapOverride,
     OutputSpec,
     RealtimeSpec,
+    StartSpec,
     Study,
     SystemSpec,
     ValidationSpec,
 )
 
-__all__ = ["Study", "SystemSpec", "InputSpec", "OutputSpec", "CampaignSpec", "DecompositionSpec", "FitSpec",
-           "ValidationSpec", "RealtimeSpec", "MapOverride", "build_study", "format_metrics", "init_study", "BuildResult", "STAGES", "default_out",
+__all__ = ["Study", "SystemSpec", "StartSpec", "InputSpec", "OutputSpec", "CampaignSpec", "DecompositionSpec", "FitSpec",
+           "ValidationSpec", "RealtimeSpec", "MapOverride", "build_study", "format_metrics", "init_study", "init_fmu_study",
+           "BuildResult", "STAGES", "default_out",
            "load_built_study", "validate_built", "bench_built", "format_validation", "InputScenario", "load_input_scenario", "save_input_scenario",
            "INITIAL_FILE", "initial_state", "simulate_built", "simulate_reference", "run_scenario", "is_build",
            "RealtimeGSBM", "RealtimeSetup", "realtime_setup", "export_built_fmu",

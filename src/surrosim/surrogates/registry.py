@@ -139,7 +139,7 @@ def _tree_space(trial: optuna.Trial, n_train: int, n_features: int) -> dict[str,
 # the lists in error messages.  `default` orders a build's candidates: cheap fits first.
 _ENTRIES = (
     Family(Polynomial, default=0, quick={"degree": 1}, bench={"degree": 3}, space=_polynomial_space),
-    Family(Kriging, default=4, quick={"max_points": 100}, bench={"kernel": "rbf"}, space=_kriging_space),
+    Family(Kriging, default=4, quick={"max_points": 200}, bench={"kernel": "rbf"}, space=_kriging_space),
     Family(RBF, default=3, bench={"kernel": "thin_plate_spline", "smoothing": 0.0}, space=_rbf_space),
     Family(MARS, default=1, space=_mars_space),
     Family(ANN, default=2, quick={"hidden_layer_sizes": (16,), "max_iter": 300},

@@ -70,7 +70,8 @@ STRIDES = (1, 2, 5, 10, 20, 50)
 STRIDE_FRACTION = 0.5
 #: Every this-many-th training run excites every input (the others a random subset).
 ALL_EVERY = 3
-#: In a run that excites several inputs each acts in bursts (:func:`surrosim.sampling.signals.bursts`):
+#: In a run that excites several inputs each time-varying one acts in bursts (:func:`surrosim.sampling.signals.bursts`;
+#: a ``constant`` input, a parameter of the run, stays constant):
 #: a segment is a burst with a probability drawn from BURST_DUTY per input and run; segments
 #: last between BURST_HOLD times the run's duration (1.5 to 7.5 s of a 60 s run).
 BURST_DUTY = (0.3, 0.8)
@@ -167,7 +168,7 @@ def generate_runs(study: Study, subsets: Sequence[Sequence[str]], duration: floa
         for j, i in enumerate(study.inputs):
             if i.name not in sub:
                 U[:, j] = i.rest
-            elif len(sub) > 1:   # inputs excited together act in bursts (bursts)
+            elif len(sub) > 1 and r.kinds[i.name] != "constant":   # time-varying inputs excited together act in bursts
                 duty[i.name] = float(rng.uniform(*BURST_DUTY))
                 U[:, j] = bursts(U[:, j], channels[j], dt, rng, duty=duty[i.name], hold_min=hold[0], hold_max=hold[1])
         out.append(Scenario(f"{prefix}-{k:03d}", np.ascontiguousarray(U), seed=r.seed,
@@ -298,6 +299,7 @@ def coverage_round(study: Study, root: Path, cov: dict[str, Any], k: int, n: int
     warned = [c for c, v in cov.items() if v["warn"]] or list(cov)
     runs = training_runs(root, columns=[*study.input_names, *warned], upto=k - 1, whole=True)
     own = {name: r[warned[0]].size for name, r in training_runs(root, columns=warned[:1], upto=k - 1).items()}
+    parents = _run_meta(root, upto=k - 1)
     names = sorted(runs)
     dt = study.system.dt
     T = max(int(round(duration / dt)), 1)
@@ -333,10 +335,27 @@ def coverage_round(study: Study, root: Path, cov: dict[str, Any], k: int, n: int
         row = int(row)
         U = np.vstack([np.column_stack([parent[c][:row] for c in study.input_names]), f.inputs[:T - row]])
         for c, ch in enumerate(channels):
+            if ch.kinds == ("constant",):   # a parameter of the run keeps its parent's value
+                U[row:, c] = U[row - 1, c]
             U[:, c] = rate_limited(U[:, c], ch, dt)
-        out_runs.append(Scenario(f.id, np.ascontiguousarray(U), seed=f.seed,
-                                 meta={**f.meta, "branch": {"from": names[int(j)], "row": row}, "prefix_rows": row}))
+        meta = {**f.meta, "branch": {"from": names[int(j)], "row": row}, "prefix_rows": row}
+        if "start" in parents.get(names[int(j)], {}):   # the replay starts where its parent started
+            meta["start"] = parents[names[int(j)]]["start"]
+        else:
+            meta.pop("start", None)
+        out_runs.append(Scenario(f.id, np.ascontiguousarray(U), seed=f.seed, meta=meta))
     return out_runs
+
+
+def _run_meta(root: Path, upto: int | None = None) -> dict[str, dict[str, Any]]:
+    """Each stored run's scenario metadata (the parts' ``scenario_meta``)."""
+    import pyarrow.parquet as pq
+
+    out = {}
+    for f in _parts(root, upto):
+        md = json.loads((pq.read_schema(f).metadata or {}).get(b"surrosim", b"{}"))
+        out[md.get("scenario", f.stem)] = dict(md.get("scenario_meta", {}))
+    return out
 
 
 def _parts(root: Path, upto: int | None = None) -> list[Path]:

@@ -218,6 +218,25 @@ def _update_kernel(p: FMUInstances, i: int, t: float, dt: float, u: np.ndarray, 
     p.update(i, t, dt, u)
 
 
+def _value(who: str, value: Any, v: FMUVariable, what: str) -> tuple[float, str | None]:
+    """``value`` for variable ``v`` as a float, or why it cannot be (its type, its declared range)."""
+    if v.type == "Boolean":
+        if not (isinstance(value, bool) or (is_finite_number(value) and value in (0, 1))):
+            return math.nan, f"{who} = {value!r} must be a bool (Boolean {what})"
+        return float(bool(value)), None
+    if not is_finite_number(value):
+        return math.nan, f"{who} = {value!r} must be a finite number"
+    if v.type in ("Integer", "Enumeration") and float(value) != int(value):
+        return math.nan, f"{who} = {value!r} must be an integer ({v.type} {what})"
+    x = float(value)
+    lo = -math.inf if v.min is None else v.min
+    hi = math.inf if v.max is None else v.max
+    if not lo <= x <= hi:
+        u = f" {v.unit}" if v.unit else ""
+        return math.nan, f"{who} = {x:g}{u} is outside its declared range [{lo:g}, {hi:g}]{u}"
+    return x, None
+
+
 class FMUSubsystem(Subsystem):
     """An FMI 2.0 co-simulation FMU as a subsystem, stepped through FMPy.
 
@@ -379,27 +398,11 @@ class FMUSubsystem(Subsystem):
             if v.type not in _PORT_TYPES:
                 problems.append(f"parameter {key!r} is of type {v.type}; only {', '.join(_PORT_TYPES)} can be set")
                 continue
-            if v.type == "Boolean":
-                ok = isinstance(value, bool) or (is_finite_number(value) and value in (0, 1))
-                if not ok:
-                    problems.append(f"parameter {key!r} = {value!r} must be a bool (Boolean parameter)")
-                    continue
-                out[key] = float(bool(value))
-                continue
-            if not is_finite_number(value):
-                problems.append(f"parameter {key!r} = {value!r} must be a finite number")
-                continue
-            if v.type in ("Integer", "Enumeration") and float(value) != int(value):
-                problems.append(f"parameter {key!r} = {value!r} must be an integer ({v.type} parameter)")
-                continue
-            x = float(value)
-            lo = -math.inf if v.min is None else v.min
-            hi = math.inf if v.max is None else v.max
-            if not lo <= x <= hi:
-                u = f" {v.unit}" if v.unit else ""
-                problems.append(f"parameter {key!r} = {x:g}{u} is outside its declared range [{lo:g}, {hi:g}]{u}")
-                continue
-            out[key] = x
+            x, why = _value(f"parameter {key!r}", value, v, "parameter")
+            if why:
+                problems.append(why)
+            else:
+                out[key] = x
         if problems:
             raise ValidationError(f"{who}: " + "; ".join(problems) + ".")
         return out
@@ -435,26 +438,11 @@ class FMUSubsystem(Subsystem):
                                     f"variability {w.variability!r}, initial {w.initial!r}; FMI 2.0 sets start values "
                                     f"of variables with initial=\"exact\" or \"approx\" only)")
                 continue
-            if v.type == "Boolean":
-                if not (isinstance(value, bool) or (is_finite_number(value) and value in (0, 1))):
-                    problems.append(f"start {key!r} = {value!r} must be a bool (Boolean variable)")
-                    continue
-                out[key] = float(bool(value))
-                continue
-            if not is_finite_number(value):
-                problems.append(f"start {key!r} = {value!r} must be a finite number")
-                continue
-            if v.type in ("Integer", "Enumeration") and float(value) != int(value):
-                problems.append(f"start {key!r} = {value!r} must be an integer ({v.type} variable)")
-                continue
-            x = float(value)
-            lo = -math.inf if v.min is None else v.min
-            hi = math.inf if v.max is None else v.max
-            if not lo <= x <= hi:
-                u = f" {v.unit}" if v.unit else ""
-                problems.append(f"start {key!r} = {x:g}{u} is outside its declared range [{lo:g}, {hi:g}]{u}")
-                continue
-            out[key] = x
+            x, why = _value(f"start {key!r}", value, v, "variable")
+            if why:
+                problems.append(why)
+            else:
+                out[key] = x
         if problems:
             raise ValidationError(f"{who}: " + "; ".join(problems) + ".")
         return out

@@ -130,3 +130,21 @@ def test_a_quick_build_meets_the_acceptance_on_the_held_out_scenarios(initialise
     fit = json.loads((root / "fit.json").read_text(encoding="utf-8"))
     fed = sorted(c for s in fit["submodels"].values() for c in s["maps"][0]["outputs"])
     assert fed == ["v1", "v2", "x1", "x2"]        # each FMU's state, through the outputs it computes from it
+    # the build on its own: a held-out scenario's start values reach the GSBM and the reference
+    held = initialised.parent / "validation" / "held-out-1.json"
+    for model, out in (("--model", root), ("--study", root)):
+        r = CliRunner().invoke(app, ["simulate", str(held), model, str(out), "--out", str(root / f"{model[2:]}.csv")])
+        assert r.exit_code == 0, r.output
+    import pandas as pd
+
+    g, ref = pd.read_csv(root / "model.csv"), pd.read_csv(root / "study.csv")
+    start = json.loads(held.read_text(encoding="utf-8"))["start"]
+    assert list(g.columns) == list(ref.columns)
+    np.testing.assert_allclose(g.iloc[0][["x1", "v1", "x2", "v2"]], ref.iloc[0][["x1", "v1", "x2", "v2"]], atol=1e-12)
+    assert abs(ref["x1"].iloc[0] - start["mass_spring_sub_system1._D_outputAlias_x1"]) < 1e-9
+    # and out again as an FMU FMPy validates
+    r = CliRunner().invoke(app, ["export-fmu", str(root), "--out", str(root / "gsbm.fmu")])
+    assert r.exit_code == 0, r.output
+    from fmpy.validation import validate_fmu
+
+    assert validate_fmu(str(root / "gsbm.fmu")) == []

@@ -121,7 +121,7 @@ class FMUVariableInfo:
             raise ValidationError(f"FMUVariableInfo.from_port: {column!r} is not a column of the port {port.name!r} "
                                   f"(its columns: {list(port.columns)}).")
         lo, hi = port.range if port.range is not None else (None, None)
-        doc = port.doc
+        doc = " ".join((port.doc or "").split())   # one line: a model's documentation may wrap
         if port.size > 1 and doc:
             doc = f"{doc} ({column[len(port.name) + 1:]})"
         return cls(unit=port.unit, low=None if lo is None else float(lo), high=None if hi is None else float(hi),

@@ -224,27 +224,39 @@ def simulate_built(root: str | Path, scenario: str | Path) -> Any:
         If an output goes non-finite.
     """
     root, study, gsbm = _built(root)
-    sc = load_input_scenario(scenario, study.inputs)
-    init = initial_state(root, gsbm)
+    sc = load_input_scenario(scenario, study.inputs, starts=study.starts)
     dt = study.system.dt
     U = sc.inputs(study.inputs, dt)
+    init, notes = _scenario_initial(root, study, gsbm, sc, U)
     Y = gsbm.simulate(U, initial=init)
     _check_finite(f"the GSBM of {str(root)!r}", sc.name, Y, gsbm.output_names, dt)
     df = _table(study, U, {c: Y[:, j] for j, c in enumerate(gsbm.output_names)}, dt)
     df.attrs["outside_envelope"] = gsbm.envelope.excursions(U) if gsbm.envelope is not None else []
-    df.attrs["notes"] = _start_note(study, U[0])
+    df.attrs["notes"] = notes or _start_note(study, U[0])   # a start from the scenario is the reference's own
     df.attrs["scenario"] = sc.name
     return df
+
+
+def _scenario_initial(root: Path, study: Study, gsbm: GSBM, sc: Any, U: np.ndarray) -> tuple[dict[str, float], list[str]]:
+    """The GSBM's start: ``initial.json``, or, for a scenario with start values (``"start"``), the
+    reference's first frame at them, as the validation takes it (:func:`surrosim.study.engine.run_pair`)."""
+    if not sc.start:
+        return initial_state(root, gsbm), []
+    ref = reference_model(study)
+    ref.reset(u0=U[0], start=dict(sc.start))
+    frame = _record_frame(ref.simulate(U[:1]))
+    return _initial(gsbm, frame), [f"the scenario sets start values {sorted(sc.start)}: the GSBM starts from the "
+                                   f"reference's first step at them (one reference step, at its first inputs), not from {INITIAL_FILE}"]
 
 
 def simulate_reference(study: Study, scenario: str | Path) -> Any:
     """The study's reference over a version-2 scenario file, from its reset state; the columns of
     :func:`simulate_built` (``attrs["outside_envelope"]`` empty: the reference does not extrapolate)."""
-    sc = load_input_scenario(scenario, study.inputs)
+    sc = load_input_scenario(scenario, study.inputs, starts=study.starts)
     dt = study.system.dt
     U = sc.inputs(study.inputs, dt)
     ref = reference_model(study)
-    ref.reset(u0=U[0])
+    ref.reset(u0=U[0], start=dict(sc.start) or None)
     frame = _record_frame(ref.simulate(U))
     outs = list(study.output_names)
     _check_finite(f"the reference of {study.name!r}", sc.name, np.column_stack([frame[c] for c in outs]), outs, dt)
@@ -396,12 +408,13 @@ def realtime_setup(root: str | Path, scenario: str | Path, *, fallback: bool = F
     if fallback:
         raise ValidationError(f"--fallback: {FALLBACK_REFUSED}.")
     root, study, gsbm = _built(root)
-    sc = load_input_scenario(scenario, study.inputs)
-    primary = RealtimeGSBM(gsbm, initial_state(root, gsbm), study.realtime.dt)
+    sc = load_input_scenario(scenario, study.inputs, starts=study.starts)
+    init, notes = _scenario_initial(root, study, gsbm, sc, sc.inputs(study.inputs, study.system.dt))
+    primary = RealtimeGSBM(gsbm, init, study.realtime.dt)
     model = GuardedModel(primary, gsbm.envelope) if gsbm.envelope is not None else primary
     U = np.ascontiguousarray(sc.inputs(study.inputs, primary.dt))
     return RealtimeSetup(model, U, sc.duration, tuple((i.low, i.high) for i in study.inputs),
-                         tuple(i.rest for i in study.inputs), tuple(_start_note(study, U[0])))
+                         tuple(i.rest for i in study.inputs), tuple(notes or _start_note(study, U[0])))
 
 
 # ----------------------------------------------------------------------------------- FMU

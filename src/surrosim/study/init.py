@@ -282,7 +282,7 @@ def fmu_study_text(fmus: Sequence[str | Path], *, folder: Path, name: str | None
               "[campaign]", "seed = 0", f"runs = {runs}", f"duration = {_num(duration)}   # s", 'design = "lhs"',
               f"quick_runs = {quick}", f"quick_duration = {_num(duration)}"]
     lines.append("subsets = false   # every run draws every level (no input is left at rest)")
-    lines += ["", "[fit]", 'families = ["Polynomial", "MARS", "ANN", "RBF", "Kriging"]', "trials = 1", "cv = 2", "",
+    lines += ["", "[fit]", "families = " + json.dumps(list(DEFAULT_FAMILIES)), "trials = 1", "cv = 2", "",
               "[validation]",
               f"# held-out scenarios written by init (levels and start values drawn with seed {HELD_OUT_SEED}, apart",
               "# from training): written before any fit; do not tune on them",

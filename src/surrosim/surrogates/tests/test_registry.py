@@ -46,7 +46,7 @@ def test_the_default_orders_are_those_selection_and_builds_always_used():
     assert DEFAULT_FAMILIES == ("Polynomial", "MARS", "ANN", "RBF", "Kriging")
     assert QUICK_FAMILIES == ("Polynomial", "ANN", "Kriging")
     assert [repr(REGISTRY[n].make_quick()) for n in QUICK_FAMILIES] == [
-        "Polynomial(degree=1)", "ANN(hidden_layer_sizes=(16,), max_iter=300)", "Kriging(max_points=100)"]
+        "Polynomial(degree=1)", "ANN(hidden_layer_sizes=(16,), max_iter=300)", "Kriging(max_points=200)"]   # 200: the mass-spring FMU pair's 6-input maps need them
     assert repr(REGISTRY["MARS"].make_quick()) == "MARS()"   # no quick settings: the defaults
 
 

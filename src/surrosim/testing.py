@@ -335,8 +335,8 @@ def assert_same_candidates(got: list, expected: list, *, rtol: float = 1e-12) ->
     """Assert two selections' candidates (``Candidate`` objects or their ``to_dict`` rows) agree.
 
     Families, trials, parameters, output groups and errors must be equal; the scores equal to
-    ``rtol``: BLAS rounds the same least squares differently by about 1e-16 when it runs with
-    another number of threads (a Dask worker, a worker thread), and nothing else may differ.
+    ``rtol``.  The folds run with one BLAS thread wherever they run (:mod:`surrosim._blas`), so
+    the same BLAS gives the same bits; ``rtol`` leaves the last digits to another BLAS build.
     """
     def rows(cands: list) -> list[dict]:
         return [{f: (c.get(f) if isinstance(c, dict) else getattr(c, f, None)) for f in CANDIDATE_SCORES}

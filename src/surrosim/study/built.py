@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -41,7 +41,7 @@ from .spec import Study
 if TYPE_CHECKING:
     from ..realtime.fmu import FMUVariableInfo
 
-__all__ = ["INITIAL_FILE", "write_initial", "initial_state", "simulate_built", "simulate_reference", "run_scenario",
+__all__ = ["INITIAL_FILE", "write_initial", "initial_state", "recorded_variables", "simulate_built", "simulate_reference", "run_scenario",
            "scenario_version", "RealtimeGSBM", "RealtimeSetup", "realtime_setup", "export_built_fmu",
            "fmu_model_name", "fmu_variables", "is_build"]
 
@@ -76,7 +76,9 @@ def write_initial(study: Study, root: Path, gsbm: GSBM, gsbm_hash: str) -> dict[
         raise StudyError(str(study.path), [f"the reference's state at t = 0 with every input at rest is not finite "
                                            f"in {bad}; the GSBM has no start state"])
     doc = {"format": _FORMAT, "study": study.name, "model_hash": gsbm_hash, "time": 0.0,
-           "inputs": dict(zip(study.input_names, u.tolist(), strict=True)), "state": state, "how": _HOW}
+           "inputs": dict(zip(study.input_names, u.tolist(), strict=True)), "state": state, "how": _HOW,
+           # the interface an exported FMU declares, recorded while the system is at hand
+           "variables": {c: asdict(v) for c, v in fmu_variables(study, ref.system).items()}}
     write_json(root / INITIAL_FILE, doc)
     return doc
 
@@ -499,5 +501,51 @@ def export_built_fmu(root: str | Path, out_fmu: str | Path) -> Path:
     from ..realtime.fmu import export_fmu
 
     root, study, gsbm = _built(root)
-    return export_fmu(root / "gsbm.npz", out_fmu, initial=initial_state(root, gsbm),
-                      model_name=fmu_model_name(study.name), variables=fmu_variables(study))
+    initial = initial_state(root, gsbm)
+    variables = recorded_variables(root, study)
+    if variables is None:   # a build assembled before the interface was recorded: the system's ports now
+        variables = fmu_variables(study)
+    return export_fmu(root / "gsbm.npz", out_fmu, initial=initial, model_name=fmu_model_name(study.name),
+                      variables=variables)
+
+
+def recorded_variables(root: str | Path, study: Study) -> dict[str, FMUVariableInfo] | None:
+    """The FMU interface (:func:`fmu_variables`) the assemble stage recorded in ``initial.json``, or
+    None where that build's record has none (assembled by an earlier version).
+
+    Read as data (strings and numbers), so exporting a build needs neither the study's system
+    factory nor its FMUs. Raises :class:`ModelFileError` if the record is malformed or does not
+    name exactly the study's inputs and judged outputs.
+    """
+    from ..realtime.fmu import FMUVariableInfo
+
+    path = Path(root) / INITIAL_FILE
+    doc = read_json(path, "initial state", error=ModelFileError)
+    rec = doc.get("variables") if isinstance(doc, dict) else None
+    if rec is None:
+        return None
+    names = [f.name for f in fields(FMUVariableInfo)]
+    want = list(study.input_names) + list(study.output_names)
+    problems = []
+    if not isinstance(rec, dict) or sorted(rec) != sorted(want):
+        got = sorted(rec) if isinstance(rec, dict) else type(rec).__name__
+        problems.append(f"variables must name the study's inputs and judged outputs {want}, got {got}")
+        rec = rec if isinstance(rec, dict) else {}
+    out = {}
+    for c, v in rec.items():
+        if not isinstance(v, dict) or sorted(v) != sorted(names):
+            problems.append(f"variables.{c} must be a table with keys {names}")
+            continue
+        bad = [f"variables.{c}.{k} = {v[k]!r} must be a finite number or null" for k in ("low", "high", "start")
+               if v[k] is not None and not is_finite_number(v[k])]
+        bad += [f"variables.{c}.{k} = {v[k]!r} must be a string" for k in ("unit", "description")
+                if not isinstance(v[k], str)]
+        if bad:
+            problems += bad
+            continue
+        out[c] = FMUVariableInfo(**{k: (float(v[k]) if k in ("low", "high", "start") and v[k] is not None
+                                        else v[k]) for k in names})
+    if problems:
+        raise ModelFileError(f"initial state {str(path)!r}: {len(problems)} problem{'s' if len(problems) != 1 else ''}:"
+                             "\n" + "\n".join(f"  - {p}" for p in problems) + f"\n{_rebuild_hint(root)}.")
+    return {c: out[c] for c in want}

@@ -347,9 +347,16 @@ def init_fmu_study(fmus: Sequence[str | Path], out: str | Path, *, name: str | N
     if there:
         raise StudyError(str(out), [f"{str(there[0])!r} exists already; `surrosim init` does not overwrite "
                                     f"scenario files (remove them or give --scenarios 0)"])
-    for f, doc in docs.items():
-        (folder / "validation").mkdir(parents=True, exist_ok=True)
-        atomic_write_text(folder / "validation" / f, json.dumps(doc, indent=1, allow_nan=False) + "\n")
     if not docs:
         text = text.replace('scenarios = ["validation/*.json"]', "scenarios = []   # write held-out scenario files")
-    return atomic_write_text(out, text)
+    written: list[Path] = []
+    try:   # the study file last; a failed write leaves neither it nor this call's scenarios behind
+        for f, doc in docs.items():
+            (folder / "validation").mkdir(parents=True, exist_ok=True)
+            written.append(atomic_write_text(folder / "validation" / f,
+                                             json.dumps(doc, indent=1, allow_nan=False) + "\n"))
+        return atomic_write_text(out, text)
+    except BaseException:
+        for w in written:
+            w.unlink(missing_ok=True)
+        raise

@@ -528,7 +528,7 @@ def _fmus(r: _Reader, doc: Mapping[str, Any], base: Path) -> tuple[tuple[FMUSpec
         return None, ()
     if not isinstance(v, list) or not v or not all(isinstance(x, dict) for x in v):
         r.bad("fmus", "must be a non-empty array of tables ([[fmus]] with path, name, parameters)")
-        return (), ()
+        return None, ()   # judged as absent: a [system] factory beside it is not wrong too
     fmus = []
     for k, t in enumerate(v):
         key = f"fmus[{k}]"
@@ -581,13 +581,15 @@ def _starts(r: _Reader, doc: Mapping[str, Any]) -> tuple[StartSpec, ...]:
         return ()
     leaves: list[tuple[str, str, Any]] = []
     for inst, sub in t.items():
-        if isinstance(sub, dict) and "range" in sub and "." in inst:
+        if "." in inst:   # [start."<instance>.<variable>"]: the quoted name is the variable
             leaves.append((inst, f"start.{inst}", sub))
-        elif isinstance(sub, dict) and "range" not in sub:
+        elif isinstance(sub, dict) and not (isinstance(sub.get("range"), list) and len(sub) == 1):
+            # [start.<instance>.<variable>]; a variable may itself be named "range"
             for var, spec in sub.items():
                 leaves.append((f"{inst}.{var}", f"start.{inst}.{var}", spec))
         else:
-            r.bad(f"start.{inst}", "must be [start.<instance>.<variable>] tables, each with range = [low, high]")
+            r.bad(f"start.{inst}", "must name a variable: [start.<instance>.<variable>] tables, each with "
+                                   "range = [low, high]")
     out = []
     for name, key, spec in leaves:
         if not isinstance(spec, dict):

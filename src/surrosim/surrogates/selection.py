@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
+from functools import partial
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,6 +31,7 @@ from sklearn.base import clone
 from sklearn.model_selection import GroupKFold
 
 from .. import __version__
+from .._blas import one_blas_thread, pinned
 from .._checks import as_2d, check_finite
 from .._pre import pre
 from .._timing import latency, time_calls
@@ -361,10 +363,15 @@ def _step_map_fold(task: tuple) -> dict[str, Any]:
 
 
 def _folds_of(func: Callable[[tuple], dict[str, Any]], tasks: list[tuple], client: Any) -> list[dict[str, Any]]:
-    """Every fold's result, in fold order: in this process, or as tasks on the Dask cluster."""
+    """Every fold's result, in fold order: in this process, or as tasks on the Dask cluster.
+
+    Each fold runs with one BLAS thread (:mod:`surrosim._blas`), so its scores are the same
+    bits wherever it runs.
+    """
     if client is None:
-        return [func(t) for t in tasks]
-    return run_tasks(func, tasks, scheduler=client)
+        with one_blas_thread():
+            return [func(t) for t in tasks]
+    return run_tasks(partial(pinned, func), tasks, scheduler=client)
 
 
 def _shared(client: Any, data: Any) -> Any:

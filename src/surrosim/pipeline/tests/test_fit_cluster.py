@@ -30,8 +30,8 @@ def test_the_vehicle_fit_on_a_cluster_with_a_journal_scores_as_the_local_one(qui
     local, shared = _candidates(quick_study), _candidates(root)
     assert sorted(shared) == sorted(local) and all(local.values())
     for key, cands in local.items():
-        # a free-run score compounds BLAS's last-bit differences (other thread counts on the
-        # worker) over thousands of map steps: 1.5e-9 relative measured on a fresh clone
-        assert_same_candidates(shared[key], cands, rtol=1e-7)
+        # folds run with one BLAS thread wherever they run (surrosim._blas): free-run scores,
+        # which compound any last-bit difference over thousands of map steps, agree too
+        assert_same_candidates(shared[key], cands)
     names = optuna.get_all_study_names(open_storage(str(journal)))
     assert names and all(n.startswith("surrosim:vehicle/") for n in names)

@@ -5,9 +5,11 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
+from dataclasses import asdict
 from pathlib import Path
 
-from surrosim.study import INITIAL_FILE
+from surrosim.study import INITIAL_FILE, Study
+from surrosim.study.built import fmu_variables
 
 TOY = Path(__file__).parent / "toy"
 RAMPS = TOY / "ramps.json"
@@ -46,16 +48,14 @@ def narrow_build(root: Path, dest: Path, lo: float = -10.0, hi: float = 10.0) ->
     return out
 
 
-def rest_build(root: Path, dest: Path, rest: float) -> Path:
-    """A copy of the toy build whose study file (written beside ``dest``) gives ``force`` the rest
-    value ``rest``; the GSBM and its recorded start state stay those of the build (at rest 0), which
-    is what a run of the copy starts from whatever the rest. For what the rest value alone decides:
-    the FMU's input starts."""
+def edited_build(root: Path, dest: Path, edits: dict[str, str], *, record: bool = True) -> Path:
+    """A copy of the toy build made from the toy's study file with ``edits`` (old -> new text, each
+    once), written beside ``dest``; the GSBM and its recorded start state stay those of the build.
+    ``record``: record the interface an assemble of the edited study file writes (its ports then)."""
     out = copy_build(root, dest)
     text = (TOY / "study.toml").read_text()
     edits = {'path = ["."]': f'path = [{json.dumps(str(TOY))}]',
-             'scenarios = ["ramps.json"]': f'scenarios = [{json.dumps(str(RAMPS))}]',
-             "[inputs.force]\n": f"[inputs.force]\nrest = {rest!r}\n"}
+             'scenarios = ["ramps.json"]': f'scenarios = [{json.dumps(str(RAMPS))}]', **edits}
     for old, new in edits.items():
         assert text.count(old) == 1, old
         text = text.replace(old, new)
@@ -65,4 +65,16 @@ def rest_build(root: Path, dest: Path, rest: float) -> Path:
     rec = json.loads((out / "study.json").read_text())
     (out / "study.json").write_text(json.dumps({**rec, "study_file": str(study_file),
                                                 "study_sha256": hashlib.sha256(text.encode()).hexdigest()}))
+    if record:
+        init = json.loads((out / INITIAL_FILE).read_text())
+        variables = {c: asdict(v) for c, v in fmu_variables(Study.from_toml(study_file)).items()}
+        (out / INITIAL_FILE).write_text(json.dumps({**init, "variables": variables}))
     return out
+
+
+def rest_build(root: Path, dest: Path, rest: float) -> Path:
+    """A copy of the toy build whose study file gives ``force`` the rest value ``rest``; the GSBM
+    and its recorded start state stay those of the build (at rest 0), which is what a run of the
+    copy starts from whatever the rest. For what the rest value alone decides: the FMU's input
+    starts."""
+    return edited_build(root, dest, {"[inputs.force]\n": f"[inputs.force]\nrest = {rest!r}\n"})

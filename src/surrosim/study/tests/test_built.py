@@ -24,10 +24,10 @@ from surrosim.study import (
     simulate_built,
     simulate_reference,
 )
-from surrosim.study.built import export_built_fmu, fmu_model_name, fmu_variables
+from surrosim.study.built import export_built_fmu, fmu_model_name, fmu_variables, recorded_variables
 from surrosim.study.engine import _initial, load_built_study, reference_model, run_pair
 
-from ._builds import MOVED, RAMPS, copy_build, moved_build, narrow_build, rest_build
+from ._builds import MOVED, RAMPS, copy_build, edited_build, moved_build, narrow_build, rest_build
 
 pytestmark = pytest.mark.slow
 
@@ -216,6 +216,26 @@ def test_an_fmu_whose_inputs_are_never_set_runs_from_the_rest_values(toy_build, 
     np.testing.assert_allclose(Y, at_rest[outs].to_numpy(), rtol=0, atol=1e-9)
     zero = simulate_built(build, _scenario(tmp_path, "zero", [0.0, 0.0]))
     assert np.max(np.abs(Y[:, 0] - zero["position"].to_numpy())) > 0.01   # 5 N moves the cart: not force 0
+
+
+def test_export_takes_the_interface_recorded_at_assemble_not_the_system_factory(toy_build, tmp_path):
+    pytest.importorskip("pythonfmu", reason="FMU export needs the fmu extra: pip install 'surrosim[fmu]'")
+    study = load_built_study(toy_build.root)
+    assert recorded_variables(toy_build.root, study) == fmu_variables(study)
+    # on a machine without the user's model (its factory cannot be imported) the export still works
+    away = edited_build(toy_build.root, tmp_path / "away", {'"toy_model:make_system"': '"toy_model_away:make_system"'},
+                        record=False)
+    with pytest.raises(StudyError, match="system.factory: 'toy_model_away:make_system' raised"):
+        fmu_variables(load_built_study(away))
+    assert _interface(export_built_fmu(away, tmp_path / "away.fmu")) == TOY_INTERFACE
+    # the record is data, checked as such
+    doc = json.loads((away / INITIAL_FILE).read_text())
+    doc["variables"]["force"]["low"] = "minus forty"
+    del doc["variables"]["position"]
+    (away / INITIAL_FILE).write_text(json.dumps(doc))
+    with pytest.raises(ModelFileError, match=r"2 problems(.|\n)*variables must name the study's inputs and judged "
+                                             r"outputs(.|\n)*variables\.force\.low = 'minus forty' must be a finite"):
+        export_built_fmu(away, tmp_path / "bad.fmu")
 
 
 def test_the_fmus_interface_refuses_a_study_that_no_longer_fits_its_system(toy_build, tmp_path):

@@ -244,6 +244,25 @@ def test_start_sections_are_checked_against_the_fmus(tmp_path, gemseo_linux):
     assert "start.right._D_outputAlias_v2.range: [1, -1] is reversed" in msg
 
 
+def test_a_start_variable_named_range_is_a_variable_and_a_start_table_must_name_one(tmp_path, gemseo_linux):
+    # [start.left.range] is the variable "range" of left, not a misplaced range field
+    with pytest.raises(StudyError) as e:
+        Study.from_toml(_folder(tmp_path, gemseo_linux, PAIR + '\n[start.left.range]\nrange = [0.0, 1.0]\n'))
+    assert "start.left.range: FMUSubsystem 'left'" in str(e.value)
+    with pytest.raises(StudyError) as e:
+        Study.from_toml(_folder(tmp_path, gemseo_linux, PAIR + '\n[start.right]\nrange = [0.0, 1.0]\n'))
+    assert "start.right: must name a variable: [start.<instance>.<variable>]" in str(e.value)
+
+
+def test_an_empty_fmus_array_is_the_one_problem_beside_a_system_factory(tmp_path):
+    toy = shutil.copytree(Path(__file__).parent / "toy", tmp_path / "toy")
+    f = toy / "study.toml"
+    f.write_text(f.read_text(encoding="utf-8").replace("[system]", "fmus = []\n\n[system]", 1), encoding="utf-8")
+    with pytest.raises(StudyError) as e:
+        Study.from_toml(f)
+    assert e.value.problems == ["fmus: must be a non-empty array of tables ([[fmus]] with path, name, parameters)"]
+
+
 def test_runs_draw_start_values_by_a_seeded_design_and_the_reference_starts_there(tmp_path, gemseo_linux):
     s = Study.from_toml(_folder(tmp_path, gemseo_linux))
     runs = campaign(s, quick=False)
@@ -319,6 +338,27 @@ def test_init_fmu_writes_a_study_that_loads_with_every_connection_and_held_out_s
     with pytest.raises(StudyError, match=r"--fmu '.*notes.fmu': FMUSubsystem: .* is not an FMU"):
         init_fmu_study([tmp_path / "notes.fmu"], tmp_path / "other.toml")
     assert not (tmp_path / "other.toml").exists()
+
+
+def test_init_that_cannot_write_its_study_file_leaves_no_scenarios_behind(tmp_path, gemseo_linux, monkeypatch):
+    import surrosim.study.init as init_module
+    for f in ("MassSpringSubSystem1", "MassSpringSubSystem2"):
+        shutil.copy(gemseo_linux / f"{f}.fmu", tmp_path / f"{f}.fmu")
+    real = init_module.atomic_write_text
+
+    def full_disk(path, text):
+        if Path(path).suffix == ".toml":
+            raise OSError(28, "No space left on device")
+        return real(path, text)
+
+    monkeypatch.setattr(init_module, "atomic_write_text", full_disk)
+    fmus = [tmp_path / "MassSpringSubSystem1.fmu", tmp_path / "MassSpringSubSystem2.fmu"]
+    with pytest.raises(OSError, match="No space left"):
+        init_fmu_study(fmus, tmp_path / "study.toml", scenarios=2)
+    assert not (tmp_path / "study.toml").exists() and not list((tmp_path / "validation").glob("*.json"))
+    monkeypatch.setattr(init_module, "atomic_write_text", real)
+    init_fmu_study(fmus, tmp_path / "study.toml", scenarios=2)   # the rerun is not refused for leftovers
+    assert sorted(p.name for p in (tmp_path / "validation").glob("*.json")) == ["held-out-1.json", "held-out-2.json"]
 
 
 def test_ports_rename_external_inputs_and_fixed_start_values_hold_in_every_run(tmp_path, gemseo_linux):

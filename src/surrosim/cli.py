@@ -131,13 +131,33 @@ def version() -> None:
 def scenarios(
     check: Annotated[Path | None, typer.Option("--check", help="Validate a scenario file and report every problem.")] = None,
     export: Annotated[str | None, typer.Option("--export", help="Write this bundled scenario to --out.")] = None,
-    out: Annotated[Path | None, typer.Option("--out", help="Scenario file written by --export.")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Scenario file written by --export; with --held-out, the folder to write into.")] = None,
+    held_out: Annotated[Path | None, typer.Option("--held-out", help="Write fresh held-out scenarios of this study file into the folder --out: inputs of kinds its training does not use, drawn with --seed.")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="With --held-out: the seed of the draw (refused if training uses it).")] = None,
+    count: Annotated[int, typer.Option("--count", help="With --held-out: how many scenarios.")] = 4,
+    duration: Annotated[float | None, typer.Option("--duration", help="With --held-out: seconds each (default the study's campaign.duration).")] = None,
 ) -> None:
-    """List the bundled scenarios, check a scenario file, or export a bundled one as a file."""
+    """List the bundled scenarios, check a scenario file, export a bundled one as a file, or write
+    fresh held-out scenarios for a study file (--held-out STUDY.toml --seed S --out DIR)."""
     from ._lock import file_lock
     from .vehicle import get_scenario, list_scenarios, load_scenario, save_scenario
 
     try:
+        if held_out is not None:
+            from .study import Study, write_held_out
+
+            if seed is None or out is None:
+                raise typer.BadParameter("--held-out needs --seed S (a seed training does not use) and --out DIR")
+            _check_count("--count", count, 1)
+            _check_out_dir("--out", out)
+            with file_lock(out / "held-out", "scenarios --held-out"):
+                paths = write_held_out(Study.from_toml(held_out, check_system=False, check_scenarios=False), out,
+                                       count, seed,
+                                       duration=duration)
+            _say(f"wrote {len(paths)} held-out scenarios: " + ", ".join(str(p) for p in paths))
+            _say("list them in validation.scenarios before the next fit, and never choose a setting by them "
+                 "(docs/study-format.md, Validation)")
+            return
         if check is not None:
             sc = load_scenario(check)
             console.print(f"[green]ok[/] {escape(str(check))}: scenario {escape(repr(sc.name))}, {sc.duration:g} s, "

@@ -30,6 +30,9 @@ if str(HERE) not in sys.path:
 import fetch_fmus  # noqa: E402  (the example's own script)
 
 PAIR = ("MassSpringSubSystem1.fmu", "MassSpringSubSystem2.fmu")
+#: Held-out scenarios written 2026-12-22 with `surrosim scenarios --held-out study.toml --seed 3000001`,
+#: before any fit that used them: init's four (held-out-1..4) had been looked at by two builds (README).
+FRESH = [f"held-out-s3000001-{k}" for k in range(1, 5)]
 INIT = ["init", "--fmu", PAIR[0], "--fmu", PAIR[1], "--name", "mass_spring_fmu", "--out", "study.toml"]
 
 
@@ -61,7 +64,7 @@ def initialised(fmus, tmp_path_factory, request) -> Path:
 def test_init_writes_the_committed_study_and_held_out_scenarios(initialised):
     assert initialised.read_text(encoding="utf-8") == (HERE / "study.toml").read_text(encoding="utf-8")
     written = sorted(p.name for p in (initialised.parent / "validation").glob("*.json"))
-    assert written == sorted(p.name for p in (HERE / "validation").glob("*.json")) == [
+    assert written == sorted(p.name for p in (HERE / "validation").glob("held-out-?.json")) == [
         "held-out-1.json", "held-out-2.json", "held-out-3.json", "held-out-4.json"]
     for name in written:
         assert json.loads((initialised.parent / "validation" / name).read_text(encoding="utf-8")) == \
@@ -113,14 +116,17 @@ def test_the_coupled_pair_converges_to_the_monolithic_fmu_as_the_step_shrinks(in
 
 @pytest.mark.slow
 def test_a_quick_build_meets_the_acceptance_on_the_held_out_scenarios(initialised):
-    """The bar: the study as init wrote it, ``surrosim build --quick``, then ``surrosim validate --json``."""
+    """The bar: the study as init wrote it, ``surrosim build --quick``, then ``surrosim validate --json``,
+    on init's four held-out scenarios and the four fresh ones (FRESH) written before the next fit."""
+    for p in (HERE / "validation").glob("held-out-s*.json"):
+        shutil.copy(p, initialised.parent / "validation" / p.name)
     root = initialised.parent / "runs" / "quick"
     r = CliRunner().invoke(app, ["build", str(initialised), "--quick", "--out", str(root), "--workers", "2"])
     assert r.exit_code == 0, r.output
     r = CliRunner().invoke(app, ["validate", str(root), "--json"])
     assert r.exit_code == 0, r.output
     val = json.loads(r.output)
-    assert sorted(val["scenarios"]) == ["held-out-1", "held-out-2", "held-out-3", "held-out-4"]
+    assert sorted(val["scenarios"]) == ["held-out-1", "held-out-2", "held-out-3", "held-out-4", *FRESH]
     for name, sc in val["scenarios"].items():
         for o, res in sc["outputs"].items():
             assert res["max_abs_pre"] <= 20.0 and res["mean_abs_pre"] <= 10.0, (name, o, res)

@@ -27,8 +27,10 @@ from .engine import (
     default_out,
     format_metrics,
     format_validation,
+    held_out_scenarios,
     load_built_study,
     validate_built,
+    write_held_out,
 )
 from .init import init_fmu_study, init_study
 from .scenario import InputScenario, load_input_scenario, save_input_scenario
@@ -52,4 +54,4 @@ __all__ = ["Study", "SystemSpec", "StartSpec", "InputSpec", "OutputSpec", "Campa
            "load_built_study", "validate_built", "bench_built", "format_validation", "InputScenario", "load_input_scenario", "save_input_scenario",
            "INITIAL_FILE", "initial_state", "simulate_built", "simulate_reference", "run_scenario", "is_build",
            "RealtimeGSBM", "RealtimeSetup", "realtime_setup", "export_built_fmu",
-           "fmu_variables"]
+           "fmu_variables", "held_out_scenarios", "write_held_out"]

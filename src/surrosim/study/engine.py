@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from .._checks import did_you_mean
+from .._checks import did_you_mean, is_finite_number
 from .._jsonio import read_json, to_json_data, write_json
 from .._lock import study_lock
 from .._safeio import atomic_write_text, load_arrays, save_arrays
@@ -53,7 +53,7 @@ from ..surrogates.step_map import StepMap, load_step_map
 from ..system import System, SystemModel
 from .report import FIGURES, _file_name, plot_run, write_report
 from .scenario import load_input_scenario
-from .spec import TRAINING_SEED_SPAN, Study
+from .spec import MAX_DURATION, TRAINING_SEED_SPAN, Study
 from .starts import simulate_run, start_values, with_starts
 
 __all__ = ["STAGES", "build_study", "format_metrics", "validate_built", "bench_built", "format_validation", "analyze", "sample", "fit", "assemble", "validate", "bench", "MapSpec",
@@ -842,15 +842,10 @@ def _figure(root: Path, name: str, study: Study, frame: dict[str, np.ndarray], y
              y[:, [gsbm.output_names.index(c) for c in outs]], outs, judged["outputs"])
 
 
-def held_out_run(study: Study) -> tuple[np.ndarray, dict[str, Any]]:
-    """The long free run's inputs: a generated run of another recipe and seed than training.
-
-    Each input is excited by the time-varying generator kinds its training campaign does not
-    use (steps and ramps if it uses all six); an input trained only ``constant`` is held at a
-    new level (its held-out recipe is another level, not a motion it never saw). Seeded by
-    ``validation.free_run_seed``, which also draws the run's start values (``study.starts``,
-    ``recipe["start"]``).
-    """
+def _held_out_channels(study: Study) -> tuple[list[Any], dict[str, list[str]]]:
+    """Every input's held-out recipe: the time-varying generator kinds its training campaign does
+    not use (steps and ramps if it uses all six); an input trained only ``constant`` is held at a
+    new level (its held-out recipe is another level, not a motion it never saw)."""
     from ..sampling.signals import VARYING_KINDS, InputChannel
 
     channels, recipe = [], {}
@@ -861,6 +856,26 @@ def held_out_run(study: Study) -> tuple[np.ndarray, dict[str, Any]]:
             kinds = tuple(k for k in VARYING_KINDS if k not in i.excite) or ("steps", "ramps")
         channels.append(InputChannel(i.name, i.low, i.high, rate_limit=i.rate_limit, rest=i.rest, kinds=kinds))
         recipe[i.name] = list(kinds)
+    return channels, recipe
+
+
+def _check_held_out_seed(study: Study, seed: int, what: str) -> None:
+    c = study.campaign.seed
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63:
+        raise ValidationError(f"{what}: the seed must be an integer in [0, 2**63), got {seed!r}.")
+    if c <= seed <= c + TRAINING_SEED_SPAN:
+        raise ValidationError(f"{what}: seed {seed} is a training seed (campaign.seed = {c} and its coverage rounds "
+                              f"up to {c + TRAINING_SEED_SPAN}); a held-out scenario must use a seed training does "
+                              f"not.")
+
+
+def held_out_run(study: Study) -> tuple[np.ndarray, dict[str, Any]]:
+    """The long free run's inputs: a generated run of another recipe and seed than training.
+
+    The recipe is :func:`held_out_scenarios`'; seeded by ``validation.free_run_seed``, which also
+    draws the run's start values (``study.starts``, ``recipe["start"]``).
+    """
+    channels, recipe = _held_out_channels(study)
     d = study.validation.free_run_duration
     run = campaign_signals(channels, 1, d, study.system.dt, seed=study.validation.free_run_seed)[0]
     T = max(int(round(d / study.system.dt)), 1)
@@ -869,6 +884,97 @@ def held_out_run(study: Study) -> tuple[np.ndarray, dict[str, Any]]:
     if study.starts:
         out["start"] = start_values(study, 1, study.validation.free_run_seed)[0]
     return np.ascontiguousarray(run.inputs[:T]), out
+
+
+def _knots(t: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """Indices of the samples a piecewise-linear ``(t, U)`` needs: the ends and every sample that
+    its neighbours' line does not give (to 1e-12 of the column's scale)."""
+    if len(t) <= 2:
+        return np.arange(len(t))
+    scale = np.maximum(np.abs(U).max(axis=0), 1.0)
+    mid = U[:-2] + (U[2:] - U[:-2]) * ((t[1:-1] - t[:-2]) / (t[2:] - t[:-2]))[:, None]
+    bent = (np.abs(U[1:-1] - mid) > 1e-12 * scale).any(axis=1)
+    return np.concatenate([[0], 1 + np.flatnonzero(bent), [len(t) - 1]])
+
+
+def held_out_scenarios(study: Study, n: int, seed: int, *, duration: float | None = None,
+                       prefix: str | None = None) -> list[dict[str, Any]]:
+    """``n`` held-out scenario documents (version 2) of a generated recipe training does not use.
+
+    Every input is excited by the generator kinds its campaign does not use (an input trained
+    only ``constant`` by new levels), drawn by ``seed``, which also draws the start values of
+    the study's ``[start.*]`` variables. For a fresh validation set written before the next
+    fit (``surrosim scenarios --held-out STUDY.toml --seed S``): the seed is refused if training
+    uses it. Each document's time points are the knots of the generated signals (a constant run
+    is one point; a smooth one a point per step), so it reads back to the generated inputs.
+
+    Parameters
+    ----------
+    study : Study
+    n : int
+        Scenarios, >= 1.
+    seed : int
+        Not a training seed (``campaign.seed`` to ``campaign.seed`` + its coverage rounds).
+    duration : float or None, default=None
+        Seconds; default ``campaign.duration`` (a training run's length).
+    prefix : str or None, default=None
+        Names ``f"{prefix}-{k}"`` (k from 1); default ``f"held-out-s{seed}"``.
+    """
+    what = "held-out scenarios"
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ValidationError(f"{what}: the count must be an integer >= 1, got {n!r}.")
+    _check_held_out_seed(study, seed, what)
+    d = duration if duration is not None else study.campaign.duration
+    if not (is_finite_number(d) and 0 < d <= MAX_DURATION):
+        raise ValidationError(f"{what}: the duration must be in (0, {MAX_DURATION:g}] s, got {d!r}.")
+    channels, recipe = _held_out_channels(study)
+    dt = study.system.dt
+    runs = campaign_signals(channels, n, d, dt, seed=seed, design_method=study.campaign.design)
+    starts = start_values(study, n, seed)
+    T = max(int(round(d / dt)), 1)
+    prefix = prefix or f"held-out-s{seed}"
+    docs = []
+    for k, run in enumerate(runs):
+        U = run.inputs[:T + 1]
+        t = np.arange(len(U)) * dt
+        keep = _knots(t, U)
+        lo = np.array([i.low for i in study.inputs])
+        hi = np.array([i.high for i in study.inputs])
+        U = np.clip(U[keep], lo, hi)
+        drawn = ", ".join(f"{c} {'at a new level' if kind == 'constant' else kind}" for c, kind in run.kinds.items())
+        doc: dict[str, Any] = {
+            "format": "surrosim-scenario", "version": 2, "name": f"{prefix}-{k + 1}",
+            "description": f"held-out: inputs of kinds training does not use, or at new levels ({drawn}), drawn "
+                           f"with seed {seed} "
+                           f"(training draws with campaign.seed {study.campaign.seed}); written before any fit "
+                           f"that uses it",
+            "duration": float(d),
+            "inputs": {"time": [float(x) for x in t[keep]],
+                       **{i.name: [float(x) for x in U[:, j]] for j, i in enumerate(study.inputs)}}}
+        if starts[k]:
+            doc["start"] = starts[k]
+        docs.append(doc)
+    return docs
+
+
+def write_held_out(study: Study, folder: str | Path, n: int, seed: int, *, duration: float | None = None,
+                   prefix: str | None = None) -> list[Path]:
+    """Write :func:`held_out_scenarios` into ``folder`` (``<name>.json`` each, atomically), after
+    checking that each reads back as a scenario of the study and that none of the files exists
+    (nothing is written then)."""
+    from .scenario import scenario_from_doc
+
+    folder = Path(folder)
+    docs = held_out_scenarios(study, n, seed, duration=duration, prefix=prefix)
+    paths = [folder / f"{_file_name(d['name'])}.json" for d in docs]
+    there = [p for p in paths if p.exists()]
+    if there:
+        raise ValidationError(f"held-out scenarios: {str(there[0])!r} exists already; a held-out scenario is never "
+                              f"overwritten (choose another --seed or folder).")
+    for p, d in zip(paths, docs, strict=True):
+        scenario_from_doc(json.loads(json.dumps(d)), study.inputs, repr(str(p)), study.starts)
+    folder.mkdir(parents=True, exist_ok=True)
+    return [atomic_write_text(p, json.dumps(d, indent=1, allow_nan=False) + "\n") for p, d in zip(paths, docs, strict=True)]
 
 
 #: The resting check's disturbances: this many starts (the first undisturbed), each a pulse of

@@ -285,12 +285,15 @@ class Study:
         return next(i for i in self.inputs if i.name == name)
 
     @classmethod
-    def from_toml(cls, path: str | Path, *, check_system: bool = True, params: str | Path | None = None) -> Study:
+    def from_toml(cls, path: str | Path, *, check_system: bool = True, params: str | Path | None = None,
+                  check_scenarios: bool = True) -> Study:
         """Read and check a study file; every problem in one :class:`StudyError`.
 
         ``params`` replaces the file's ``system.params`` (``surrosim build --params``).
+        ``check_scenarios=False`` lets a ``validation.scenarios`` pattern match no file yet (for
+        writing the scenarios it names: ``surrosim scenarios --held-out``).
         """
-        return _parse(Path(path), check_system=check_system, params=params)
+        return _parse(Path(path), check_system=check_system, params=params, check_scenarios=check_scenarios)
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -406,7 +409,8 @@ _TOP = ("format", "version", "name", "description", "system", "fmus", "connectio
         "outputs", "start", "campaign", "fit", "validation", "realtime", "overrides")
 
 
-def _parse(path: Path, *, check_system: bool, params: str | Path | None = None) -> Study:
+def _parse(path: Path, *, check_system: bool, params: str | Path | None = None,
+           check_scenarios: bool = True) -> Study:
     where = str(path)
     try:
         st = path.stat()
@@ -461,7 +465,7 @@ def _parse(path: Path, *, check_system: bool, params: str | Path | None = None) 
     starts = _starts(r, doc)
     campaign = _campaign(r, doc)
     fit = _fit(r, doc)
-    validation = _validation(r, doc, base, campaign)
+    validation = _validation(r, doc, base, campaign, check_scenarios)
     rt = r.table(doc, "realtime", ("dt", "budget_us"))
     realtime = RealtimeSpec(dt=r.number(rt, "realtime", "dt", 1e-3, lo=MIN_DT, hi=MAX_DT) or 1e-3,
                             budget_us=r.number(rt, "realtime", "budget_us", 100.0, lo=0.0, hi=1e6, open_lo=True) or 100.0)
@@ -716,7 +720,8 @@ def _fit(r: _Reader, doc: Mapping[str, Any]) -> FitSpec:
                    cv=r.integer(t, "fit", "cv", d.cv, lo=2, hi=20))
 
 
-def _validation(r: _Reader, doc: Mapping[str, Any], base: Path, campaign: CampaignSpec) -> ValidationSpec:
+def _validation(r: _Reader, doc: Mapping[str, Any], base: Path, campaign: CampaignSpec,
+                check_scenarios: bool = True) -> ValidationSpec:
     t = r.table(doc, "validation", ("scenarios", "max_abs_pre", "mean_abs_pre", "free_run_duration", "free_run_seed"))
     d = ValidationSpec()
     files: list[Path] = []
@@ -724,7 +729,7 @@ def _validation(r: _Reader, doc: Mapping[str, Any], base: Path, campaign: Campai
         full = str(base / pattern)
         hits = sorted(Path(p).resolve() for p in glob.glob(full)) if glob.has_magic(pattern) else [Path(full).resolve()]
         hits = [h for h in hits if h.is_file()]
-        if not hits:
+        if not hits and check_scenarios:
             r.bad("validation.scenarios", f"{pattern!r} matches no file (relative to the study file: {full!r})")
         files += [h for h in hits if h not in files]
     mx = r.number(t, "validation", "max_abs_pre", d.max_abs_pre, lo=0.0, hi=1e6, open_lo=True) or d.max_abs_pre

@@ -65,3 +65,27 @@ def test_cli_bench_of_a_study_build_times_gsbm_and_references_in_one_run(toy_bui
     assert json.loads((toy_build.root / "bench.json").read_text()) == doc
     text = CliRunner().invoke(app, ["bench", str(toy_build.root)])
     assert text.exit_code == 0 and "ramps (" in text.output and "x" in text.output
+
+
+def test_cli_writes_fresh_held_out_scenarios_that_the_study_then_validates_on(tmp_path):
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from surrosim.cli import app
+
+    folder = shutil.copytree(TOY.parent, tmp_path / "toy")
+    study = folder / "study.toml"
+    study.write_text(study.read_text().replace('scenarios = ["ramps.json"]', 'scenarios = ["validation/*.json"]'))
+    cmd = ["scenarios", "--held-out", str(study), "--out", str(folder / "validation"), "--count", "2", "--duration", "3"]
+    r = CliRunner().invoke(app, [*cmd, "--seed", "41"])
+    assert r.exit_code == 0, r.output
+    assert "wrote 2 held-out scenarios" in r.output and "list them in validation.scenarios" in r.output
+    s = Study.from_toml(study)
+    assert [p.name for p in s.validation.scenarios] == ["held-out-s41-1.json", "held-out-s41-2.json"]
+    again = CliRunner().invoke(app, [*cmd, "--seed", "41"])
+    assert again.exit_code == 2 and "exists already" in again.output
+    train = CliRunner().invoke(app, [*cmd, "--seed", "1"])
+    assert train.exit_code == 2 and "seed 1 is a training seed" in train.output
+    noseed = CliRunner().invoke(app, cmd)
+    assert noseed.exit_code == 2 and "--held-out needs --seed" in noseed.output

@@ -141,6 +141,48 @@ def test_the_long_free_run_uses_other_generators_and_seed_than_training(toy_file
     assert U.min() >= -40.0 and U.max() <= 40.0
 
 
+def test_fresh_held_out_scenarios_read_back_as_the_generated_runs_of_untrained_kinds(toy_file, tmp_path):
+    from surrosim.sampling.signals import campaign_signals
+    from surrosim.study import held_out_scenarios, load_input_scenario, write_held_out
+    from surrosim.study.engine import _held_out_channels, campaign
+
+    study = Study.from_toml(toy_file)
+    docs = held_out_scenarios(study, 3, 31, duration=4.0)
+    assert [d["name"] for d in docs] == ["held-out-s31-1", "held-out-s31-2", "held-out-s31-3"]
+    assert held_out_scenarios(study, 3, 31, duration=4.0) == docs != held_out_scenarios(study, 3, 32, duration=4.0)
+    paths = write_held_out(study, tmp_path / "validation", 3, 31, duration=4.0)
+    runs = campaign_signals(_held_out_channels(study)[0], 3, 4.0, study.system.dt, seed=31)
+    train = campaign(study, quick=False)
+    for p, run in zip(paths, runs, strict=True):
+        sc = load_input_scenario(p, study.inputs)
+        U = sc.inputs(study.inputs, study.system.dt)
+        assert U.shape == (4000, 1) and run.kinds["force"] in {"steps", "ramps", "sine"}   # training: aprbs, chirp, smooth
+        np.testing.assert_allclose(U, np.clip(run.inputs[:4000], -40.0, 40.0), rtol=0, atol=1e-9)
+        assert run.kinds["force"] in sc.description and "seed 31" in sc.description
+        assert all(not np.array_equal(U[:500], r.inputs[:500]) for r in train)
+    assert json.loads(paths[0].read_text()) == docs[0]
+    # a steps or ramps run is written as its knots, not a point per step
+    assert min(len(d["inputs"]["time"]) for d in docs if "sine" not in d["description"]) < 200
+
+
+def test_held_out_scenarios_refuse_a_training_seed_and_never_overwrite(toy_file, tmp_path):
+    from surrosim.study import write_held_out
+
+    study = Study.from_toml(toy_file)
+    for seed in (0, 1, 2):   # campaign.seed 0 and its coverage rounds
+        with pytest.raises(ValidationError, match=rf"seed {seed} is a training seed \(campaign.seed = 0"):
+            write_held_out(study, tmp_path, 2, seed)
+    with pytest.raises(ValidationError, match="the count must be an integer >= 1, got 0"):
+        write_held_out(study, tmp_path, 0, 7)
+    with pytest.raises(ValidationError, match=r"the duration must be in \(0, "):
+        write_held_out(study, tmp_path, 1, 7, duration=-1.0)
+    [first] = write_held_out(study, tmp_path, 1, 7, duration=1.0)
+    before = first.read_bytes()
+    with pytest.raises(ValidationError, match="exists already; a held-out scenario is never overwritten"):
+        write_held_out(study, tmp_path, 2, 7, duration=2.0)
+    assert first.read_bytes() == before and not (tmp_path / "held-out-s7-2.json").exists()
+
+
 @pytest.mark.slow
 def test_validation_holds_the_resting_check_and_acceptance_needs_it(toy_build):
     val = json.loads((toy_build.root / "validation.json").read_text())

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 __all__ = [
     "SurrosimError",
+    "SamplingError",
     "WiringError",
     "ConvergenceError",
     "ModelFileError",
@@ -68,6 +69,14 @@ class NotWritableError(SurrosimError, PermissionError):
 
 class DivergenceError(SurrosimError, ArithmeticError):
     """A finished run's outputs hold NaN or infinity; names the model, the column and the time."""
+
+
+class SamplingError(SurrosimError, RuntimeError):
+    """More runs of a campaign failed than it allows; ``failed`` maps part id -> the error text."""
+
+    def __init__(self, message: str, failed: dict[str, str]):
+        super().__init__(message)
+        self.failed = dict(failed)
 
 
 class StudyError(SurrosimError, ValueError):

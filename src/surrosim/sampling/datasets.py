@@ -26,12 +26,14 @@ from .._jsonio import read_json
 from .._safeio import atomic_write, atomic_write_json, digest
 from ..errors import SurrosimError
 
-__all__ = ["DatasetError", "write_part", "read_part", "read_dataset", "finished_parts",
+__all__ = ["DatasetError", "write_part", "read_part", "read_dataset", "finished_parts", "record_failure", "FAILED_SUFFIX",
            "canonical_json", "config_hash", "StudyDataset", "MANIFEST", "PART_SUFFIX"]
 
 log = logging.getLogger(__name__)
 
 MANIFEST = "manifest.json"
+#: A run that raised (a crashing model) is recorded as ``<part>.failed.json``: finished, with no data.
+FAILED_SUFFIX = ".failed.json"
 PART_SUFFIX = ".parquet"
 _META_KEY = b"surrosim"
 _FORMAT = "surrosim-dataset"
@@ -184,6 +186,13 @@ def read_dataset(directory: str | os.PathLike, *, columns: list[str] | None = No
     return table if as_table else table.to_pandas()
 
 
+def record_failure(folder: str | os.PathLike, part_id: str, error: str, metadata: Mapping[str, Any]) -> Path:
+    """Record, atomically, that part ``part_id``'s run raised ``error`` (the exception's text):
+    ``<folder>/<part>.failed.json`` with ``metadata`` (scenario, seed, config hash...)."""
+    return atomic_write_json(Path(folder) / f"{part_id}{FAILED_SUFFIX}", {**dict(metadata), "part": part_id,
+                                                                          "error": error})
+
+
 # --------------------------------------------------------------------- study dataset
 class StudyDataset:
     """A folder of parts made under one config, identified by the config's SHA-256.
@@ -260,6 +269,22 @@ class StudyDataset:
         meta["config_sha256"] = self.config_sha256
         meta["part"] = part_id
         return write_part(self.part_path(part_id), data, meta)
+
+    def failed_path(self, part_id: str) -> Path:
+        """The failure record of part ``part_id`` (``<part>.failed.json``)."""
+        return self.part_path(part_id).with_suffix(FAILED_SUFFIX)
+
+    def has_failed(self, part_id: str) -> bool:
+        """True once part ``part_id``'s run is recorded as failed (it raised; no data)."""
+        return self.failed_path(part_id).is_file()
+
+    def failed(self) -> dict[str, str]:
+        """Part id -> error text of every run recorded as failed, sorted by id."""
+        out = {}
+        for p in sorted(self.path.glob(f"*{FAILED_SUFFIX}")):
+            doc = read_json(p, "failed run record", error=DatasetError)
+            out[p.name[: -len(FAILED_SUFFIX)]] = str(doc.get("error", "")) if isinstance(doc, dict) else ""
+        return out
 
     def part_ids(self) -> list[str]:
         """Ids of the finished parts, sorted."""

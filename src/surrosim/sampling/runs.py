@@ -20,9 +20,10 @@ from typing import Any
 import numpy as np
 
 from .._checks import check_positive
+from .._jsonio import to_json_data
 from .._safeio import digest
-from ..errors import ValidationError
-from .datasets import StudyDataset, write_part
+from ..errors import SamplingError, ValidationError
+from .datasets import StudyDataset, record_failure, write_part
 from .parallel import Progress, batch, default_workers, run_tasks
 
 __all__ = ["Scenario", "SampleRun", "sample_runs", "simulate_scenario", "resample"]
@@ -96,6 +97,9 @@ class SampleRun:
     scenario_seconds: float
     wall_s: float
     simulate_s: float = 0.0
+    #: part id -> the error its run raised, for every part of the call recorded as failed
+    #: (now or by an earlier, resumed call); only with ``max_failed > 0``
+    failed: dict[str, str] = field(default_factory=dict)
 
 
 def resample(inputs: np.ndarray, dt_in: float, dt_out: float) -> np.ndarray:
@@ -166,6 +170,7 @@ class _Task:
     states: bool | tuple[str, ...]
     write: bool
     jobs: tuple[tuple[Scenario, float | None, str], ...]
+    record_failures: bool = False
 
 
 _MODELS: dict[tuple[Any, float | None], tuple[Any, threading.Lock]] = {}
@@ -189,16 +194,27 @@ def _model_for(make_model: Callable[..., Any], dt: float | None) -> tuple[Any, t
         return _MODELS[key]
 
 
-def _run_task(task: _Task) -> list[tuple[str, bool, float, float]]:
+def _forget_model(make_model: Callable[..., Any], dt: float | None) -> None:
+    """Drop this process's cached model: the next run builds a fresh one (after a crash, a
+    model's state, or an FMU's instances, may be unusable)."""
+    try:
+        with _MODELS_LOCK:
+            _MODELS.pop((make_model, dt), None)
+    except TypeError:   # unhashable factory: never cached
+        pass
+
+
+def _run_task(task: _Task) -> list[tuple[str, bool, float, float, str | None]]:
     """Simulate a batch of scenarios and write one part each.
 
-    Returns ``(part, written, wall_s, simulated_s)`` per job.
+    Returns ``(part, written, wall_s, simulated_s, error)`` per job; ``error`` is the text of
+    the exception a run raised when ``task.record_failures`` (else it propagates).
     """
-    out = []
+    out: list[tuple[str, bool, float, float, str | None]] = []
     for scenario, dt, part in task.jobs:
         path = Path(task.folder) / f"{part}.parquet"
         if task.write and path.is_file():
-            out.append((part, False, 0.0, 0.0))
+            out.append((part, False, 0.0, 0.0, None))
             continue
         model, lock = _model_for(task.make_model, dt)
         with lock:
@@ -207,7 +223,20 @@ def _run_task(task: _Task) -> list[tuple[str, bool, float, float]]:
             if scenario.dt is not None and scenario.dt != step:
                 sc = dataclasses.replace(scenario, inputs=resample(scenario.inputs, scenario.dt, step), dt=step)
             t0 = _time.perf_counter()
-            record = task.simulate(model, sc)
+            try:
+                record = task.simulate(model, sc)
+            except Exception as exc:
+                _forget_model(task.make_model, dt)   # whatever happens next, not with this model
+                if not task.record_failures:
+                    raise
+                error = f"{type(exc).__name__}: {exc}"
+                log.warning("sample_runs: run %s failed: %s", part, error)
+                if task.write:
+                    record_failure(task.folder, part, error, {"scenario": scenario.id, "seed": scenario.seed,
+                                                              "dt": step, "config_sha256": task.config_sha256,
+                                                              "scenario_meta": to_json_data(dict(scenario.meta))})
+                out.append((part, False, _time.perf_counter() - t0, 0.0, error))
+                continue
             wall = _time.perf_counter() - t0
         if task.write:
             meta = {"config_sha256": task.config_sha256, "part": part, "scenario": scenario.id,
@@ -217,7 +246,7 @@ def _run_task(task: _Task) -> list[tuple[str, bool, float, float]]:
                     "state_columns": _kept_states(record, task.states),
                     "scenario_meta": dict(scenario.meta), "simulate_wall_s": wall}
             write_part(path, _record_columns(record, scenario, step, task.states), meta)
-        out.append((part, True, wall, record.time.shape[0] * step))
+        out.append((part, True, wall, record.time.shape[0] * step, None))
     return out
 
 
@@ -227,7 +256,7 @@ def sample_runs(make_model: Callable[..., Any], scenarios: Sequence[Scenario], *
                 record: bool = True, states: bool | Sequence[str] = True,
                 simulate: Callable[[Any, Scenario], Any] = simulate_scenario,
                 n_batches: int | None = None, on_mismatch: str = "raise",
-                progress: Progress | None = None) -> SampleRun:
+                progress: Progress | None = None, max_failed: float = 0.0) -> SampleRun:
     """Run a model over scenarios in parallel, one Parquet part per scenario (and step); resumable.
 
     Parameters
@@ -264,6 +293,14 @@ def sample_runs(make_model: Callable[..., Any], scenarios: Sequence[Scenario], *
         simulations share a task and a slow one does not idle the others).
     on_mismatch : {"raise", "subfolder"}, default="raise"
         See :class:`StudyDataset`.
+    max_failed : float, default=0.0
+        Share of the parts whose run may raise (a model that crashes in some states: an FMU
+        returning Error or Fatal, a solver that fails) in [0, 1). ``0``: the first exception
+        propagates, as from any task. Above 0, a run that raises is recorded as failed
+        (``<part>.failed.json`` with the exception's text; the process's model is built again
+        for its next run) and the others go on; :class:`SamplingError` is raised at the end
+        if more than ``max_failed`` of the parts failed. A failed part counts as finished: a
+        resumed call does not run it again (delete its ``.failed.json`` to retry it).
 
     Returns
     -------
@@ -278,6 +315,8 @@ def sample_runs(make_model: Callable[..., Any], scenarios: Sequence[Scenario], *
     """
     if not callable(make_model) or not callable(simulate):
         raise ValidationError("sample_runs: make_model and simulate must be callables.")
+    if isinstance(max_failed, bool) or not isinstance(max_failed, (int, float)) or not 0.0 <= max_failed < 1.0:
+        raise ValidationError(f"sample_runs: max_failed = {max_failed!r} must be a share of the runs in [0, 1).")
     scenarios = list(scenarios)
     for s in scenarios:
         if not isinstance(s, Scenario):
@@ -309,8 +348,11 @@ def sample_runs(make_model: Callable[..., Any], scenarios: Sequence[Scenario], *
             if dataset is not None:
                 dataset.part_path(part)  # validates the id as a file name
             jobs.append((s, dt, part))
-    skipped = [p for _, _, p in jobs if dataset is not None and dataset.has_part(p)]
-    pending = [j for j in jobs if dataset is None or not dataset.has_part(j[2])]
+    def finished(part: str) -> bool:
+        return dataset is not None and (dataset.has_part(part) or (max_failed > 0 and dataset.has_failed(part)))
+
+    skipped = [p for _, _, p in jobs if finished(p)]
+    pending = [j for j in jobs if not finished(j[2])]
     if dataset is not None:
         stale = dataset.remove_stale()
         if stale:
@@ -322,13 +364,28 @@ def sample_runs(make_model: Callable[..., Any], scenarios: Sequence[Scenario], *
     folder = str(dataset.path.absolute()) if dataset is not None else ""
     sha = dataset.config_sha256 if dataset is not None else ""
     keep = states if isinstance(states, bool) else tuple(states)
-    tasks = [_Task(make_model, simulate, folder, sha, keep, bool(record), tuple(b))
+    tasks = [_Task(make_model, simulate, folder, sha, keep, bool(record), tuple(b), max_failed > 0)
              for b in batch(pending, nb)]
     log.info("sample_runs: %d parts to run, %d already finished, %d tasks.", len(pending), len(skipped), len(tasks))
     results = run_tasks(_run_task, tasks, workers=workers, scheduler=scheduler, progress=progress)
     done = [row for r in results for row in r]
-    written = [p for p, w, _, _ in done if w]
-    skipped += [p for p, w, _, _ in done if not w]
-    seconds = float(sum(sim for _, w, _, sim in done if w))
-    busy = float(sum(w for _, ok, w, _ in done if ok))
-    return SampleRun(dataset, tuple(written), tuple(skipped), seconds, _time.perf_counter() - t_start, busy)
+    written = [p for p, w, _, _, _ in done if w]
+    skipped += [p for p, w, _, _, e in done if not w and e is None]
+    seconds = float(sum(sim for _, w, _, sim, _ in done if w))
+    busy = float(sum(w for _, ok, w, _, _ in done if ok))
+    failed = {p: e for p, _, _, _, e in done if e is not None}
+    if dataset is not None and max_failed > 0:   # and those an earlier, resumed call recorded
+        earlier = dataset.failed()
+        failed.update({p: earlier[p] for _, _, p in jobs if p in earlier})
+        skipped = [p for p in skipped if p not in failed]
+    failed = dict(sorted(failed.items()))
+    if len(failed) > max_failed * len(jobs):
+        listed = "\n".join(f"  - {p}: {e}" for p, e in list(failed.items())[:5])
+        more = f"\n  ... and {len(failed) - 5} more" if len(failed) > 5 else ""
+        where = f" (recorded as <part>.failed.json in {str(dataset.path)!r}; delete them to run those again)" \
+            if dataset is not None else ""
+        raise SamplingError(f"sample_runs: {len(failed)} of {len(jobs)} runs failed, more than the "
+                            f"{max_failed:.0%} allowed{where}:\n{listed}{more}", failed)
+    return SampleRun(dataset, tuple(written), tuple(skipped), seconds, _time.perf_counter() - t_start, busy,
+                     failed)
+

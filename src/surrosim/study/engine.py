@@ -256,11 +256,14 @@ def sample(study: Study, root: Path, quick: bool = False, workers: int | None = 
     written, skipped, sim_s = 0, 0, 0.0
     rounds = []
     duration = study.campaign.quick_duration if quick else study.campaign.duration
+    failed: dict[str, str] = {}
     for k in range(COVERAGE_ROUNDS + 1):
         folder = root / ("dataset" if k == 0 else f"dataset+{k}")
         run = sample_runs(_factory(study), scenarios, out_dir=folder, config={**config, "round": k},
-                          workers=workers, scheduler=scheduler, progress=progress, states=keep, simulate=simulate_run)
+                          workers=workers, scheduler=scheduler, progress=progress, states=keep, simulate=simulate_run,
+                          max_failed=study.campaign.max_failed)
         written, skipped, sim_s = written + len(run.written), skipped + len(run.skipped), sim_s + run.simulate_s
+        failed.update({(p if k == 0 else f"{folder.name}/{p}"): e for p, e in run.failed.items()})
         cov = coverage(root, study.output_names, upto=k)
         rounds.append({"round": k, "runs": [s.id for s in scenarios],
                        "excited": {s.id: s.meta["excited"] for s in scenarios}, "coverage": cov})
@@ -273,7 +276,12 @@ def sample(study: Study, root: Path, quick: bool = False, workers: int | None = 
     doc = {"format": 1, "runs": [r for x in rounds for r in x["runs"]],
            "excited": {k: v for x in rounds for k, v in x["excited"].items()}, "coverage": rounds[-1]["coverage"],
            "rounds": rounds, "seconds": sum(len(x["runs"]) for x in rounds) * duration,
-           "parts_written": written, "parts_skipped": skipped, "wall_s": time.perf_counter() - t0, "simulate_s": sim_s}
+           "parts_written": written, "parts_skipped": skipped, "wall_s": time.perf_counter() - t0, "simulate_s": sim_s,
+           # runs the reference failed in (within campaign.max_failed of each round): left out of training
+           "failed": failed, "max_failed": study.campaign.max_failed}
+    if failed:
+        log.warning("%s: the reference failed in %d of %d runs, left out of training (campaign.max_failed = %g)",
+                    study.name, len(failed), len(doc["runs"]), study.campaign.max_failed)
     write_json(root / "sample.json", doc)
     return doc
 
@@ -1304,7 +1312,13 @@ def format_metrics(res: BuildResult) -> str:
             lines.append(f"overrides: {m['overrides']}")
     samp = res.root / "sample.json"
     if samp.is_file():
-        cov = (read_json(samp, "sample report", error=ModelFileError) or {}).get("coverage", {})
+        sdoc = read_json(samp, "sample report", error=ModelFileError) or {}
+        if sdoc.get("failed"):
+            first = next(iter(sdoc["failed"].items()))
+            lines.append(f"warning: the reference failed in {len(sdoc['failed'])} of {len(sdoc.get('runs', []))} "
+                         f"training runs, left out (campaign.max_failed = {sdoc.get('max_failed')}); first: "
+                         f"{first[0]}: {first[1][:200]}")
+        cov = sdoc.get("coverage", {})
         for c, v in cov.items():
             if v.get("warn"):
                 lines.append(f"warning: {v['fullest_bin_share']:.0%} of the training rows put {c} in one of "

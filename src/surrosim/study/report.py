@@ -125,6 +125,10 @@ def write_report(root: str | Path) -> Path:
         parts.append(f"<p>{len(samp.get('runs', []))} runs, {_num(samp.get('seconds'))} s simulated; "
                      f"{sum(len(v) == len(next(iter(subs.values()), [])) for v in subs.values()) if subs else 0} of them "
                      f"excite every input, the others a subset.</p>")
+        if samp.get("failed"):
+            parts.append(f"<p>The reference failed in {len(samp['failed'])} runs, left out of training "
+                         f"(campaign.max_failed = {_num(samp.get('max_failed'))}):</p>")
+            parts.append(_table(["run", "error"], [[p, e[:300]] for p, e in samp["failed"].items()], None))
         cov = samp.get("coverage", {})
         parts.append(_table(["judged output", "min", "max", "rows in the fullest of 20 bins"],
                             [[c, _num(v["min"]), _num(v["max"]), f"{v['fullest_bin_share']:.0%}"] for c, v in cov.items()],

@@ -178,7 +178,9 @@ class OutputSpec:
 class CampaignSpec:
     """The training campaign: ``runs`` generated runs of ``duration`` s (the quick budget's
     ``quick_runs`` x ``quick_duration``), their generator parameters from a ``design``, ``seed``;
-    ``subsets``: most runs excite a random subset of the inputs, the others held at rest."""
+    ``subsets``: most runs excite a random subset of the inputs, the others held at rest;
+    ``max_failed``: the share of runs the reference may fail in (raise: an FMU returning Error
+    or Fatal) and the build still go on without them."""
 
     seed: int = 0
     runs: int = 32
@@ -187,6 +189,7 @@ class CampaignSpec:
     quick_runs: int = 6
     quick_duration: float = 10.0
     subsets: bool = True
+    max_failed: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -696,7 +699,8 @@ def _outputs(r: _Reader, doc: Mapping[str, Any]) -> tuple[OutputSpec, ...]:
 
 
 def _campaign(r: _Reader, doc: Mapping[str, Any]) -> CampaignSpec:
-    t = r.table(doc, "campaign", ("seed", "runs", "duration", "design", "quick_runs", "quick_duration", "subsets"))
+    t = r.table(doc, "campaign", ("seed", "runs", "duration", "design", "quick_runs", "quick_duration", "subsets",
+                                  "max_failed"))
     d = CampaignSpec()
     runs = r.integer(t, "campaign", "runs", d.runs, lo=2, hi=MAX_RUNS)
     quick_runs = r.integer(t, "campaign", "quick_runs", min(d.quick_runs, runs), lo=2, hi=MAX_RUNS)
@@ -708,7 +712,8 @@ def _campaign(r: _Reader, doc: Mapping[str, Any]) -> CampaignSpec:
                         quick_runs=quick_runs,
                         quick_duration=r.number(t, "campaign", "quick_duration", d.quick_duration, lo=0.0,
                                                 hi=MAX_DURATION, open_lo=True) or d.quick_duration,
-                        subsets=r.boolean(t, "campaign", "subsets", d.subsets))
+                        subsets=r.boolean(t, "campaign", "subsets", d.subsets),
+                        max_failed=r.number(t, "campaign", "max_failed", d.max_failed, lo=0.0, hi=0.5) or 0.0)
 
 
 def _fit(r: _Reader, doc: Mapping[str, Any]) -> FitSpec:

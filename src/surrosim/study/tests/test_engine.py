@@ -453,3 +453,44 @@ def test_two_scenarios_of_one_name_are_refused_not_overwritten(toy_build, toy_fi
     with pytest.raises(StudyError, match=r"scenario names \['ramps'\] are used twice"):
         validate(two, toy_build.root)
     assert (toy_build.root / "validation.json").read_bytes() == before
+
+
+def _failing_in_run_2(model, scenario):
+    from surrosim.study.starts import simulate_run
+
+    if scenario.id == "run-002":
+        raise ArithmeticError("the reference's solver diverged (on purpose)")
+    return simulate_run(model, scenario)
+
+
+def test_runs_the_reference_fails_in_are_left_out_within_max_failed_and_refused_above(toy_file, tmp_path,
+                                                                                       monkeypatch):
+    import dataclasses
+
+    import surrosim.study.engine as engine
+    from surrosim.errors import SamplingError
+
+    monkeypatch.setattr(engine, "simulate_run", _failing_in_run_2)
+    study = Study.from_toml(toy_file)
+    assert study.campaign.max_failed == 0.05                                   # 1 of the 6 quick runs is too many
+    with pytest.raises(SamplingError, match=r"(?s)1 of 6 runs failed, more than the 5% allowed.*run-002: "
+                                            r"ArithmeticError: the reference's solver diverged"):
+        build_study(study, tmp_path / "strict", quick=True, workers=1, stages=("analyze", "sample"))
+    lenient = dataclasses.replace(study, campaign=dataclasses.replace(study.campaign, max_failed=0.2))
+    build_study(lenient, tmp_path / "ok", quick=True, workers=1, stages=("analyze", "sample"))
+    doc = json.loads((tmp_path / "ok" / "sample.json").read_text())
+    assert doc["failed"] == {"run-002": "ArithmeticError: the reference's solver diverged (on purpose)"}
+    assert doc["max_failed"] == 0.2 and "run-002" in doc["runs"]
+    parts = sorted(p.name for p in (tmp_path / "ok" / "dataset").glob("run-*"))
+    assert "run-002.failed.json" in parts and "run-002.parquet" not in parts and "run-003.parquet" in parts
+    assert "the reference failed in 1 of" in engine.format_metrics(engine.BuildResult(tmp_path / "ok", (), (), {}))
+
+
+def test_max_failed_is_a_share_of_the_runs_up_to_a_half(toy_file, tmp_path):
+    import shutil
+
+    text = toy_file.read_text().replace("quick_duration = 8.0", "quick_duration = 8.0\nmax_failed = 0.7")
+    folder = shutil.copytree(toy_file.parent, tmp_path / "toy", ignore=shutil.ignore_patterns("__pycache__"))
+    (folder / "study.toml").write_text(text)
+    with pytest.raises(StudyError, match=r"campaign.max_failed: 0.7 is outside \(expected a number in \[0, 0.5\]\)"):
+        Study.from_toml(folder / "study.toml")

@@ -8,9 +8,11 @@ cannot be obtained the tests FAIL with the reason.
 from __future__ import annotations
 
 import ctypes
+import json
 import logging
 import sys
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -534,3 +536,43 @@ def test_start_values_that_cannot_be_set_are_refused(wheel_fmus):
         m.reset(start={"left": 1.0})
     with pytest.raises(ValidationError, match=r"start 'k2' is an input"):
         m.reset(start={"right.k2": 1.0})
+
+
+# ----------------------------------------------------------------------------- a crashing FMU in a campaign
+@dataclass(frozen=True)
+class _ProbeFactory:
+    """The probe FMU failing at ``fail_at`` s, as a one-subsystem model (hashable: cached per process)."""
+
+    path: str
+    fail_at: float
+
+    def __call__(self) -> SystemModel:
+        return SystemModel(System([FMUSubsystem(self.path, name="probe", parameters={"fail_at": self.fail_at})],
+                                  dt=0.01))
+
+
+def test_a_run_the_fmu_crashes_in_is_recorded_failed_and_the_campaign_goes_on(probe_fmus, tmp_path):
+    from surrosim.errors import SamplingError
+    from surrosim.sampling import Scenario, sample_runs
+
+    make = _ProbeFactory(str(probe_fmus[False]), fail_at=0.05)
+    short, long_ = np.tile([1.0, 0.0, 2.0, 1.0], (3, 1)), np.tile([1.0, 0.0, 2.0, 1.0], (8, 1))
+    runs = [Scenario("a", short), Scenario("crash", long_), Scenario("b", short), Scenario("c", 0.5 * short)]
+    # the default: the FMU's error stops the campaign, as before
+    with pytest.raises(SurrosimError, match="fmi2DoStep returned Fatal at t = 0.05 s"):
+        sample_runs(make, runs, out_dir=tmp_path / "strict", config={}, workers=1)
+    done = sample_runs(make, runs, out_dir=tmp_path / "ds", config={}, workers=1, max_failed=0.3)
+    assert list(done.failed) == ["crash"] and "fmi2DoStep returned Fatal at t = 0.05 s" in done.failed["crash"]
+    assert "probe failed on purpose at t = 0.050" in done.failed["crash"]         # the FMU's own message
+    assert sorted(done.written) == ["a", "b", "c"]    # after Fatal, the next runs get a fresh FMU instance
+    assert done.dataset.part_ids() == ["a", "b", "c"] and done.dataset.failed() == done.failed
+    rec = json.loads(done.dataset.failed_path("crash").read_text())
+    assert rec["scenario"] == "crash" and rec["error"] == done.failed["crash"]
+    # resumed: the failed run is not run again, and still reported
+    again = sample_runs(make, runs, out_dir=tmp_path / "ds", config={}, workers=1, max_failed=0.3)
+    assert again.written == () and sorted(again.skipped) == ["a", "b", "c"] and again.failed == done.failed
+    # more failures than allowed: the campaign finishes, then refuses, naming each run and its error
+    with pytest.raises(SamplingError, match=r"(?s)1 of 4 runs failed, more than the 20% allowed.*delete them to "
+                                            r"run those again.*- crash: SurrosimError: .*returned Fatal") as err:
+        sample_runs(make, runs, out_dir=tmp_path / "tight", config={}, workers=1, max_failed=0.2)
+    assert list(err.value.failed) == ["crash"] and (tmp_path / "tight" / "c.parquet").is_file()

@@ -379,3 +379,24 @@ def test_ports_rename_external_inputs_and_fixed_start_values_hold_in_every_run(t
     with pytest.raises(StudyError, match=r"fmus: output signal 'v1' is produced by 'left' and 'right' \(fmus\[0\], "
                                          r"fmus\[1\]\); rename it on all but one with ports"):
         Study.from_toml(p)
+
+
+def test_a_process_pool_samples_the_fmus_as_one_process_does(tmp_path, gemseo_linux):
+    """Each worker process builds its own System, so its own instance of every FMU (most FMUs are
+    not thread-safe): two processes give the serial dataset, part for part, bit for bit."""
+    import dataclasses
+
+    import pyarrow.parquet as pq
+
+    from surrosim.sampling import sample_runs
+    from surrosim.study.engine import _factory
+
+    s = Study.from_toml(_folder(tmp_path, gemseo_linux))
+    runs = [dataclasses.replace(r, inputs=r.inputs[:1500]) for r in campaign(s, quick=True)[:6]]
+    serial = sample_runs(_factory(s), runs, out_dir=tmp_path / "one", config={}, workers=1, simulate=simulate_run)
+    pool = sample_runs(_factory(s), runs, out_dir=tmp_path / "two", config={}, workers=2, simulate=simulate_run)
+    assert sorted(serial.written) == sorted(pool.written) == sorted(r.id for r in runs)
+    for r in runs:
+        a = pq.read_table(tmp_path / "one" / f"{r.id}.parquet")
+        b = pq.read_table(tmp_path / "two" / f"{r.id}.parquet")
+        assert a.equals(b), r.id

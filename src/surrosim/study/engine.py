@@ -195,6 +195,9 @@ def analyze(study: Study, root: Path, quick: bool = False) -> dict[str, Any]:
         dec = decompose(system, tear=study.decomposition.threshold, inputs=inputs)
     doc = {"format": 1, "study": study.name, "tear": mode, "threshold": study.decomposition.threshold,
            "lag_error_runs": [r.id for r in runs], "lag_error_seconds": T * system.dt, **dec.to_dict()}
+    fmus = {s.name: s.analysis() for s in system.subsystems if hasattr(s, "analysis")}
+    if fmus:   # what FMI could not say, and how each FMU's state is handled
+        doc["fmus"] = fmus
     write_json(root / "decomposition.json", doc)
     return doc
 

@@ -127,6 +127,8 @@ def _guess_range(v: Any) -> tuple[float, float, str]:
     """A variable's declared ``[min, max]``, or one around its start value (said in the comment)."""
     if v.min is not None and v.max is not None and v.min < v.max:
         return float(v.min), float(v.max), ""
+    if v.type == "Boolean":
+        return 0.0, 1.0, "Boolean: false or true"
     s = v.start
     if s is not None and s != 0 and math.isfinite(s):
         lo, hi = sorted((0.5 * s, 2.0 * s))
@@ -274,8 +276,9 @@ def fmu_study_text(fmus: Sequence[str | Path], *, folder: Path, name: str | None
         for p in sub.outputs:
             floor = 0.05 * max(abs(float(p.range[0])), abs(float(p.range[1]))) if p.range is not None else 1.0
             floor = floor if floor > 0 else 1.0
-            lines += ["", f"[outputs.{p.name}]   # {p.unit}, from {inst}" + (f": {p.doc}" if p.doc else ""),
-                      f"floor = {floor:.6g}"]
+            for c in p.columns:   # an FMI 3.0 array output: one judged column per value
+                lines += ["", f"[outputs.{c}]   # {p.unit}, from {inst}" + (f": {p.doc}" if p.doc else ""),
+                          f"floor = {floor:.6g}"]
     dims = len(ports) + len(starts)
     runs, quick = min(max(32, 32 * dims), 2000), min(max(6, 16 * dims), 1000)
     lines += ["", f"# {dims} campaign dimensions (levels and start values): {runs} runs, {quick} with --quick.",

@@ -116,6 +116,13 @@ def write_report(root: str | Path) -> Path:
         torn = dec.get("torn") or []
         parts.append("<p>torn: " + (", ".join(_e(f"{t['consumer']}.{t['port']}") for t in torn) or "none")
                      + f" (tear = {_e(dec.get('tear'))}, threshold {_num(dec.get('threshold'))} % max |PRE|).</p>")
+        if dec.get("fmus"):
+            parts.append(_table(["FMU", "file, FMI", "outputs taken to depend on every input", "state",
+                                 "inputs held at their start"],
+                                [[k, f"{f['file']}, FMI {f['fmi_version']}", ", ".join(f["dependencies"]["every_input"])
+                                  or "none (all declared)", f["state"],
+                                  ", ".join(f"{n} = {v!r}" for n, v in f["held_inputs"].items()) or "none"]
+                                 for k, f in dec["fmus"].items()]))
     else:
         parts.append("<p>not run.</p>")
     samp = _read(root, "sample.json")

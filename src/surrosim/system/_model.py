@@ -135,6 +135,11 @@ class SystemModel:
         if bad:
             raise ValidationError(f"SystemModel: unknown output columns {bad}{did_you_mean(bad[0], self.signal_columns)}.")
         self._ext_cols = np.array([self.signal_columns.index(c) for c in self.input_names], dtype=np.int64)
+        starts: dict[str, float] = {}
+        for s in system.subsystems:   # the first consumer's start value, for an input several read
+            starts = {**s.input_starts(), **starts}
+        #: the external inputs' values when reset is given no u0 (0, or a consumer's start value)
+        self.input_starts = np.array([starts.get(c, 0.0) for c in self.input_names], dtype=np.float64)
         self._out_cols = np.array([self.signal_columns.index(c) for c in self.output_names], dtype=np.int64)
         nv, nx = self._c["nv"], self._c["nx"]
         self._V = np.zeros((n, nv))
@@ -182,8 +187,7 @@ class SystemModel:
             else:
                 held.reset(self.t)
         self._V[:] = 0.0
-        if u0 is not None:
-            self._V[:, self._ext_cols] = self._ext(u0)
+        self._V[:, self._ext_cols] = self._ext(u0) if u0 is not None else self.input_starts
         for _ in range(2):
             self._VP[:] = self._V
             self._c["outputs"](self.P, self.t, self.dt, self._V, self._VP, self._X, self._W, self._ITER,

@@ -324,6 +324,14 @@ class Subsystem:
         """
         return None
 
+    def input_starts(self) -> dict[str, float]:
+        """Values of input columns before anyone sets them (column -> value; default none: 0).
+
+        A :class:`~surrosim.system.SystemModel` reset without ``u0`` holds its external inputs
+        there. An FMU's inputs hold their declared start values (0 may not even be valid for
+        them: an enumeration of items 1, 2, 3)."""
+        return {}
+
     def initial_state(self, n: int = 1) -> np.ndarray:
         """State after reset, shape ``(n, n_states)``; subclasses may derive it from params."""
         x0 = np.concatenate([np.full(s.size, s.initial, dtype=np.float64) for s in self.states]) \

@@ -1,4 +1,4 @@
-"""FMI 2.0 co-simulation FMUs as subsystems of a System, through FMPy (the ``fmu`` extra).
+"""FMI 2.0 and 3.0 co-simulation FMUs as subsystems of a System, through FMPy (the ``fmu`` extra).
 
 An :class:`FMUSubsystem` reads an FMU's ``modelDescription.xml``: its inputs and outputs become
 ports (unit, range from ``min``/``max``, description), its parameters are settable by name,
@@ -18,6 +18,7 @@ import itertools
 import keyword
 import logging
 import math
+import os
 import re
 import shutil
 import tempfile
@@ -33,15 +34,22 @@ import numpy as np
 from .._checks import did_you_mean, is_finite_number
 from ..errors import MissingDependencyError, SurrosimError, ValidationError
 from ._ports import Port
-from ._subsystem import Subsystem, _snake
+from ._subsystem import Subsystem
 
 __all__ = ["FMUSubsystem", "FMUVariable", "FMUInstances", "FMUState"]
 
 log = logging.getLogger(__name__)
 
 _INSTALL = "pip install 'surrosim[fmu]'"
-#: FMI types a port or parameter may have, and how its value travels as a float.
-_PORT_TYPES = ("Real", "Integer", "Enumeration", "Boolean")
+#: FMI types a port or parameter may have (FMI 2.0, then 3.0), carried as floats.
+_REAL_TYPES = ("Real", "Float64", "Float32")
+_INTEGER_TYPES = ("Integer", "Enumeration", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64")
+_PORT_TYPES = _REAL_TYPES + _INTEGER_TYPES + ("Boolean",)
+#: the C type of one value of each FMI type, by the kind of call that moves it (``fmi2SetReal``, ``fmi3SetInt32``)
+_CTYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean2": ctypes.c_int,
+           "Float64": ctypes.c_double, "Float32": ctypes.c_float, "Int8": ctypes.c_int8, "UInt8": ctypes.c_uint8,
+           "Int16": ctypes.c_int16, "UInt16": ctypes.c_uint16, "Int32": ctypes.c_int32, "UInt32": ctypes.c_uint32,
+           "Int64": ctypes.c_int64, "UInt64": ctypes.c_uint64, "Boolean3": ctypes.c_bool}
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 #: messages kept per FMU instance for error reports
 _LOG_KEPT = 64
@@ -71,7 +79,10 @@ def _route(env: Any, name: bytes, status: int, category: bytes, message: bytes) 
 
 
 def _claim_logger() -> None:
-    """Point FMPy's process-wide formatting proxy at :func:`_route` (another FMPy user may have taken it)."""
+    """Point FMPy's process-wide formatting proxy at :func:`_route` (another FMPy user may have taken it);
+    nothing before an FMI 2.0 instance set it up (FMI 3.0 messages need no proxy)."""
+    if not _LOGGER:
+        return
     probe = _LOGGER["probe"]
     probe.logger = _LOGGER["thunk"]
     _LOGGER["add"](_LOGGER["ref"])
@@ -91,6 +102,31 @@ def _callbacks(env: int) -> Any:
     cb.componentEnvironment = env
     fmpy_logging.addLoggerProxy(ctypes.byref(cb))  # formats the FMU's printf-style messages, then calls _route
     return cb
+
+
+def _callbacks3(env: int) -> Any:
+    """The FMI 3.0 log-message callback for instance ``env`` (FMI 3.0 messages come formatted): :func:`_route`."""
+    from fmpy import fmi3
+
+    def route(instance_env: Any, status: int, category: bytes, message: bytes) -> None:
+        _route(env, b"", status, category, message)
+
+    return fmi3.fmi3LogMessageCallback(route)
+
+
+def _instantiate3(fmu: Any, log_message: Any, env: int) -> None:
+    """``fmi3InstantiateCoSimulation`` with this module's logger (FMPy's ``instantiate`` passes no environment)."""
+    from fmpy import fmi3
+
+    fmu.logMessage = log_message   # referenced while the instance lives
+    fmu.intermediateUpdate = fmi3.fmi3IntermediateUpdateCallback()
+    resources = os.path.join(fmu.unzipDirectory, "resources") + os.path.sep
+    fmu.component = fmu.fmi3InstantiateCoSimulation(
+        fmu.instanceName.encode("utf-8"), fmu.guid.encode("utf-8"), resources.encode("utf-8"),
+        fmi3.fmi3Boolean(False), fmi3.fmi3Boolean(True), fmi3.fmi3Boolean(False), fmi3.fmi3Boolean(False),
+        (fmi3.fmi3ValueReference * 0)(), 0, fmi3.fmi3InstanceEnvironment(env), log_message, fmu.intermediateUpdate)
+    if not fmu.component:
+        raise SurrosimError("fmi3InstantiateCoSimulation returned no instance")
 
 
 def _fmpy() -> tuple[Any, Any, Any]:
@@ -126,6 +162,8 @@ class FMUVariable:
     description : str
     initial : str or None
         ``"exact"``, ``"approx"`` or ``"calculated"`` (FMPy fills in the FMI 2.0 default).
+    size : int
+        Values it holds: 1, or the product of an FMI 3.0 array variable's dimensions.
     """
 
     name: str
@@ -139,6 +177,7 @@ class FMUVariable:
     start: float | None
     description: str
     initial: str | None = None
+    size: int = 1
 
 
 def _number(text: Any) -> float | None:
@@ -152,14 +191,36 @@ def _number(text: Any) -> float | None:
         return None
 
 
-def _variable(v: Any) -> FMUVariable:
+def _variable(v: Any, by_vr: Mapping[int, Any] | None = None) -> FMUVariable:
     dt = v.declaredType
     unit = v.unit or (dt.unit if dt is not None else None)
     lo = v.min if v.min is not None else (dt.min if dt is not None else None)
     hi = v.max if v.max is not None else (dt.max if dt is not None else None)
+    items = [_number(i.value) for i in (getattr(dt, "items", None) or ())] if v.type == "Enumeration" else []
+    if items and None not in items:   # an enumeration's range: its items' values
+        lo = min(items) if lo is None else lo
+        hi = max(items) if hi is None else hi
+    start = v.start
+    size = 1
+    for d in getattr(v, "dimensions", None) or ():   # FMI 3.0 arrays: a fixed size, or a structural parameter's
+        n = _number(d.start) if d.start is not None else None
+        if n is None and d.valueReference is not None and by_vr is not None and int(d.valueReference) in by_vr:
+            n = _number(by_vr[int(d.valueReference)].start)
+        if n is None or n < 1 or n != int(n):
+            raise ValidationError(f"FMU variable {v.name!r}: an array dimension of unknown size (start "
+                                  f"{d.start!r}, valueReference {d.valueReference!r})")
+        size *= int(n)
+    if isinstance(start, str) and size > 1:   # an array's start is its values, space-separated
+        start = start.split()[0] if start.split() else None
     return FMUVariable(name=v.name, value_reference=int(v.valueReference), type=v.type, causality=v.causality,
-                       variability=v.variability, unit=unit, min=_number(lo), max=_number(hi), start=_number(v.start),
-                       description=(v.description or "").strip(), initial=v.initial)
+                       variability=v.variability, unit=unit, min=_number(lo), max=_number(hi), start=_number(start),
+                       description=(v.description or "").strip(), initial=v.initial, size=size)
+
+
+def _model_snake(name: str) -> str:
+    """An FMU model name in snake_case, acronyms kept whole (``MassSpringSubSystem1`` ->
+    ``mass_spring_sub_system1``, ``FMU3Model`` -> ``fmu3_model``)."""
+    return re.sub(r"(?<=[a-z0-9])(?=[A-Z])|(?<=[A-Z])(?=[A-Z][a-z])", "_", name).lower()
 
 
 def _port_name(name: str) -> str:
@@ -190,20 +251,21 @@ def _read(path: Path, fmpy: Any) -> Any:
     except Exception as exc:  # FMPy raises plain Exceptions (schema, XML syntax) with the details
         raise ValidationError(f"{who}: its modelDescription.xml cannot be read ({type(exc).__name__}: {exc}).") from exc
     version = str(md.fmiVersion)
-    if not version.startswith("2."):
-        raise ValidationError(f"{who} is an FMI {version} FMU; FMUSubsystem takes FMI 2.0 co-simulation FMUs "
-                              f"(FMI {version} is not supported yet): export the model as an FMI 2.0 co-simulation FMU.")
+    if not version.startswith(("2.", "3.")):
+        raise ValidationError(f"{who} is an FMI {version} FMU; FMUSubsystem takes FMI 2.0 and 3.0 co-simulation "
+                              f"FMUs: export the model as an FMI 2.0 or 3.0 co-simulation FMU.")
     if md.coSimulation is None:
         raise ValidationError(f"{who} is a Model Exchange FMU only (its modelDescription.xml has no <CoSimulation> "
                               f"element): FMUSubsystem needs a co-simulation FMU, which brings its own solver and "
-                              f"steps itself. Export the model for co-simulation (FMI 2.0 CS, e.g. OpenModelica's "
-                              f"buildModelFMU(..., fmuType=\"cs\")).")
-    lib = f"binaries/{fmpy.platform}/{md.coSimulation.modelIdentifier}{fmpy.sharedLibraryExtension}"
+                              f"steps itself. Export the model for co-simulation (FMI 2.0 or 3.0 CS, e.g. "
+                              f"OpenModelica's buildModelFMU(..., fmuType=\"cs\")).")
+    folder = fmpy.platform_tuple if version.startswith("3.") else fmpy.platform
+    lib = f"binaries/{folder}/{md.coSimulation.modelIdentifier}{fmpy.sharedLibraryExtension}"
     if lib not in names:
         have = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2 and n.split("/")[1]})
         has = f"it has binaries for {', '.join(have)} only" if have else "it has no binaries at all"
         raise ValidationError(f"{who} has no binary for this platform: it needs {lib}, but {has}. Export the FMU "
-                              f"on (or for) {fmpy.platform}.")
+                              f"on (or for) {folder}.")
     return md
 
 
@@ -226,7 +288,7 @@ def _value(who: str, value: Any, v: FMUVariable, what: str) -> tuple[float, str 
         return float(bool(value)), None
     if not is_finite_number(value):
         return math.nan, f"{who} = {value!r} must be a finite number"
-    if v.type in ("Integer", "Enumeration") and float(value) != int(value):
+    if v.type in _INTEGER_TYPES and float(value) != int(value):
         return math.nan, f"{who} = {value!r} must be an integer ({v.type} {what})"
     x = float(value)
     lo = -math.inf if v.min is None else v.min
@@ -238,12 +300,12 @@ def _value(who: str, value: Any, v: FMUVariable, what: str) -> tuple[float, str 
 
 
 class FMUSubsystem(Subsystem):
-    """An FMI 2.0 co-simulation FMU as a subsystem, stepped through FMPy.
+    """An FMI 2.0 or 3.0 co-simulation FMU as a subsystem, stepped through FMPy.
 
     Parameters
     ----------
     path : path-like
-        The ``.fmu`` file (FMI 2.0, with ``<CoSimulation>`` and a binary for this platform).
+        The ``.fmu`` file (FMI 2.0 or 3.0, with ``<CoSimulation>`` and a binary for this platform).
     name : str or None, default=None
         Instance name in the System; defaults to the snake_case model name
         (``MassSpringSubSystem1`` -> ``mass_spring_sub_system1``).
@@ -272,9 +334,13 @@ class FMUSubsystem(Subsystem):
 
     Notes
     -----
-    Ports are the FMU's inputs and outputs of type Real (Integer, Enumeration and Boolean
-    ones are carried as floats: rounded, resp. nonzero, on the way in), named by their FMU
-    names made snake_case (``"body.x"`` -> ``body_x``); ``fmu_variables`` maps each port back.
+    Ports are the FMU's inputs and outputs of type Real (FMI 3.0: Float64, Float32; Integer,
+    Enumeration, FMI 3.0's Int8 to UInt64, and Boolean ones are carried as floats: rounded,
+    resp. nonzero, on the way in), named by their FMU names made snake_case (``"body.x"`` ->
+    ``body_x``); ``fmu_variables`` maps each port back. An FMI 3.0 array variable is one port
+    of its size (its values in the FMU's order). Inputs of other types (String, Binary, Clock)
+    are no ports: they keep their start values (:attr:`held_inputs`); outputs of those types
+    are not read (:attr:`unread_outputs`).
     A port's unit is the declared one (or ``"1"``), its range ``(min, max)`` where the FMU
     declares both, its doc the description. An output whose ``ModelStructure/Outputs``
     entry lists no ``dependencies`` attribute depends on every input (the conservative
@@ -300,7 +366,9 @@ class FMUSubsystem(Subsystem):
         cs = md.coSimulation
         self.model_name: str = md.modelName
         self.fmi_version: str = str(md.fmiVersion)
-        self.guid: str = md.guid
+        #: FMI 3.0 (else 2.0): which C API the instances are called through
+        self.fmi3: bool = self.fmi_version.startswith("3.")
+        self.guid: str = md.guid   # FMI 3.0: the instantiationToken
         self.model_identifier: str = cs.modelIdentifier
         #: whether the FMU can save and restore its state (``canGetAndSetFMUstate``)
         self.can_get_and_set_state: bool = bool(cs.canGetAndSetFMUstate)
@@ -310,14 +378,23 @@ class FMUSubsystem(Subsystem):
         self.tolerance: float | None = _number(exp.tolerance) if exp is not None else None
         self.log_categories: tuple[str, ...] = tuple(c.name for c in (md.logCategories or ()))
         self.debug_logging = bool(debug_logging)
-        variables = [_variable(v) for v in md.modelVariables]
+        by_vr = {int(v.valueReference): v for v in md.modelVariables}
+        try:
+            variables = [_variable(v, by_vr) for v in md.modelVariables]
+        except ValidationError as exc:
+            raise ValidationError(f"{who}: {exc}") from None
         problems: list[str] = []
-        ins = [v for v in variables if v.causality == "input"]
-        outs = [v for v in variables if v.causality == "output"]
-        for v in ins + outs:
-            if v.type not in _PORT_TYPES:
-                problems.append(f"{v.causality} {v.name!r} is of type {v.type}; FMUSubsystem carries {', '.join(_PORT_TYPES)} "
-                                f"variables only")
+        ins = [v for v in variables if v.causality == "input" and v.type in _PORT_TYPES]
+        outs = [v for v in variables if v.causality == "output" and v.type in _PORT_TYPES]
+        #: inputs of a type no port carries (String, Binary, Clock): held at their start values (FMU name -> start)
+        self.held_inputs: dict[str, Any] = {v.name: next((x.start for x in md.modelVariables if x.name == v.name), None)
+                                            for v in variables if v.causality == "input" and v.type not in _PORT_TYPES}
+        #: outputs of a type no port carries, not read (FMU name -> FMI type)
+        self.unread_outputs: dict[str, str] = {v.name: v.type for v in variables
+                                               if v.causality == "output" and v.type not in _PORT_TYPES}
+        for held in self.held_inputs:
+            log.info("FMUSubsystem %s: input %r is of type %s, not a port: it keeps its start value %r", self.path.name,
+                     held, self._type_of(variables, held), self.held_inputs[held])
         port_of: dict[str, str] = {}
         for v in ins + outs:
             p = _port_name(v.name)
@@ -330,17 +407,21 @@ class FMUSubsystem(Subsystem):
 
         def port(v: FMUVariable) -> Port:
             rng = (v.min, v.max) if v.min is not None and v.max is not None and v.min <= v.max else None
-            return Port(port_of[v.name], unit=v.unit or "1", range=rng, doc=v.description)
+            return Port(port_of[v.name], unit=v.unit or "1", range=rng, doc=v.description, size=v.size)
 
         self.inputs = tuple(port(v) for v in ins)
         self.outputs = tuple(port(v) for v in outs)
         feed: dict[str, tuple[str, ...]] = {}
+        declared = set()
         for unknown in md.outputs:
-            if unknown.dependencies is None:  # none declared: every input (the default of Subsystem)
+            if unknown.dependencies is None or unknown.variable.name not in port_of:  # none declared: every input
                 continue
+            declared.add(unknown.variable.name)
             named = {d.name for d in unknown.dependencies}
             feed[port_of[unknown.variable.name]] = tuple(port_of[v.name] for v in ins if v.name in named)
         self.feedthrough = feed
+        #: outputs (FMU names) whose ModelStructure entry lists no dependencies: taken to depend on every input
+        self.undeclared_dependencies: tuple[str, ...] = tuple(v.name for v in outs if v.name not in declared)
         self._in_vars = tuple(ins)
         self._out_vars = tuple(outs)
         if tearable is not None and not isinstance(tearable, Mapping):
@@ -348,7 +429,7 @@ class FMUSubsystem(Subsystem):
         self.tearable = {port_of.get(k, k): r for k, r in (tearable or {}).items()}
         renames = None if ports is None else (
             {port_of.get(k, k): v for k, v in ports.items()} if isinstance(ports, Mapping) else ports)
-        default = _port_name(_snake(md.modelName))
+        default = _port_name(_model_snake(md.modelName))
         super().__init__(None, name=name if name is not None else default, ports=renames)
         #: this instance's port name -> the FMU's variable name
         self.fmu_variables: dict[str, str] = {p.name: v.name for p, v in
@@ -369,6 +450,10 @@ class FMUSubsystem(Subsystem):
         self._tmp: str | None = None
         #: the first Fatal status of any instance of this FMU (its library copy), described; then no call is allowed
         self._fatal: list[str] = []
+
+    @staticmethod
+    def _type_of(variables: list[FMUVariable], name: str) -> str:
+        return next(v.type for v in variables if v.name == name)
 
     # ------------------------------------------------------------------ declarations
     def _check_parameters(self, parameters: Mapping[str, Any] | None, variables: list[FMUVariable]) -> dict[str, float]:
@@ -435,7 +520,7 @@ class FMUSubsystem(Subsystem):
                     problems.append(f"start {key!r} is an input: it is a port, fed through the System")
                 else:
                     problems.append(f"start {key!r} cannot be set before initialization (causality {w.causality!r}, "
-                                    f"variability {w.variability!r}, initial {w.initial!r}; FMI 2.0 sets start values "
+                                    f"variability {w.variability!r}, initial {w.initial!r}; FMI sets start values "
                                     f"of variables with initial=\"exact\" or \"approx\" only)")
                 continue
             x, why = _value(f"start {key!r}", value, v, "variable")
@@ -445,6 +530,36 @@ class FMUSubsystem(Subsystem):
                 out[key] = x
         if problems:
             raise ValidationError(f"{who}: " + "; ".join(problems) + ".")
+        return out
+
+    def analysis(self) -> dict[str, Any]:
+        """What the analysis says of this FMU: its file and FMI version, which outputs' dependencies
+        are declared and which are taken as every input (the conservative default), how its state is
+        saved, and its inputs that are no ports."""
+        undeclared = [self.fmu_variables_inverse[n] for n in self.undeclared_dependencies]
+        return {"file": self.path.name, "fmi_version": self.fmi_version, "model": self.model_name,
+                "dependencies": {"declared": sorted(o.name for o in self.outputs if o.name not in undeclared),
+                                 "every_input": undeclared,
+                                 "note": ("outputs in every_input declare no dependencies in ModelStructure: each is "
+                                          "taken to depend on every input (the conservative default)")
+                                 if undeclared else "every output declares its dependencies"},
+                "state": (f"fmi{self.fmi_version[0]}GetFMUState/SetFMUState" if self.can_get_and_set_state else
+                          "cannot be saved (canGetAndSetFMUstate=\"false\"): to go back, reset and run again from "
+                          "the start"),
+                "held_inputs": {k: v for k, v in self.held_inputs.items()},
+                "unread_outputs": dict(self.unread_outputs)}
+
+    @property
+    def fmu_variables_inverse(self) -> dict[str, str]:
+        """The FMU's variable name -> this instance's port name."""
+        return {v: p for p, v in self.fmu_variables.items()}
+
+    def input_starts(self) -> dict[str, float]:
+        """Each input column's declared start value (what the FMU holds until it is set; else 0)."""
+        out = {}
+        for p, v in zip(self.inputs, self._in_vars, strict=True):
+            for c in p.columns:
+                out[c] = v.start if v.start is not None else 0.0
         return out
 
     def fmu_variable(self, port: str) -> FMUVariable:
@@ -485,7 +600,7 @@ class _Slave:
     """One FMU instance, its callbacks and the messages it logged."""
 
     __slots__ = ("fmu", "label", "messages", "callbacks", "alive", "fresh", "failed", "generation", "env",
-                 "fatal", "set_direct", "set_all", "get_out", "do_step")
+                 "fatal", "set_direct", "set_all", "get_out", "do_step", "step_flags")
 
     def __init__(self, fmu: Any, label: str, messages: collections.deque, callbacks: Any, generation: int, env: int,
                  fatal: list[str]):
@@ -501,47 +616,63 @@ class _Slave:
         self.generation = generation
 
 
+def _kind(v: FMUVariable, fmi3: bool) -> str:
+    """The FMI type whose ``fmi<2|3>Set<kind>``/``Get<kind>`` moves ``v``'s values (Enumeration: Integer, FMI 3.0 Int64)."""
+    if v.type == "Enumeration":
+        return "Int64" if fmi3 else "Integer"
+    return v.type
+
+
 class _Group:
-    """Values of one FMI type moved in one call: ctypes value references and a buffer with a NumPy view."""
+    """Values of one FMI type moved in one call: ctypes value references and a buffer with a NumPy view.
 
-    __slots__ = ("kind", "vr", "n", "buf", "view", "pos")
+    ``args`` are the call's arguments after the instance: ``(vr, nvr, values)`` in FMI 2.0,
+    ``(vr, nvr, values, nValues)`` in FMI 3.0 (an array variable holds several values).
+    """
 
-    def __init__(self, kind: str, vrs: list[int], pos: list[int], fmi2: Any):
+    __slots__ = ("kind", "vr", "n", "buf", "view", "pos", "args", "real", "boolean")
+
+    def __init__(self, kind: str, vrs: list[int], pos: list[int], fmi3: bool):
         self.kind = kind
         self.n = len(vrs)
-        self.vr = (fmi2.fmi2ValueReference * self.n)(*vrs)
-        ctype, dtype = (fmi2.fmi2Real, np.float64) if kind == "Real" else (ctypes.c_int, np.int32)
-        self.buf = (ctype * self.n)()
-        self.view = np.frombuffer(self.buf, dtype=dtype)
+        self.vr = (ctypes.c_uint * self.n)(*vrs)   # fmi2ValueReference and fmi3ValueReference: unsigned int
+        ctype = _CTYPES[kind + ("3" if fmi3 else "2") if kind == "Boolean" else kind]
+        self.buf = (ctype * len(pos))()
+        self.view = np.ctypeslib.as_array(self.buf)
+        self.real = kind in _REAL_TYPES
+        self.boolean = kind == "Boolean"
         contiguous = pos == list(range(pos[0], pos[0] + len(pos)))
         self.pos: Any = slice(pos[0], pos[0] + len(pos)) if contiguous else np.array(pos, dtype=np.intp)
+        self.args = (self.vr, self.n, self.buf, len(pos)) if fmi3 else (self.vr, self.n, self.buf)
 
 
 def _put(g: _Group, u: np.ndarray) -> None:
-    """Copy the group's inputs from ``u`` into its buffer (Integer rounded, Boolean nonzero)."""
-    if g.kind == "Real":
+    """Copy the group's inputs from ``u`` into its buffer (integers rounded, Boolean nonzero)."""
+    if g.real:
         g.view[:] = u[g.pos]
-    elif g.kind == "Integer":
-        g.view[:] = np.rint(u[g.pos])
-    else:
+    elif g.boolean:
         g.view[:] = u[g.pos] != 0
+    else:
+        g.view[:] = np.rint(u[g.pos])
 
 
-def _groups(variables: tuple[FMUVariable, ...], positions: list[int], fmi2: Any) -> list[_Group]:
+def _groups(variables: tuple[FMUVariable, ...], positions: list[int], fmi3: bool) -> list[_Group]:
+    """One group per call kind; ``positions[k]`` is where variable ``k``'s first value sits in the
+    port vector (an array variable's values follow it)."""
     by: dict[str, tuple[list[int], list[int]]] = {}
     for v, j in zip(variables, positions, strict=True):
-        kind = "Integer" if v.type == "Enumeration" else v.type
-        vrs, pos = by.setdefault(kind, ([], []))
+        vrs, pos = by.setdefault(_kind(v, fmi3), ([], []))
         vrs.append(v.value_reference)
-        pos.append(j)
-    return [_Group(kind, vrs, pos, fmi2) for kind, (vrs, pos) in by.items()]
+        pos.extend(range(j, j + v.size))
+    return [_Group(kind, vrs, pos, fmi3) for kind, (vrs, pos) in by.items()]
 
 
 def _check_alive(sub: FMUSubsystem) -> None:
     """Refuse any further call into an FMU one of whose instances returned Fatal."""
     if sub._fatal:
         raise SurrosimError(f"FMUSubsystem {sub.name!r} ({str(sub.path)!r}): an instance of the FMU returned Fatal, "
-                            f"after which FMI 2.0 allows no call to any of its instances (not even a reset); build a "
+                            f"after which FMI {sub.fmi_version[:3]} allows no call to any of its instances (not even a "
+                            f"reset); build a "
                             f"new FMUSubsystem from the file (a fresh copy of its library) and a new SystemModel. "
                             f"The failure: {sub._fatal[0]}")
 
@@ -550,7 +681,7 @@ def _free_states(slaves: list[_Slave], handles: list[Any], generations: list[int
     for s, h, g in zip(slaves, handles, generations, strict=True):
         if s.alive and s.generation == g and not s.fatal:
             try:
-                s.fmu.freeFMUstate(h)
+                s.fmu.freeFMUState(h)
             except Exception as exc:  # a finalizer must not raise; the FMU frees it with its instance
                 log.debug("FMU %s: fmi2FreeFMUstate failed (%s)", s.label, exc)
 
@@ -628,16 +759,18 @@ class FMUInstances:
             j += p.size
         direct = {d for o in sub.outputs for d in sub.direct_inputs(o.name)}
         names = [p.name for p in sub.inputs]
-        self._in_all = _groups(sub._in_vars, in_pos, fmi2) if sub.inputs else []
+        v3 = sub.fmi3
+        self._api = "fmi3" if v3 else "fmi2"
+        self._in_all = _groups(sub._in_vars, in_pos, v3) if sub.inputs else []
         dvars = tuple(v for v, nm in zip(sub._in_vars, names, strict=True) if nm in direct)
         dpos = [k for k, nm in zip(in_pos, names, strict=True) if nm in direct]
-        self._in_direct = _groups(dvars, dpos, fmi2) if dvars else []
-        self._out = _groups(sub._out_vars, list(range(len(sub.outputs))), fmi2) if sub.outputs else []
+        self._in_direct = _groups(dvars, dpos, v3) if dvars else []
+        out_pos = list(itertools.accumulate([0] + [p.size for p in sub.outputs]))[:-1]
+        self._out = _groups(sub._out_vars, out_pos, v3) if sub.outputs else []
         self._params = []
         for pname, value in sub.parameters.items():
             v = sub.parameter_info[pname]
-            kind = "Integer" if v.type == "Enumeration" else v.type
-            self._params.append((kind, v.value_reference, value))
+            self._params.append((_kind(v, v3), v.value_reference, value))
         self._starts: dict[str, float] = dict(sub.start)
         self._slaves: list[_Slave | None] = [None] * n
         self._state_finalizers: list[Any] = []
@@ -672,21 +805,31 @@ class FMUInstances:
         debug = sub.debug_logging
         env = next(_ENV_IDS)
         _ROUTES[env] = (messages, label, sub.path.name, debug)
-        callbacks = _callbacks(env)
+        callbacks = _callbacks3(env) if sub.fmi3 else _callbacks(env)
         try:
-            fmu = fmi2.FMU2Slave(guid=sub.guid, unzipDirectory=sub._unzipped(), modelIdentifier=sub.model_identifier,
-                                 instanceName=label)
+            if sub.fmi3:
+                from fmpy import fmi3
+
+                fmu = fmi3.FMU3Slave(guid=sub.guid, unzipDirectory=sub._unzipped(),
+                                     modelIdentifier=sub.model_identifier, instanceName=label)
+            else:
+                fmu = fmi2.FMU2Slave(guid=sub.guid, unzipDirectory=sub._unzipped(),
+                                     modelIdentifier=sub.model_identifier, instanceName=label)
         except Exception as exc:  # FMPy: "Cannot find shared library" / "Failed to load shared library ..."
             _ROUTES.pop(env, None)
             raise SurrosimError(f"{self._who(i)}: cannot load its binary: {exc}") from exc
         slave = _Slave(fmu, label, messages, callbacks, generation, env, sub._fatal)
         try:
-            _claim_logger()
-            fmu.instantiate(callbacks=callbacks, loggingOn=True)
+            if sub.fmi3:
+                _instantiate3(fmu, callbacks, env)
+            else:
+                _claim_logger()
+                fmu.instantiate(callbacks=callbacks, loggingOn=True)
         except Exception as exc:
             fmu.freeLibrary()
             _ROUTES.pop(env, None)
-            raise SurrosimError(f"{self._who(i)}: fmi2Instantiate failed; {self._log_text(slave)}.") from exc
+            raise SurrosimError(f"{self._who(i)}: {self._api}Instantiate{'CoSimulation' if sub.fmi3 else ''} failed; "
+                                f"{self._log_text(slave)}.") from exc
         slave.alive = True
         chatty = any(st == 0 for st, _ in messages)
         if chatty and not debug and sub.log_categories:
@@ -699,11 +842,14 @@ class FMUInstances:
 
     def _bind(self, s: _Slave) -> None:
         """Precompute one instance's FMI calls: the library's functions, as FMPy typed them, called directly."""
-        dll = s.fmu.dll
-        s.set_direct = [(getattr(dll, f"fmi2Set{g.kind}"), f"fmi2Set{g.kind}", g) for g in self._in_direct]
-        s.set_all = [(getattr(dll, f"fmi2Set{g.kind}"), f"fmi2Set{g.kind}", g) for g in self._in_all]
-        s.get_out = [(getattr(dll, f"fmi2Get{g.kind}"), f"fmi2Get{g.kind}", g) for g in self._out]
-        s.do_step = dll.fmi2DoStep
+        dll, a = s.fmu.dll, self._api
+        s.set_direct = [(getattr(dll, f"{a}Set{g.kind}"), f"{a}Set{g.kind}", g) for g in self._in_direct]
+        s.set_all = [(getattr(dll, f"{a}Set{g.kind}"), f"{a}Set{g.kind}", g) for g in self._in_all]
+        s.get_out = [(getattr(dll, f"{a}Get{g.kind}"), f"{a}Get{g.kind}", g) for g in self._out]
+        s.do_step = getattr(dll, f"{a}DoStep")
+        if self.sub.fmi3:   # fmi3DoStep's out-arguments: eventHandlingNeeded, terminateSimulation, earlyReturn, lastSuccessfulTime
+            flags = (ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double())
+            s.step_flags = (flags, tuple(ctypes.byref(f) for f in flags))
 
     def _bind_all(self) -> None:
         for s in self._slaves:
@@ -722,7 +868,7 @@ class FMUInstances:
         values = list(self._params)
         for name, value in starts.items():
             v = self.sub.start_info[name]
-            values.append(("Integer" if v.type == "Enumeration" else v.type, v.value_reference, value))
+            values.append((_kind(v, self.sub.fmi3), v.value_reference, value))
         self._starts = starts
         _check_alive(self.sub)
         _claim_logger()
@@ -744,15 +890,15 @@ class FMUInstances:
             s.failed = 0
             fmu = s.fmu
             try:
-                fmu.setupExperiment(tolerance=self.sub.tolerance, startTime=t0)
+                if not self.sub.fmi3:   # FMI 3.0 gives the tolerance and start time on entering initialization
+                    fmu.setupExperiment(tolerance=self.sub.tolerance, startTime=t0)
                 for kind, vr, value in values:
-                    if kind == "Real":
-                        fmu.setReal([vr], [value])
-                    elif kind == "Integer":
-                        fmu.setInteger([vr], [int(value)])
-                    else:
-                        fmu.setBoolean([vr], [bool(value)])
-                fmu.enterInitializationMode()
+                    cast = float if kind in _REAL_TYPES else bool if kind == "Boolean" else int
+                    getattr(fmu, f"set{kind}")([vr], [cast(value)])
+                if self.sub.fmi3:
+                    fmu.enterInitializationMode(tolerance=self.sub.tolerance, startTime=t0)
+                else:
+                    fmu.enterInitializationMode()
                 fmu.exitInitializationMode()
             except self._call_error as exc:
                 raise self._fail(i, t0, exc, f"initialization{self._param_note()}") from exc
@@ -775,7 +921,7 @@ class FMUInstances:
         s.failed = max(s.failed, int(exc.status))
         status = _STATUS[exc.status] if 0 <= exc.status < len(_STATUS) else str(exc.status)
         hint = ""
-        if exc.function == "fmi2DoStep" and self.sub.default_step is not None and \
+        if exc.function.endswith("DoStep") and self.sub.default_step is not None and \
                 not math.isclose(self.sub.default_step, self.dt, rel_tol=1e-9):
             hint = (f"; the FMU's DefaultExperiment stepSize is {self.sub.default_step:g} s and the System's dt "
                     f"{self.dt:g} s")
@@ -796,11 +942,11 @@ class FMUInstances:
         try:
             for call, name, g in s.set_direct:
                 _put(g, u)
-                r = call(c, g.vr, g.n, g.buf)
+                r = call(c, *g.args)
                 if r > 1:
                     raise self._call_error(name, r)
             for call, name, g in s.get_out:
-                r = call(c, g.vr, g.n, g.buf)
+                r = call(c, *g.args)
                 if r > 1:
                     raise self._call_error(name, r)
                 y[g.pos] = g.view
@@ -816,14 +962,23 @@ class FMUInstances:
         try:
             for call, name, g in s.set_all:
                 _put(g, u)
-                r = call(c, g.vr, g.n, g.buf)
+                r = call(c, *g.args)
                 if r > 1:
                     raise self._call_error(name, r)
-            r = s.do_step(c, t, dt, self._no_rollback)
+            if self.sub.fmi3:
+                flags, refs = s.step_flags
+                r = s.do_step(c, t, dt, bool(self._no_rollback), *refs)
+                if r <= 1 and flags[1].value:   # terminateSimulation: the FMU cannot go on
+                    raise self._call_error("fmi3DoStep", 3)
+            else:
+                r = s.do_step(c, t, dt, self._no_rollback)
             if r > 1:
-                raise self._call_error("fmi2DoStep", r)
+                raise self._call_error(f"{self._api}DoStep", r)
         except self._call_error as exc:
-            raise self._fail(i, t, exc, f"step of {float(dt):g} s") from exc
+            what = f"step of {float(dt):g} s"
+            if self.sub.fmi3 and s.step_flags[0][1].value:
+                what += ", the FMU asked to terminate the simulation"
+            raise self._fail(i, t, exc, what) from exc
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> FMUState:
@@ -838,10 +993,10 @@ class FMUInstances:
         handles = []
         for i, s in enumerate(self._slaves):
             try:
-                handles.append(s.fmu.getFMUstate())
+                handles.append(s.fmu.getFMUState())
             except self._call_error as exc:
                 for s2, h in zip(self._slaves, handles, strict=False):
-                    s2.fmu.freeFMUstate(h)
+                    s2.fmu.freeFMUState(h)
                 raise self._fail(i, None, exc, "saving its state") from exc
         return FMUState(self, handles)
 
@@ -859,7 +1014,7 @@ class FMUInstances:
                 raise ValidationError(f"{self._who(i)}: the saved state belongs to an FMU instance that was replaced "
                                       f"since (after a failure, reset instantiates it again); take a new state.")
             try:
-                s.fmu.setFMUstate(h)
+                s.fmu.setFMUState(h)
             except self._call_error as exc:
                 raise self._fail(i, None, exc, "restoring its state") from exc
             s.failed = 0

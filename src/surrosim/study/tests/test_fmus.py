@@ -400,3 +400,26 @@ def test_a_process_pool_samples_the_fmus_as_one_process_does(tmp_path, gemseo_li
         a = pq.read_table(tmp_path / "one" / f"{r.id}.parquet")
         b = pq.read_table(tmp_path / "two" / f"{r.id}.parquet")
         assert a.equals(b), r.id
+
+
+def test_init_and_the_analysis_of_an_fmi3_fmu(tmp_path, gemseo_linux):
+    """FMU3Model.fmu (FMI 3.0, pythonfmu3): init writes a study that loads, every array value a judged
+    column, the Boolean and enumeration inputs within their values; the analysis says what FMI left open."""
+    from surrosim.study import build_study
+
+    shutil.copy(gemseo_linux / "FMU3Model.fmu", tmp_path / "FMU3Model.fmu")
+    out = init_fmu_study([tmp_path / "FMU3Model.fmu"], tmp_path / "study.toml", scenarios=2)
+    doc = tomllib.loads(out.read_text(encoding="utf-8"))
+    assert doc["inputs"]["boolean"]["range"] == [0.0, 1.0] and doc["inputs"]["enumeration"]["range"] == [1.0, 3.0]
+    assert "string" not in doc["inputs"]                                   # a String input is no port
+    s = Study.from_toml(out)
+    assert s.output_names == ("output", "vector_0", "vector_1", "vector_2", "vector_3", "vector_4")
+    build_study(s, tmp_path / "runs", quick=True, workers=1, stages=("analyze",))
+    dec = json.loads((tmp_path / "runs" / "decomposition.json").read_text())
+    f = dec["fmus"]["fmu3_model"]
+    assert f["fmi_version"] == "3.0" and f["dependencies"]["every_input"] == ["output", "vector"]
+    assert "conservative default" in f["dependencies"]["note"] and f["held_inputs"] == {"string": "foo"}
+    assert f["state"].startswith("cannot be saved") and dec["submodels"][0]["members"] == ["fmu3_model"]
+    # a training run of its campaign on the reference
+    rec = simulate_run(reference_model(s), campaign(s, quick=True)[0])
+    assert np.all(np.diff(rec.signal("output")[:, 0]) > 0)               # output grows by the increment each step

@@ -223,7 +223,7 @@ def test_parameters_are_set_and_checked(probe_fmus, wheel_fmus):
 
 
 # ----------------------------------------------------------------------------- bad files
-def test_files_that_are_not_fmi2_co_simulation_fmus_are_refused(tmp_path, wheel_fmus):
+def test_files_that_are_not_co_simulation_fmus_are_refused(tmp_path, wheel_fmus):
     text = tmp_path / "notes.fmu"
     text.write_text("not a zip", encoding="utf-8")
     with pytest.raises(ValidationError, match="is not an FMU: .* not a zip archive"):
@@ -235,8 +235,18 @@ def test_files_that_are_not_fmi2_co_simulation_fmus_are_refused(tmp_path, wheel_
         FMUSubsystem(empty)
     with pytest.raises(ValidationError, match="does not exist"):
         FMUSubsystem(tmp_path / "missing.fmu")
-    with pytest.raises(ValidationError, match=r"FMI 3\.0 FMU; FMUSubsystem takes FMI 2\.0 co-simulation FMUs"):
-        FMUSubsystem(linux(wheel_fmus, "FMU3Model"))
+    one = rewritten(linux(wheel_fmus, "Mass_Damper"), tmp_path / "fmi1.fmu",
+                    lambda x: x.replace('fmiVersion="2.0"', 'fmiVersion="1.0"', 1))
+    with pytest.raises(ValidationError, match=r"FMUSubsystem: .*fmi1\.fmu"):   # FMPy or surrosim: no FMI 1.0
+        FMUSubsystem(one)
+    windows = tmp_path / "FMU3Model.fmu"   # FMI 3.0 names binaries by platform tuple
+    with zipfile.ZipFile(linux(wheel_fmus, "FMU3Model")) as zin, zipfile.ZipFile(windows, "w") as zout:
+        for info in zin.infolist():
+            if not info.filename.startswith("binaries/x86_64-linux/"):
+                zout.writestr(info, zin.read(info))
+    with pytest.raises(ValidationError, match=r"no binary for this platform: it needs binaries/x86_64-linux/"
+                                              r"FMU3Model\.so, but it has binaries for x86_64-windows only"):
+        FMUSubsystem(windows)
 
     def me_only(xml: str) -> str:
         start, end = xml.index("<CoSimulation"), xml.index("</CoSimulation>") + len("</CoSimulation>")
@@ -576,3 +586,39 @@ def test_a_run_the_fmu_crashes_in_is_recorded_failed_and_the_campaign_goes_on(pr
                                             r"run those again.*- crash: SurrosimError: .*returned Fatal") as err:
         sample_runs(make, runs, out_dir=tmp_path / "tight", config={}, workers=1, max_failed=0.2)
     assert list(err.value.failed) == ["crash"] and (tmp_path / "tight" / "c.parquet").is_file()
+
+
+# ----------------------------------------------------------------------------- FMI 3.0
+def test_an_fmi3_fmu_loads_simulates_as_fmpy_and_is_analysed(wheel_fmus):
+    from fmpy import simulate_fmu
+
+    from surrosim.decompose import decompose
+
+    path = linux(wheel_fmus, "FMU3Model")   # pythonfmu3: FMI 3.0 co-simulation, one array output
+    sub = FMUSubsystem(path, parameters={"increment": 2.0})
+    assert sub.fmi3 and sub.name == "fmu3_model" and not sub.can_get_and_set_state
+    assert [(p.name, p.size) for p in sub.inputs] == [("input", 1), ("int32", 1), ("int64", 1), ("float64", 1),
+                                                      ("boolean", 1), ("enumeration", 1)]
+    assert [(p.name, p.size) for p in sub.outputs] == [("output", 1), ("vector", 5)]
+    assert sub.held_inputs == {"string": "foo"}                      # a String input is no port: it keeps its start
+    assert sub.fmu_variable("int64").type == "Int64" and sub.fmu_variable("enumeration").type == "Enumeration"
+    assert sub.port("enumeration").range == (1.0, 3.0)              # Color's items, the type's range
+    assert sub.feedthrough == {}                                     # no dependencies declared: every input
+    m = SystemModel(System([sub], dt=1e-3))
+    np.testing.assert_array_equal(m.input_starts, [0.0, 6.0, 7.0, 7.23, 1.0, 1.0])   # the declared starts
+    U = np.tile(m.input_starts, (5, 1))
+    rec = m.simulate(U)
+    ref = simulate_fmu(str(path), step_size=1e-3, stop_time=4e-3, output_interval=1e-3,
+                       start_values={"increment": 2.0})
+    np.testing.assert_array_equal(rec.signal("output")[:, 0], ref["output"])
+    np.testing.assert_array_equal(rec.signal("vector")[:, 0, :], np.stack(list(ref["vector"])))
+    m.reset()
+    np.testing.assert_array_equal(m.simulate(U).signals, rec.signals)                # fmi3Reset, same run
+    with pytest.raises(SurrosimError, match=r"cannot save its state \(it declares canGetAndSetFMUstate=\"false\"\)"):
+        m.get_state()
+    # analysed: a second instance reading the first's output, a coupling the DSM and decomposition see
+    twin = FMUSubsystem(path, name="twin", ports={"input": "output", "output": "output_twin", "vector": "vector_twin"})
+    system = System([twin, sub], dt=1e-3)
+    assert [(c.producer, c.consumer, c.port) for c in system.couplings] == [("fmu3_model", "twin", "output")]
+    dec = decompose(system, tear="declared")
+    assert [list(sm.members) for sm in dec.submodels] == [["fmu3_model"], ["twin"]]

@@ -72,6 +72,8 @@ class SystemSpec:
     dt: float = 1e-3
     fmus: tuple[FMUSpec, ...] = ()
     connections: tuple[ConnectionSpec, ...] = ()
+    #: the SSP 1.0 file the ``fmus`` and ``connections`` were read from (``[system] ssp``), or None
+    ssp: Path | None = None
 
     def identity(self) -> Any:
         """What identifies the reference in a dataset's configuration: the factory, or every
@@ -87,7 +89,7 @@ class SystemSpec:
         """The System of the FMUs and how it is wired (a StudyError lists every problem)."""
         wiring, problems = wire_fmus(self.fmus, self.connections, self.dt)
         if wiring is None:
-            raise StudyError("(fmus)", problems)
+            raise StudyError(str(self.ssp) if self.ssp else "(fmus)", _ssp_keys(problems, self) if self.ssp else problems)
         return wiring
 
     @contextmanager
@@ -448,10 +450,13 @@ def _parse(path: Path, *, check_system: bool, params: str | Path | None = None,
     if system is not None and system.fmus and not any(x.startswith(("fmus", "connections")) and ".path" not in x
                                                       for x in r.problems):
         wiring, problems = wire_fmus(system.fmus, system.connections, system.dt)
+        if system.ssp is not None:
+            problems = _ssp_keys(problems, system)
         said = {x.split(":", 1)[0] for x in r.problems}   # a missing file is said once, by its key
         r.problems += [x for x in problems if x.split(":", 1)[0] not in said]
     if params is not None and system is not None and system.fmus:
-        r.bad("system.params", "--params is for a system factory; an FMU's parameters go in its [[fmus]] table")
+        r.bad("system.params", "--params is for a system factory; an FMU's parameters go in its [[fmus]] table "
+                               "(or the SSP file's parameter bindings)")
     elif params is not None and system is not None:
         p = Path(params).resolve()
         if not p.is_file():
@@ -463,7 +468,8 @@ def _parse(path: Path, *, check_system: bool, params: str | Path | None = None,
                                                          open_lo=True) or 1.0)
     ports = {c: p for p in wiring.system.external_inputs for c in p.columns} if wiring is not None else None
     # FMUs that cannot be wired: their inputs cannot be known (the FMUs' problems are listed already)
-    inputs = () if system is not None and system.fmus and wiring is None else _inputs(r, doc, ports)
+    unwired = system is None and isinstance(doc.get("system"), dict) and "ssp" in doc["system"]
+    inputs = () if unwired or (system is not None and system.fmus and wiring is None) else _inputs(r, doc, ports)
     outputs = _outputs(r, doc)
     starts = _starts(r, doc)
     campaign = _campaign(r, doc)
@@ -502,9 +508,14 @@ def _system(r: _Reader, doc: Mapping[str, Any], base: Path, fmus: tuple[FMUSpec,
         return SystemSpec(dt=dt or 1e-3, fmus=fmus, connections=connections)
     if "connections" in doc:
         r.bad("connections", "connect the variables of [[fmus]] tables; this study has none")
-    t = r.table(doc, "system", ("factory", "path", "params", "dt"), required=True)
+    t = r.table(doc, "system", ("factory", "path", "params", "dt", "ssp", "tearable"), required=True)
     if not t:
         return None
+    if "ssp" in t:   # an SSP 1.0 file: its FMUs and connections
+        return _ssp_system(r, t, base)
+    if "tearable" in t:
+        r.bad("system.tearable", "declares tearable connections of an SSP file (system.ssp); [[connections]] "
+                                 "tables say tearable = \"reason\" themselves")
     factory = r.string(t, "system", "factory", None, required=True)
     if factory is not None and not _FACTORY.match(factory):
         r.bad("system.factory", f"{factory!r} must be 'package.module:function'")
@@ -526,6 +537,49 @@ def _system(r: _Reader, doc: Mapping[str, Any], base: Path, fmus: tuple[FMUSpec,
     if factory is None:
         return None
     return SystemSpec(factory=factory, path=tuple(folders), params=params, dt=dt or 1e-3)
+
+
+def _ssp_system(r: _Reader, t: Mapping[str, Any], base: Path) -> SystemSpec | None:
+    """``[system] ssp = "model.ssp"`` (and ``[system.tearable]``): the FMUs and connections it holds."""
+    from .ssp import read_ssp
+
+    for k in ("factory", "path", "params"):
+        if k in t:
+            r.bad(f"system.{k}", "is for a system factory; this study gives its system as an SSP file "
+                                 "(give either [system] factory or ssp, not both)")
+    dt = r.number(t, "system", "dt", 1e-3, lo=MIN_DT, hi=MAX_DT) or 1e-3
+    ps = r.string(t, "system", "ssp", None, required=True)
+    tear = t.get("tearable", {})
+    if not isinstance(tear, dict) or not all(isinstance(v, str) and v.strip() for v in tear.values()):
+        r.bad("system.tearable", "must be a table {\"<component>.<input>\" = \"why it may be taken from the "
+                                 "previous step\"}")
+        tear = {}
+    if ps is None:
+        return None
+    f = (base / ps).resolve()
+    if not f.is_file():
+        r.bad("system.ssp", f"{ps!r} is not a file (relative to the study file: {str(f)!r})")
+        return None
+    fmus, conns, problems = read_ssp(f, tear)
+    for x in problems:
+        k, _, msg = x.partition(": ")
+        r.bad(k, msg)
+    if problems:
+        return None
+    return SystemSpec(dt=dt, fmus=fmus, connections=conns, ssp=f)
+
+
+def _ssp_keys(problems: list[str], system: SystemSpec) -> list[str]:
+    """Wiring problems of an SSP system under its own names: ``fmus[k]`` is its component, ``connections[k]``
+    its connection (``from -> to``)."""
+    out = []
+    for x in problems:
+        for k, f in enumerate(system.fmus):
+            x = x.replace(f"fmus[{k}]", f"system.ssp (component {f.name!r})")
+        for k, c in enumerate(system.connections):
+            x = x.replace(f"connections[{k}]", f"system.ssp (connection {c.source} -> {c.target})")
+        out.append(x)
+    return out
 
 
 def _fmus(r: _Reader, doc: Mapping[str, Any], base: Path) -> tuple[tuple[FMUSpec, ...] | None, tuple[ConnectionSpec, ...]]:

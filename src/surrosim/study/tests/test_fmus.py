@@ -423,3 +423,162 @@ def test_init_and_the_analysis_of_an_fmi3_fmu(tmp_path, gemseo_linux):
     # a training run of its campaign on the reference
     rec = simulate_run(reference_model(s), campaign(s, quick=True)[0])
     assert np.all(np.diff(rec.signal("output")[:, 0]) > 0)               # output grows by the increment each step
+
+
+# ----------------------------------------------------------------------------- SSP 1.0
+_SSD_NS = ('xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" '
+           'xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
+           'xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"')
+
+
+def _connectors(pairs) -> str:
+    return "<ssd:Connectors>" + "".join(f'<ssd:Connector name="{n}" kind="{k}"><ssc:Real/></ssd:Connector>'
+                                        for n, k in pairs) + "</ssd:Connectors>"
+
+
+def _ssp(path: Path, gemseo_linux: Path, *, bindings: str = "", extra: str = "", connections: str | None = None) -> Path:
+    """The gemseo-fmu pair as an SSP 1.0 file: left and right exchange x1 and x2; the system's input
+    connector "spring" feeds both k2 inputs and its output "position" is left's x1."""
+    comps = []
+    for name, fmu, pairs in (("left", "MassSpringSubSystem1", [("k1", "input"), ("k2", "input"), ("m1", "input"),
+                                                                ("x2", "input"), ("x1", "output"), ("v1", "output")]),
+                             ("right", "MassSpringSubSystem2", [("k2", "input"), ("k3", "input"), ("m2", "input"),
+                                                                 ("x1", "input"), ("x2", "output"), ("v2", "output")])):
+        comps.append(f'<ssd:Component name="{name}" source="resources/{fmu}.fmu" type="application/x-fmu-sharedlibrary">'
+                     f'{_connectors(pairs)}{bindings if name == "left" else ""}</ssd:Component>')
+    conns = connections if connections is not None else (
+        '<ssd:Connection startElement="left" startConnector="x1" endElement="right" endConnector="x1"/>'
+        '<ssd:Connection startElement="right" startConnector="x2" endElement="left" endConnector="x2"/>'
+        '<ssd:Connection startConnector="spring" endElement="left" endConnector="k2"/>'
+        '<ssd:Connection startConnector="spring" endElement="right" endConnector="k2"/>'
+        '<ssd:Connection startElement="left" startConnector="x1" endConnector="position"/>')
+    ssd = (f'<?xml version="1.0" encoding="UTF-8"?><ssd:SystemStructureDescription {_SSD_NS} version="1.0" name="pair">'
+           f'<ssd:System name="pair">{_connectors([("spring", "input"), ("position", "output")])}'
+           f'<ssd:Elements>{"".join(comps)}{extra}</ssd:Elements><ssd:Connections>{conns}</ssd:Connections>'
+           f'</ssd:System></ssd:SystemStructureDescription>')
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("SystemStructure.ssd", ssd)
+        for fmu in ("MassSpringSubSystem1", "MassSpringSubSystem2"):
+            z.write(gemseo_linux / f"{fmu}.fmu", f"resources/{fmu}.fmu")
+    return path
+
+
+_FIXED_V1 = ('<ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>'
+             '<ssv:ParameterSet version="1.0" name="left-start"><ssv:Parameters>'
+             '<ssv:Parameter name="_D_outputAlias_v1"><ssv:Real value="0.0"/></ssv:Parameter>'
+             '</ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>')
+
+_SSP_STUDY = '''format = "surrosim-study"
+version = 1
+name = "pair-ssp"
+
+[system]
+dt = 0.001
+ssp = "pair.ssp"
+
+[system.tearable]
+"left.x2" = "positions move by O(dt) a step"
+
+[inputs.k1]
+range = [0.5, 2.0]
+excite = ["constant"]
+
+[inputs.spring]
+range = [0.5, 2.0]
+excite = ["constant"]
+
+[inputs.m1]
+range = [0.5, 2.0]
+excite = ["constant"]
+
+[inputs.k3]
+range = [0.5, 2.0]
+excite = ["constant"]
+
+[inputs.m2]
+range = [0.5, 2.0]
+excite = ["constant"]
+
+[outputs.position]
+floor = 0.1
+
+[outputs.x2]
+floor = 0.1
+'''
+
+
+def test_an_ssp_file_is_the_system_of_its_fmus_connections_and_parameter_bindings(tmp_path, gemseo_linux,
+                                                                                 monkeypatch):
+    monkeypatch.setenv("SURROSIM_CACHE", str(tmp_path / "cache"))
+    _ssp(tmp_path / "pair.ssp", gemseo_linux, bindings=_FIXED_V1)
+    (tmp_path / "study.toml").write_text(_SSP_STUDY, encoding="utf-8")
+    s = Study.from_toml(tmp_path / "study.toml")
+    assert s.system.ssp == (tmp_path / "pair.ssp").resolve()
+    assert s.input_names == ("k1", "spring", "m1", "k3", "m2")          # the system connector names k2 of both
+    system = s.build_system()
+    assert sorted((c.producer, c.consumer, c.port, c.tearable) for c in system.couplings) == [
+        ("left", "right", "position", None), ("right", "left", "x2", "positions move by O(dt) a step")]
+    assert [f.start for f in s.system.fmus] == [{"_D_outputAlias_v1": 0.0}, {}]   # the binding: a fixed start
+    # the same system as [[fmus]] tables: the same run, bit for bit
+    flat_text = _SSP_STUDY.replace('ssp = "pair.ssp"\n\n[system.tearable]\n"left.x2" = "positions move by O(dt) a step"\n', """
+[[fmus]]
+path = "MassSpringSubSystem1.fmu"
+name = "left"
+start = {_D_outputAlias_v1 = 0.0}
+ports = {x1 = "position", k2 = "spring"}
+
+[[fmus]]
+path = "MassSpringSubSystem2.fmu"
+name = "right"
+ports = {k2 = "spring"}
+
+[[connections]]
+from = "left.x1"
+to = "right.x1"
+
+[[connections]]
+from = "right.x2"
+to = "left.x2"
+tearable = "positions move by O(dt) a step"
+""")
+    (tmp_path / "flat").mkdir()
+    flat = Study.from_toml(_folder(tmp_path / "flat", gemseo_linux, flat_text))
+    U = np.tile([2.0, 1.5, 1.0, 3.0, 0.5], (500, 1))
+    a, b = reference_model(s), reference_model(flat)
+    assert a.input_names == b.input_names
+    ra, rb = a.simulate(U), b.simulate(U)
+    np.testing.assert_array_equal(ra.signals, rb.signals)
+    assert ra.signal("v1")[0, 0] == 0.0 and ra.signal("v1")[1, 0] != 0.0
+    # the FMUs were extracted once into the cache, by the archive's hash
+    assert len(list((tmp_path / "cache" / "ssp").iterdir())) == 1
+
+
+def test_ssp_features_surrosim_does_not_take_are_refused_with_the_reason(tmp_path, gemseo_linux, monkeypatch):
+    monkeypatch.setenv("SURROSIM_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "study.toml").write_text(_SSP_STUDY, encoding="utf-8")
+
+    def problems(**kw) -> str:
+        _ssp(tmp_path / "pair.ssp", gemseo_linux, **kw)
+        with pytest.raises(StudyError) as e:
+            Study.from_toml(tmp_path / "study.toml")
+        return str(e.value)
+
+    bound_input = _FIXED_V1.replace("_D_outputAlias_v1", "m1")
+    assert "system.ssp: component 'left' binds the input 'm1'; an input is the study's" in problems(bindings=bound_input)
+    typo = _FIXED_V1.replace("_D_outputAlias_v1", "_D_outputAlias_v9")
+    assert "binds '_D_outputAlias_v9', which is no variable of MassSpringSubSystem1.fmu" in problems(bindings=typo)
+    nested = ('<ssd:System name="inner"><ssd:Elements><ssd:Component name="c" '
+              'source="resources/MassSpringSubSystem1.fmu"/></ssd:Elements></ssd:System>')
+    assert "nested system 'inner': surrosim takes one flat system of FMUs" in problems(extra=nested)
+    scaled = ('<ssd:Connection startElement="left" startConnector="x1" endElement="right" endConnector="x1">'
+              '<ssc:LinearTransformation factor="2.0"/></ssd:Connection>'
+              '<ssd:Connection startElement="right" startConnector="x2" endElement="left" endConnector="x2"/>')
+    assert "connection left.x1 -> right.x1 has a LinearTransformation, which is not supported" in \
+        problems(connections=scaled)
+    wrong = scaled.replace('<ssc:LinearTransformation factor="2.0"/>', "").replace('startConnector="x2"',
+                                                                                  'startConnector="x3"')
+    msg = problems(connections=wrong)
+    assert "system.ssp (connection right.x3 -> left.x2)" in msg and "'right' has no output 'x3'" in msg
+    (tmp_path / "pair.ssp").write_text("not a zip", encoding="utf-8")
+    with pytest.raises(StudyError, match="system.ssp: .* is not an SSP file"):
+        Study.from_toml(tmp_path / "study.toml")

@@ -32,6 +32,6 @@ def gemseo_linux(tmp_path_factory) -> Path:
 
     try:
         return gemseo_fmus(tmp_path_factory.mktemp("gemseo"), ("MassSpringSubSystem1", "MassSpringSubSystem2",
-                                                              "MassSpringSystem", "FMU3Model")) / "linux"
+                                                              "MassSpringSystem", "FMU3Model", "Mass_Damper")) / "linux"
     except SurrosimError as exc:
         pytest.fail(f"the FMU study tests need {exc}")

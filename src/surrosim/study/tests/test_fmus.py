@@ -582,3 +582,33 @@ def test_ssp_features_surrosim_does_not_take_are_refused_with_the_reason(tmp_pat
     (tmp_path / "pair.ssp").write_text("not a zip", encoding="utf-8")
     with pytest.raises(StudyError, match="system.ssp: .* is not an SSP file"):
         Study.from_toml(tmp_path / "study.toml")
+
+
+def test_ssp_parameter_values_from_an_ssv_file_and_from_the_system_set_the_fmus_parameters(tmp_path, gemseo_linux,
+                                                                                          monkeypatch):
+    monkeypatch.setenv("SURROSIM_CACHE", str(tmp_path / "cache"))
+    ssv = (f'<?xml version="1.0" encoding="UTF-8"?><ssv:ParameterSet {_SSD_NS} version="1.0" name="heavy">'
+           '<ssv:Parameters><ssv:Parameter name="m"><ssv:Real value="2.0"/></ssv:Parameter></ssv:Parameters>'
+           '</ssv:ParameterSet>')
+    system_set = ('<ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>'
+                  '<ssv:ParameterSet version="1.0" name="stiff"><ssv:Parameters>'
+                  '<ssv:Parameter name="damper.spring.c"><ssv:Real value="5000.0"/></ssv:Parameter>'
+                  '</ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues></ssd:ParameterBinding>'
+                  '</ssd:ParameterBindings>')
+    ssd = (f'<?xml version="1.0" encoding="UTF-8"?><ssd:SystemStructureDescription {_SSD_NS} version="1.0" name="md">'
+           f'<ssd:System name="md">{system_set}<ssd:Elements>'
+           '<ssd:Component name="damper" source="resources/Mass_Damper.fmu">'
+           f'{_connectors([("f", "input"), ("y", "output")])}'
+           '<ssd:ParameterBindings><ssd:ParameterBinding source="resources/heavy.ssv" prefix="mass."/>'
+           '</ssd:ParameterBindings></ssd:Component></ssd:Elements></ssd:System></ssd:SystemStructureDescription>')
+    with zipfile.ZipFile(tmp_path / "md.ssp", "w") as z:
+        z.writestr("SystemStructure.ssd", ssd)
+        z.writestr("resources/heavy.ssv", ssv)
+        z.write(gemseo_linux / "Mass_Damper.fmu", "resources/Mass_Damper.fmu")
+    from surrosim.study.ssp import read_ssp
+
+    fmus, conns, problems = read_ssp(tmp_path / "md.ssp")
+    assert problems == [] and conns == ()
+    assert [(f.name, dict(f.parameters)) for f in fmus] == [("damper", {"spring.c": 5000.0, "mass.m": 2.0})]
+    sub = FMUSubsystem(fmus[0].path, name="damper", parameters=dict(fmus[0].parameters))
+    assert sub.parameters == {"spring.c": 5000.0, "mass.m": 2.0}

@@ -43,7 +43,7 @@ def decompose(system_or_dsm: System | DSM, *, tear: str | float = "declared",
               lag_errors: Mapping[tuple[str, str], LagError] | None = None,
               sensitivities: Mapping[tuple[str, str], Mapping[str, float]] | None = None,
               inputs: Any = None, outputs: Sequence[str] | None = None, environment: Any = None,
-              verify: bool = True, exact_limit: int = EXACT_LIMIT) -> Decomposition:
+              verify: bool = True, exact_limit: int = EXACT_LIMIT, pooled: bool = False) -> Decomposition:
     """Decompose a System (or a DSM) into ordered submodels.
 
     Parameters
@@ -70,6 +70,9 @@ def decompose(system_or_dsm: System | DSM, *, tear: str | float = "declared",
         Passed to the lag-error runs.
     verify : bool, default=True
         Refuse unmeasured declared tears (see :func:`select_tears`).
+    pooled : bool, default=False
+        Lag errors measured here scale each output by its largest magnitude over all the
+        ``inputs`` runs (see :func:`lag_errors`), not run by run.
     exact_limit : int, default=12
         Largest block sequenced exactly (see :func:`sequence`).
 
@@ -92,7 +95,8 @@ def decompose(system_or_dsm: System | DSM, *, tear: str | float = "declared",
     if system is not None:
         need = [c for c in tear_candidates(dsm, tear, untearable) if c not in measured]
         if need and inputs is not None:
-            measured.update(_lag_errors(system, inputs, need, outputs=outputs, environment=environment))
+            measured.update(_lag_errors(system, inputs, need, outputs=outputs, environment=environment,
+                                        pooled=pooled))
     if measured:
         dsm = dsm.with_strengths("lag_max_pre", {c: e.max_pre for c, e in measured.items()})
         dsm = dsm.with_strengths("lag_mean_pre", {c: e.mean_pre for c, e in measured.items()})

@@ -114,7 +114,7 @@ def _output_columns(system: System, outputs: Sequence[str] | None) -> tuple[str,
 
 def lag_errors(system: System, inputs: Any, couplings: Iterable[tuple[str, str]] | None = None, *,
                outputs: Sequence[str] | None = None, environment: Any = None,
-               floor: float = PRE_FLOOR) -> dict[tuple[str, str], LagError]:
+               floor: float = PRE_FLOOR, pooled: bool = False) -> dict[tuple[str, str], LagError]:
     """Measure the lag error of several couplings against one reference run.
 
     Parameters
@@ -132,6 +132,12 @@ def lag_errors(system: System, inputs: Any, couplings: Iterable[tuple[str, str]]
         Passed to :class:`SystemModel` (e.g. the road).
     floor : float, default=1e-9
         Floor on the PRE denominator (see :func:`pre`).
+    pooled : bool, default=False
+        Divide each output's error by its largest magnitude over **all** the runs, not run by
+        run. A run that leaves an output at zero (a car driven straight: no lateral force but
+        rounding) then does not turn that rounding into a huge percentage: the output's scale
+        is the one the runs together give it. Per run (False) is paper eq. 1 applied to each
+        scenario.
 
     Returns
     -------
@@ -167,7 +173,8 @@ def lag_errors(system: System, inputs: Any, couplings: Iterable[tuple[str, str]]
             continue
         mean, mx = {}, {}
         for j, col in enumerate(cols):
-            errs = [np.abs(pre(r[..., j], g[..., j], floor=floor)) for r, g in zip(ref, got, strict=True)]
+            f = max(floor, max(float(np.max(np.abs(r[..., j]))) for r in ref)) if pooled else floor
+            errs = [np.abs(pre(r[..., j], g[..., j], floor=f)) for r, g in zip(ref, got, strict=True)]
             allv = np.concatenate([e.ravel() for e in errs])
             finite = np.isfinite(allv).all()
             mean[col] = float(allv.mean()) if finite else np.inf

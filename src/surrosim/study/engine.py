@@ -187,12 +187,14 @@ def analyze(study: Study, root: Path, quick: bool = False) -> dict[str, Any]:
     order = [model.input_names.index(c) for c in SystemModel(system).input_names]
     inputs = [r.inputs[:T, order] for r in runs]
     mode = study.decomposition.tear
+    # lag errors pooled over the runs: an output one run leaves at zero (a subset of the inputs at
+    # rest) is judged on the scale the runs together give it, not on its rounding in that run
     if mode == "none":
         dec = decompose(system, tear="declared", untearable=tear_candidates(dsm, "measured"), verify=False)
     elif mode == "declared":
-        dec = decompose(system, tear="declared", threshold=study.decomposition.threshold, inputs=inputs)
+        dec = decompose(system, tear="declared", threshold=study.decomposition.threshold, inputs=inputs, pooled=True)
     else:
-        dec = decompose(system, tear=study.decomposition.threshold, inputs=inputs)
+        dec = decompose(system, tear=study.decomposition.threshold, inputs=inputs, pooled=True)
     doc = {"format": 1, "study": study.name, "tear": mode, "threshold": study.decomposition.threshold,
            "lag_error_runs": [r.id for r in runs], "lag_error_seconds": T * system.dt, **dec.to_dict()}
     fmus = {s.name: s.analysis() for s in system.subsystems if hasattr(s, "analysis")}

@@ -96,3 +96,28 @@ def test_lag_errors_are_measured_by_simulation():
         assert 0 < e.mean_pre <= e.max_pre < 5.0  # a one-step lag at dt = 1 ms is a small error
     dec = decompose(SYSTEM, inputs=inputs, lag_errors={k: v for k, v in le.items() if k[1] != "body_speed"})
     assert dec.blocks[0] == ("source", "link") and dec.torn[0].lag_max_pre == pytest.approx(le[("link", "body_speed")].max_pre)
+
+
+def test_pooled_lag_errors_judge_an_output_one_run_leaves_at_zero_on_the_scale_of_all_runs(monkeypatch):
+    """An output one run leaves at rounding level (a car driven straight: lateral forces of 1e-9 N)
+    moves by rounding when a coupling is torn: per run that is 100 % of its "peak"; pooled with a run
+    that moves it, a millionth of a percent. An output that moves in every run is judged alike."""
+    import surrosim.decompose.tearing as tearing
+
+    system = synthetic_system()
+    T = 100
+    t = np.linspace(0.0, 1.0, T)[:, None, None]
+    level = np.concatenate([1e-9 * np.sin(50 * t), np.sin(3 * t)], axis=-1)        # run 1: columns (rounding, moving)
+    moving = np.concatenate([np.sin(3 * t), np.sin(3 * t)], axis=-1)              # run 2: both move
+    ref = [level, moving]
+    torn = [level + np.array([1e-9, 1e-3]), moving + np.array([1e-8, 1e-3])]
+    calls = iter([ref, torn, ref, torn])
+    monkeypatch.setattr(tearing, "_simulate", lambda *a: next(calls))
+    c = next((x.consumer, x.port) for x in system.couplings if x.state_carried)
+    cols = ("source_speed", "load")
+    monkeypatch.setattr(tearing, "_output_columns", lambda *a: cols)
+    alone = lag_errors(system, [np.zeros((T, 3))] * 2, [c])[c]
+    pooled = lag_errors(system, [np.zeros((T, 3))] * 2, [c], pooled=True)[c]
+    assert alone.max["source_speed"] == pytest.approx(100.0, rel=0.05)         # rounding over rounding
+    assert pooled.max["source_speed"] == pytest.approx(1e-8 / 1.0 * 100, rel=1e-4)     # over the peak of run 2
+    assert pooled.max["load"] == pytest.approx(alone.max["load"], rel=1e-12)

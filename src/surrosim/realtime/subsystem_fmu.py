@@ -1,0 +1,203 @@
+"""A native subsystem as an FMI 2.0 co-simulation FMU (pythonfmu), its feedthrough in ModelStructure.
+
+:func:`export_subsystem_fmu` writes one FMU per subsystem of a System built by a factory
+(``"package.module:function"``, as a study's), so a model written with surrosim's Subsystem
+protocol can be handed to any FMI master, and its FMUs imported back as a study of FMUs
+(``examples/vehicle_fmus/``: the bundled vehicle as six FMUs). The model description lists
+each output's dependencies on the inputs it reads within the step (``Subsystem.feedthrough``;
+an output computed from the state alone depends on none), so an importer finds the same
+couplings and loops. Semantics and the importing machine's needs: docs/fmu.md, "A native
+subsystem as an FMU".
+"""
+
+from __future__ import annotations
+
+import importlib
+import io
+import json
+import logging
+import os
+import shutil
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree as ET
+
+import surrosim
+
+from .._safeio import atomic_write
+from ..errors import SurrosimError, ValidationError
+from ..system import Subsystem, System
+from .fmu import _IDENT, _indent, _pythonfmu
+
+__all__ = ["export_subsystem_fmu", "SUBSYSTEM_SLAVE_MODULE"]
+
+log = logging.getLogger(__name__)
+
+#: Module name of the slave inside the FMU's ``resources``.
+SUBSYSTEM_SLAVE_MODULE = "surrosim_subsystem_slave"
+_SLAVE_SOURCE = Path(__file__).with_name("_subsystem_slave.py")
+_CONFIG_FILE = "surrosim_subsystem.json"
+_CONFIG_KIND = "surrosim-subsystem-fmu"
+_CONFIG_VERSION = 1
+
+
+def _resolve(factory: str, name: str) -> tuple[Subsystem, float]:
+    module, sep, func = factory.partition(":")
+    if not sep or not module or not func:
+        raise ValidationError(f"export_subsystem_fmu: factory {factory!r} must be 'package.module:function'.")
+    try:
+        fn = getattr(importlib.import_module(module), func)
+    except (ImportError, AttributeError) as exc:
+        raise ValidationError(f"export_subsystem_fmu: factory {factory!r} cannot be imported ({exc}); the FMU "
+                              f"imports it by name, so it must be importable where the FMU runs too.") from exc
+    made = fn()
+    if isinstance(made, System):
+        names = [s.name for s in made.subsystems]
+        if name not in names:
+            raise ValidationError(f"export_subsystem_fmu: {factory!r} builds no subsystem {name!r} (its subsystems: "
+                                  f"{names}).")
+        return made.subsystem(name), float(made.dt)
+    if isinstance(made, Subsystem):
+        raise ValidationError(f"export_subsystem_fmu: {factory!r} returns a Subsystem; give a factory returning "
+                              f"the System it steps in (its step dt is the FMU's).")
+    raise ValidationError(f"export_subsystem_fmu: {factory!r} returned {type(made).__name__}, expected a System.")
+
+
+def _complete_description(xml: bytes, sub: Subsystem, cfg: dict[str, Any]) -> bytes:
+    """pythonfmu's modelDescription.xml with units, descriptions, the step and the feedthrough."""
+    root = ET.fromstring(xml)
+    cs = root.find("CoSimulation")
+    for k, v in (("needsExecutionTool", "false"), ("canHandleVariableCommunicationStepSize", "false"),
+                 ("canInterpolateInputs", "false"), ("canGetAndSetFMUstate", "false"),
+                 ("canSerializeFMUstate", "false")):
+        cs.set(k, v)
+    for old in root.findall("DefaultExperiment"):
+        root.remove(old)
+    root.insert(list(root).index(root.find("ModelVariables")),
+                ET.Element("DefaultExperiment", {"startTime": "0.0", "stepSize": repr(cfg["dt"])}))
+    ports = {c: p for p in sub.inputs + sub.outputs for c in p.columns}
+    for old in root.findall("UnitDefinitions"):
+        root.remove(old)
+    units = sorted({p.unit for p in ports.values() if p.unit})
+    if units:
+        ud = ET.Element("UnitDefinitions")
+        for u in units:
+            ET.SubElement(ud, "Unit", {"name": u})
+        root.insert(list(root).index(cs) + 1, ud)
+    index: dict[str, int] = {}
+    for i, sv in enumerate(root.find("ModelVariables").findall("ScalarVariable"), start=1):
+        name = sv.get("name")
+        index[name] = i
+        real = sv.find("Real")
+        if name in ports:
+            p = ports[name]
+            sv.set("description", " ".join((p.doc or f"{p.name} of {sub.name}").split()))
+            if p.unit:
+                real.set("unit", p.unit)
+            if p.range is not None:
+                real.set("min", repr(float(p.range[0])))
+                real.set("max", repr(float(p.range[1])))
+        else:
+            sv.set("description", f"state {name[len('state.'):]} of {sub.name} (its start: the run's start)")
+        if real.get("start") is not None:   # every number in full (pythonfmu rounds to 16 digits)
+            real.set("start", repr(float(real.get("start"))))
+    for old in root.findall("ModelStructure"):
+        root.remove(old)
+    ms = ET.SubElement(root, "ModelStructure")
+    outs = ET.SubElement(ms, "Outputs")
+    states = [index[f"state.{c}"] for c in cfg["states"]]
+    for p in sub.outputs:
+        direct = [c for d in sub.direct_inputs(p.name) for c in sub.port(d).columns]
+        for c in p.columns:
+            ET.SubElement(outs, "Unknown", {"index": str(index[c]),
+                                            "dependencies": " ".join(str(index[d]) for d in direct)})
+    init = ET.SubElement(ms, "InitialUnknowns")
+    for p in sub.outputs:
+        direct = [index[c] for d in sub.direct_inputs(p.name) for c in sub.port(d).columns]
+        for c in p.columns:
+            ET.SubElement(init, "Unknown", {"index": str(index[c]),
+                                            "dependencies": " ".join(str(k) for k in sorted(direct + states))})
+    _indent(root)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def export_subsystem_fmu(factory: str, subsystem: str, out_fmu: str | os.PathLike, *,
+                         model_name: str | None = None) -> Path:
+    """Write subsystem ``subsystem`` of the System ``factory()`` builds as an FMI 2.0 CS FMU (atomically).
+
+    Parameters
+    ----------
+    factory : str
+        ``"package.module:function"`` returning a :class:`~surrosim.system.System`; importable
+        here and where the FMU runs (the FMU builds the subsystem from it, with the factory's
+        own parameters; its step ``dt`` is the FMU's fixed communication step).
+    subsystem : str
+        The subsystem's name in that System.
+    out_fmu : path-like
+        Target ``.fmu`` file.
+    model_name : str or None, default=None
+        FMU model name and ``modelIdentifier`` (a C identifier); default the subsystem's name.
+
+    Returns
+    -------
+    Path
+
+    Notes
+    -----
+    Inputs and outputs are the subsystem's port columns (units, ranges and docs from its ports);
+    each output lists as dependencies the inputs it reads within the step (its feedthrough).
+    Each state is a local ``state.<column>`` (``initial="exact"``, start: the subsystem's initial
+    state), whose start value an importer may set before initialization. The step is fixed
+    (``DefaultExperiment stepSize``); the FMU cannot save its state.
+    """
+    who = "export_subsystem_fmu"
+    sub, dt = _resolve(factory, subsystem)
+    model_name = model_name if model_name is not None else sub.name
+    if not isinstance(model_name, str) or not _IDENT.match(model_name):
+        raise ValidationError(f"{who}: model_name = {model_name!r}, expected a C identifier (letters, digits, "
+                              f"underscores; not starting with a digit).")
+    ins = [c for p in sub.inputs for c in p.columns]
+    outs = [c for p in sub.outputs for c in p.columns]
+    states = list(sub.state_names())
+    clash = sorted(set(ins) & set(outs))
+    if clash:
+        raise ValidationError(f"{who}: {subsystem!r} has inputs and outputs of the same names {clash}.")
+    cfg = {"kind": _CONFIG_KIND, "format_version": _CONFIG_VERSION, "surrosim_version": surrosim.__version__,
+           "model_name": model_name, "description": f"surrosim subsystem {sub.name!r} of {factory} "
+                                                    f"({type(sub).__name__}, dt = {dt!r} s)",
+           "factory": factory, "subsystem": subsystem, "dt": dt, "inputs": ins, "outputs": outs, "states": states}
+    builder = _pythonfmu()
+    out = Path(out_fmu)
+    with tempfile.TemporaryDirectory(prefix="surrosim_subfmu_") as tmp:
+        stage = Path(tmp)
+        (stage / "src").mkdir()
+        script = stage / "src" / f"{SUBSYSTEM_SLAVE_MODULE}.py"
+        shutil.copyfile(_SLAVE_SOURCE, script)
+        res = stage / "res"
+        res.mkdir()
+        (res / _CONFIG_FILE).write_text(json.dumps(cfg, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+        path_before = list(sys.path)
+        try:
+            built = builder.build_FMU(script, dest=stage / f"{model_name}.fmu", project_files=[res / _CONFIG_FILE],
+                                      needsExecutionTool=False, canHandleVariableCommunicationStepSize=False)
+        except Exception as exc:   # pythonfmu instantiates the slave to describe it: the factory's errors
+            raise SurrosimError(f"{who}: pythonfmu could not build the FMU of {subsystem!r}: "
+                                f"{type(exc).__name__}: {exc}") from exc
+        finally:
+            sys.path[:] = path_before
+            sys.modules.pop(SUBSYSTEM_SLAVE_MODULE, None)
+        with zipfile.ZipFile(built) as zin:
+            members = [(info, zin.read(info)) for info in zin.infolist()]
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zout:
+            for info, data in members:
+                if info.filename == "modelDescription.xml":
+                    data = _complete_description(data, sub, cfg)
+                zout.writestr(info.filename, data)
+        atomic_write(out, lambda fh: fh.write(buf.getvalue()))
+    log.info("export_subsystem_fmu: %s of %s (%d inputs, %d outputs, %d states) -> %s", subsystem, factory,
+             len(ins), len(outs), len(states), out)
+    return out

@@ -162,7 +162,7 @@ def scenarios(
             sc = load_scenario(check)
             console.print(f"[green]ok[/] {escape(str(check))}: scenario {escape(repr(sc.name))}, {sc.duration:g} s, "
                           f"{len(sc.time)} driver points, road {'flat' if sc.road.is_flat else 'profiled'}",
-                          highlight=False)
+                          highlight=False, soft_wrap=True)   # one line whatever the terminal's width
             return
         if export is not None:
             if out is None:

@@ -100,10 +100,9 @@ def _complete_description(xml: bytes, sub: Subsystem, cfg: dict[str, Any]) -> by
             if p.range is not None:
                 real.set("min", repr(float(p.range[0])))
                 real.set("max", repr(float(p.range[1])))
-        else:
+        else:   # every number in full: pythonfmu rounds the start to 16 digits
             sv.set("description", f"state {name[len('state.'):]} of {sub.name} (its start: the run's start)")
-        if real.get("start") is not None:   # every number in full (pythonfmu rounds to 16 digits)
-            real.set("start", repr(float(real.get("start"))))
+            real.set("start", repr(cfg["x0"][cfg["states"].index(name[len("state."):])]))
     for old in root.findall("ModelStructure"):
         root.remove(old)
     ms = ET.SubElement(root, "ModelStructure")
@@ -168,7 +167,8 @@ def export_subsystem_fmu(factory: str, subsystem: str, out_fmu: str | os.PathLik
     cfg = {"kind": _CONFIG_KIND, "format_version": _CONFIG_VERSION, "surrosim_version": surrosim.__version__,
            "model_name": model_name, "description": f"surrosim subsystem {sub.name!r} of {factory} "
                                                     f"({type(sub).__name__}, dt = {dt!r} s)",
-           "factory": factory, "subsystem": subsystem, "dt": dt, "inputs": ins, "outputs": outs, "states": states}
+           "factory": factory, "subsystem": subsystem, "dt": dt, "inputs": ins, "outputs": outs, "states": states,
+           "x0": [float(x) for x in sub.initial_state(1)[0]]}
     builder = _pythonfmu()
     out = Path(out_fmu)
     with tempfile.TemporaryDirectory(prefix="surrosim_subfmu_") as tmp:

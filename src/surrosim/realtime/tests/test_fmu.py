@@ -266,3 +266,48 @@ def test_malformed_variables_are_refused_each_problem_named(gsbm_file, tmp_path)
     ok = export_fmu(path, out, variables={"u1": FMUVariableInfo(low=0.0), "u2": FMUVariableInfo(high=-1.0, start=-1.0)})
     md = {v.name: v for v in fmpy.read_model_description(str(ok)).modelVariables}
     assert float(md["u1"].min) == 0.0 and md["u1"].max is None and float(md["u2"].start) == -1.0
+
+
+def test_a_native_subsystem_exports_as_an_fmu_with_its_feedthrough_and_runs_as_the_native_one(tmp_path):
+    pytest.importorskip("pythonfmu", reason="FMU export needs the fmu extra: pip install 'surrosim[fmu]'")
+    from fmpy import read_model_description
+    from fmpy.validation import validate_fmu
+
+    from surrosim.realtime.subsystem_fmu import export_subsystem_fmu
+    from surrosim.system import FMUSubsystem, System, SystemModel
+    from surrosim.vehicle import build_reference
+
+    fmu = export_subsystem_fmu("surrosim.vehicle:build_reference", "engine", tmp_path / "engine.fmu")
+    assert validate_fmu(str(fmu)) == []
+    md = read_model_description(str(fmu))
+    native = build_reference().subsystem("engine")
+    assert md.defaultExperiment.stepSize == "0.001" or float(md.defaultExperiment.stepSize) == 1e-3
+    deps = {o.variable.name: sorted(d.name for d in o.dependencies or ()) for o in md.outputs}
+    assert deps == {c: sorted(x for d in native.direct_inputs(p.name) for x in native.port(d).columns)
+                    for p in native.outputs for c in p.columns}
+    locals_ = {v.name: float(v.start) for v in md.modelVariables if v.causality == "local"}
+    assert locals_ == {f"state.{c}": float(x) for c, x in zip(native.state_names(), native.initial_state(1)[0],
+                                                                 strict=True)}
+    sub = FMUSubsystem(fmu)
+    U = np.column_stack([np.linspace(0.0, 60.0, 200), np.linspace(0.0, 40.0, 200)])
+    names = SystemModel(System([sub], dt=1e-3)).input_names
+    got = SystemModel(System([sub], dt=1e-3))
+    want = SystemModel(System([native], dt=1e-3), inputs=names)
+    cols = [c for c in ("throttle", "pump_torque") if c in names]
+    assert cols == list(names)
+    np.testing.assert_array_equal(got.simulate(U).column("engine_speed"), want.simulate(U).column("engine_speed"))
+
+
+def test_exporting_a_subsystem_refuses_a_bad_factory_a_missing_subsystem_and_a_bad_name(tmp_path):
+    pytest.importorskip("pythonfmu", reason="FMU export needs the fmu extra: pip install 'surrosim[fmu]'")
+    from surrosim.realtime.subsystem_fmu import export_subsystem_fmu
+
+    with pytest.raises(ValidationError, match="must be 'package.module:function'"):
+        export_subsystem_fmu("surrosim.vehicle.build_reference", "engine", tmp_path / "x.fmu")
+    with pytest.raises(ValidationError, match="cannot be imported"):
+        export_subsystem_fmu("surrosim.nowhere:build", "engine", tmp_path / "x.fmu")
+    with pytest.raises(ValidationError, match=r"builds no subsystem 'motor' \(its subsystems: \['engine'"):
+        export_subsystem_fmu("surrosim.vehicle:build_reference", "motor", tmp_path / "x.fmu")
+    with pytest.raises(ValidationError, match="model_name = '2engine', expected a C identifier"):
+        export_subsystem_fmu("surrosim.vehicle:build_reference", "engine", tmp_path / "x.fmu", model_name="2engine")
+    assert not (tmp_path / "x.fmu").exists()

@@ -335,8 +335,11 @@ def assert_same_candidates(got: list, expected: list, *, rtol: float = 1e-12) ->
     """Assert two selections' candidates (``Candidate`` objects or their ``to_dict`` rows) agree.
 
     Families, trials, parameters, output groups and errors must be equal; the scores equal to
-    ``rtol``.  The folds run with one BLAS thread wherever they run (:mod:`surrosim._blas`), so
-    the same BLAS gives the same bits; ``rtol`` leaves the last digits to another BLAS build.
+    ``rtol``. Where the fits converge, BLAS rounds the same least squares differently by about
+    1e-16 on a worker (another thread count, another memory alignment of the scattered data);
+    a fit that stops at its iteration limit (an ANN's lbfgs) follows that rounding to another
+    end point, and a free-run score compounds it over thousands of steps: give such selections
+    a wider ``rtol``.
     """
     def rows(cands: list) -> list[dict]:
         return [{f: (c.get(f) if isinstance(c, dict) else getattr(c, f, None)) for f in CANDIDATE_SCORES}

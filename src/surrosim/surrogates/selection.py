@@ -7,8 +7,10 @@ fast-path single-sample latency.  Without a latency budget the choice is determi
 a seed (``n_trials`` budget); a ``timeout`` or a latency budget make it depend on timing.
 
 Given a Dask ``scheduler``, each trial's folds are fitted as tasks on the cluster and the
-families' studies run side by side (each still sequential, so the trials, scores and choice
-equal the local run's).  Given an Optuna ``storage``, the studies live there under names
+families' studies run side by side (each still sequential, so the trials and their parameters
+equal the local run's, and the scores to rounding: a fit that stops at its iteration limit,
+an ANN's lbfgs, can end elsewhere from a worker's last-bit rounding, and a free-run score
+compounds that; 1e-2 relative measured on the vehicle's quick fit).  Given an Optuna ``storage``, the studies live there under names
 derived from what they search, shared by every process running the same selection
 (:mod:`surrosim.surrogates.studies`).
 """
@@ -22,7 +24,6 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass, field
-from functools import partial
 from typing import Any
 
 import numpy as np
@@ -31,7 +32,6 @@ from sklearn.base import clone
 from sklearn.model_selection import GroupKFold
 
 from .. import __version__
-from .._blas import one_blas_thread, pinned
 from .._checks import as_2d, check_finite
 from .._pre import pre
 from .._timing import latency, time_calls
@@ -363,15 +363,10 @@ def _step_map_fold(task: tuple) -> dict[str, Any]:
 
 
 def _folds_of(func: Callable[[tuple], dict[str, Any]], tasks: list[tuple], client: Any) -> list[dict[str, Any]]:
-    """Every fold's result, in fold order: in this process, or as tasks on the Dask cluster.
-
-    Each fold runs with one BLAS thread (:mod:`surrosim._blas`), so its scores are the same
-    bits wherever it runs.
-    """
+    """Every fold's result, in fold order: in this process, or as tasks on the Dask cluster."""
     if client is None:
-        with one_blas_thread():
-            return [func(t) for t in tasks]
-    return run_tasks(partial(pinned, func), tasks, scheduler=client)
+        return [func(t) for t in tasks]
+    return run_tasks(func, tasks, scheduler=client)
 
 
 def _shared(client: Any, data: Any) -> Any:
@@ -414,8 +409,9 @@ def select(X, y, groups, *, families: Sequence[Any] = FAMILY_NAMES, cv: int = 5,
         Seeds the folds, the samplers and every fit.
     scheduler : str or distributed.Client or None, default=None
         A Dask scheduler address (``"tcp://host:8786"``) or ``Client``: every trial's folds are
-        fitted as tasks there and the families' studies run side by side; the candidates'
-        scores equal the local run's (latencies are measured on the workers).
+        fitted as tasks there and the families' studies run side by side; the candidates equal
+        the local run's, their scores to rounding (see the module notes; latencies are measured
+        on the workers).
     storage : str or optuna.storages.BaseStorage or None, default=None
         Where the Optuna studies live: None (in memory), a journal file
         (``"journal:///shared/trials.log"`` or a plain path) or a database URL

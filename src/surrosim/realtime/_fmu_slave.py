@@ -16,7 +16,6 @@ description's ``start``).
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -26,8 +25,8 @@ from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Re
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
-import surrosim
 from surrosim.gsbm import load_gsbm, model_hash
+from surrosim.realtime._slave_config import read_slave_config, version_note
 
 #: The FMU's own description of what it holds, in ``resources``.
 CONFIG_FILE = "surrosim_fmu.json"
@@ -42,22 +41,13 @@ class SurrosimGSBMSlave(Fmi2Slave):
         super().__init__(**kwargs)
         res = Path(self.resources)
         who = f"surrosim FMU ({str(res)!r})"
-        try:
-            cfg = json.loads((res / CONFIG_FILE).read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise RuntimeError(f"{who}: cannot read {CONFIG_FILE} ({exc}); the FMU is incomplete.") from exc
-        if cfg.get("kind") != CONFIG_KIND or cfg.get("format_version") != CONFIG_VERSION:
-            raise RuntimeError(f"{who}: {CONFIG_FILE} is of kind {cfg.get('kind')!r} version "
-                               f"{cfg.get('format_version')!r}, expected {CONFIG_KIND!r} version {CONFIG_VERSION}.")
+        cfg = read_slave_config(res, CONFIG_FILE, CONFIG_KIND, CONFIG_VERSION, who)
         g = load_gsbm(res / cfg["gsbm_file"])
         if model_hash(g) != cfg["model_hash"]:
             raise RuntimeError(f"{who}: the GSBM in resources has model hash {model_hash(g)[:12]}, the FMU was "
                                f"exported for {cfg['model_hash'][:12]}; re-export the FMU.")
         self._g = g
-        self._version_note = None
-        if cfg["surrosim_version"] != surrosim.__version__:
-            self._version_note = (f"exported with surrosim {cfg['surrosim_version']}, running with "
-                                  f"{surrosim.__version__}; results may differ from `surrosim simulate`.")
+        self._version_note = version_note(cfg, "; results may differ from `surrosim simulate`")
         self.modelName = cfg["model_name"]
         self.description = cfg["description"]
         self.version = cfg["surrosim_version"]

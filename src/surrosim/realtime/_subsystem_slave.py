@@ -19,7 +19,6 @@ there.
 from __future__ import annotations
 
 import importlib
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -29,7 +28,7 @@ from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Re
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
-import surrosim
+from surrosim.realtime._slave_config import read_slave_config, version_note
 
 CONFIG_FILE = "surrosim_subsystem.json"
 CONFIG_KIND = "surrosim-subsystem-fmu"
@@ -51,13 +50,7 @@ class SurrosimSubsystemSlave(Fmi2Slave):
         super().__init__(**kwargs)
         res = Path(self.resources)
         who = f"surrosim subsystem FMU ({str(res)!r})"
-        try:
-            cfg = json.loads((res / CONFIG_FILE).read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise RuntimeError(f"{who}: cannot read {CONFIG_FILE} ({exc}); the FMU is incomplete.") from exc
-        if cfg.get("kind") != CONFIG_KIND or cfg.get("format_version") != CONFIG_VERSION:
-            raise RuntimeError(f"{who}: {CONFIG_FILE} is of kind {cfg.get('kind')!r} version "
-                               f"{cfg.get('format_version')!r}, expected {CONFIG_KIND!r} version {CONFIG_VERSION}.")
+        cfg = read_slave_config(res, CONFIG_FILE, CONFIG_KIND, CONFIG_VERSION, who)
         sub = _subsystem(cfg["factory"], cfg["subsystem"])
         ins = [c for p in sub.inputs for c in p.columns]
         outs = [c for p in sub.outputs for c in p.columns]
@@ -65,10 +58,7 @@ class SurrosimSubsystemSlave(Fmi2Slave):
         if [ins, outs, states] != [cfg["inputs"], cfg["outputs"], cfg["states"]]:
             raise RuntimeError(f"{who}: {cfg['factory']} builds subsystem {cfg['subsystem']!r} with other columns than "
                                f"it had at export; re-export the FMU.")
-        self._version_note = None
-        if cfg["surrosim_version"] != surrosim.__version__:
-            self._version_note = (f"exported with surrosim {cfg['surrosim_version']}, running with "
-                                  f"{surrosim.__version__}.")
+        self._version_note = version_note(cfg)
         self.modelName = cfg["model_name"]
         self.description = cfg["description"]
         self.dt = float(cfg["dt"])

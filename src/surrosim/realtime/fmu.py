@@ -257,27 +257,30 @@ def _indent(elem: ET.Element, level: int = 0) -> None:
         elem.tail = pad
 
 
-def _complete_description(xml: bytes, g: GSBM, cfg: dict[str, Any]) -> bytes:
-    """pythonfmu's modelDescription.xml with the ModelStructure, step and flags FMI 2.0 asks for."""
-    root = ET.fromstring(xml)
+def fixed_step_and_units(root: ET.Element, dt: float, units: set[str]) -> None:
+    """In a pythonfmu model description: a fixed step ``dt`` (no variable step, no interpolation,
+    no saved state; ``DefaultExperiment stepSize``) and a ``UnitDefinitions`` of ``units``."""
     cs = root.find("CoSimulation")
-    cs.set("needsExecutionTool", "false")
-    cs.set("canHandleVariableCommunicationStepSize", "false")
-    cs.set("canInterpolateInputs", "false")
-    cs.set("canGetAndSetFMUstate", "false")
-    cs.set("canSerializeFMUstate", "false")
+    for k in ("needsExecutionTool", "canHandleVariableCommunicationStepSize", "canInterpolateInputs",
+              "canGetAndSetFMUstate", "canSerializeFMUstate"):
+        cs.set(k, "false")
     for old in root.findall("DefaultExperiment"):
         root.remove(old)
-    de = ET.Element("DefaultExperiment", {"startTime": "0.0", "stepSize": repr(float(g.dt))})
+    de = ET.Element("DefaultExperiment", {"startTime": "0.0", "stepSize": repr(float(dt))})
     root.insert(list(root).index(root.find("ModelVariables")), de)
     for old in root.findall("UnitDefinitions"):
         root.remove(old)
-    units = sorted({v["unit"] for v in cfg["variables"].values() if v["unit"]})
     if units:   # FMI 2.0 order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories, DefaultExperiment
         ud = ET.Element("UnitDefinitions")
-        for u in units:
+        for u in sorted(units):
             ET.SubElement(ud, "Unit", {"name": u})
         root.insert(list(root).index(cs) + 1, ud)
+
+
+def _complete_description(xml: bytes, g: GSBM, cfg: dict[str, Any]) -> bytes:
+    """pythonfmu's modelDescription.xml with the ModelStructure, step and flags FMI 2.0 asks for."""
+    root = ET.fromstring(xml)
+    fixed_step_and_units(root, float(g.dt), {v["unit"] for v in cfg["variables"].values() if v["unit"]})
     index: dict[str, int] = {}
     for i, sv in enumerate(root.find("ModelVariables").findall("ScalarVariable"), start=1):
         index[sv.get("name")] = i
@@ -307,6 +310,44 @@ def _complete_description(xml: bytes, g: GSBM, cfg: dict[str, Any]) -> bytes:
         ET.SubElement(init, "Unknown", {"index": str(index[c]), "dependencies": str(index[p]) if p else ""})
     _indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def build_slave_fmu(slave_source: Path, module: str, model_name: str, resources: Mapping[str, bytes],
+                    complete: Any, out: Path) -> Path:
+    """Build a pythonfmu FMU of the slave script ``slave_source`` (as module ``module``) with
+    ``resources`` (file name -> bytes) in its ``resources``, pass its ``modelDescription.xml``
+    through ``complete(xml) -> xml``, and write it to ``out`` atomically (an interrupted export
+    leaves the old file). The one pythonfmu build both of surrosim's exports go through."""
+    builder = _pythonfmu()
+    with tempfile.TemporaryDirectory(prefix="surrosim_fmu_") as tmp:
+        stage = Path(tmp)
+        (stage / "src").mkdir()
+        script = stage / "src" / f"{module}.py"
+        shutil.copyfile(slave_source, script)
+        res = stage / "res"
+        res.mkdir()
+        for name, data in resources.items():
+            (res / name).write_bytes(data)
+        path_before = list(sys.path)
+        try:
+            built = builder.build_FMU(script, dest=stage / f"{model_name}.fmu",
+                                      project_files=[res / name for name in resources],
+                                      needsExecutionTool=False, canHandleVariableCommunicationStepSize=False)
+        except Exception as exc:   # pythonfmu instantiates the slave to describe it: its errors
+            raise SurrosimError(f"pythonfmu could not build the FMU {model_name!r}: {type(exc).__name__}: {exc}") from exc
+        finally:  # pythonfmu imports the script as a top-level module and leaves its folder on sys.path
+            sys.path[:] = path_before
+            sys.modules.pop(module, None)
+        with zipfile.ZipFile(built) as zin:
+            members = [(info, zin.read(info)) for info in zin.infolist()]
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zout:
+            for info, data in members:
+                if info.filename == "modelDescription.xml":
+                    data = complete(data)
+                zout.writestr(info.filename, data)
+        atomic_write(out, lambda fh: fh.write(buf.getvalue()))
+    return out
 
 
 def export_fmu(gsbm_file: str | os.PathLike, out_fmu: str | os.PathLike, *,
@@ -370,34 +411,10 @@ def export_fmu(gsbm_file: str | os.PathLike, out_fmu: str | os.PathLike, *,
            "input_names": list(g.input_names), "output_names": list(g.output_names),
            "variables": _variables_config(who, g, variables),
            "initial_table": _table_config(who, g, initial, initial_table)}
-    builder = _pythonfmu()
-    out = Path(out_fmu)
-    with tempfile.TemporaryDirectory(prefix="surrosim_fmu_") as tmp:
-        stage = Path(tmp)
-        (stage / "src").mkdir()
-        script = stage / "src" / f"{SLAVE_MODULE}.py"
-        shutil.copyfile(_SLAVE_SOURCE, script)
-        res = stage / "res"
-        res.mkdir()
-        shutil.copyfile(gsbm_file, res / FMU_GSBM_FILE)
-        (res / _CONFIG_FILE).write_text(json.dumps(cfg, indent=1, allow_nan=False) + "\n", encoding="utf-8")
-        path_before = list(sys.path)
-        try:
-            built = builder.build_FMU(script, dest=stage / f"{model_name}.fmu",
-                                      project_files=[res / FMU_GSBM_FILE, res / _CONFIG_FILE],
-                                      needsExecutionTool=False, canHandleVariableCommunicationStepSize=False)
-        finally:  # pythonfmu imports the script as a top-level module and leaves its folder on sys.path
-            sys.path[:] = path_before
-            sys.modules.pop(SLAVE_MODULE, None)
-        with zipfile.ZipFile(built) as zin:
-            members = [(info, zin.read(info)) for info in zin.infolist()]
-        buf = io.BytesIO()
-        with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zout:
-            for info, data in members:
-                if info.filename == "modelDescription.xml":
-                    data = _complete_description(data, g, cfg)
-                zout.writestr(info.filename, data)
-        atomic_write(out, lambda fh: fh.write(buf.getvalue()))
+    out = build_slave_fmu(_SLAVE_SOURCE, SLAVE_MODULE, model_name,
+                          {FMU_GSBM_FILE: Path(gsbm_file).read_bytes(),
+                           _CONFIG_FILE: (json.dumps(cfg, indent=1, allow_nan=False) + "\n").encode("utf-8")},
+                          lambda xml: _complete_description(xml, g, cfg), Path(out_fmu))
     log.info("export_fmu: %s (GSBM %s, dt = %g s, %d inputs, %d outputs) -> %s", gsbm_file, h[:12], g.dt,
              len(g.input_names), len(g.output_names), out)
     return out

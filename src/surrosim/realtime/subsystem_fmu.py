@@ -13,24 +13,18 @@ subsystem as an FMU".
 from __future__ import annotations
 
 import importlib
-import io
 import json
 import logging
 import os
-import shutil
-import sys
-import tempfile
-import zipfile
 from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree as ET
 
 import surrosim
 
-from .._safeio import atomic_write
-from ..errors import SurrosimError, ValidationError
+from ..errors import ValidationError
 from ..system import Subsystem, System
-from .fmu import _IDENT, _indent, _pythonfmu
+from .fmu import _IDENT, _indent, build_slave_fmu, fixed_step_and_units
 
 __all__ = ["export_subsystem_fmu", "SUBSYSTEM_SLAVE_MODULE"]
 
@@ -69,24 +63,8 @@ def _resolve(factory: str, name: str) -> tuple[Subsystem, float]:
 def _complete_description(xml: bytes, sub: Subsystem, cfg: dict[str, Any]) -> bytes:
     """pythonfmu's modelDescription.xml with units, descriptions, the step and the feedthrough."""
     root = ET.fromstring(xml)
-    cs = root.find("CoSimulation")
-    for k, v in (("needsExecutionTool", "false"), ("canHandleVariableCommunicationStepSize", "false"),
-                 ("canInterpolateInputs", "false"), ("canGetAndSetFMUstate", "false"),
-                 ("canSerializeFMUstate", "false")):
-        cs.set(k, v)
-    for old in root.findall("DefaultExperiment"):
-        root.remove(old)
-    root.insert(list(root).index(root.find("ModelVariables")),
-                ET.Element("DefaultExperiment", {"startTime": "0.0", "stepSize": repr(cfg["dt"])}))
     ports = {c: p for p in sub.inputs + sub.outputs for c in p.columns}
-    for old in root.findall("UnitDefinitions"):
-        root.remove(old)
-    units = sorted({p.unit for p in ports.values() if p.unit})
-    if units:
-        ud = ET.Element("UnitDefinitions")
-        for u in units:
-            ET.SubElement(ud, "Unit", {"name": u})
-        root.insert(list(root).index(cs) + 1, ud)
+    fixed_step_and_units(root, cfg["dt"], {p.unit for p in ports.values() if p.unit})
     index: dict[str, int] = {}
     for i, sv in enumerate(root.find("ModelVariables").findall("ScalarVariable"), start=1):
         name = sv.get("name")
@@ -169,35 +147,9 @@ def export_subsystem_fmu(factory: str, subsystem: str, out_fmu: str | os.PathLik
                                                     f"({type(sub).__name__}, dt = {dt!r} s)",
            "factory": factory, "subsystem": subsystem, "dt": dt, "inputs": ins, "outputs": outs, "states": states,
            "x0": [float(x) for x in sub.initial_state(1)[0]]}
-    builder = _pythonfmu()
-    out = Path(out_fmu)
-    with tempfile.TemporaryDirectory(prefix="surrosim_subfmu_") as tmp:
-        stage = Path(tmp)
-        (stage / "src").mkdir()
-        script = stage / "src" / f"{SUBSYSTEM_SLAVE_MODULE}.py"
-        shutil.copyfile(_SLAVE_SOURCE, script)
-        res = stage / "res"
-        res.mkdir()
-        (res / _CONFIG_FILE).write_text(json.dumps(cfg, indent=1, allow_nan=False) + "\n", encoding="utf-8")
-        path_before = list(sys.path)
-        try:
-            built = builder.build_FMU(script, dest=stage / f"{model_name}.fmu", project_files=[res / _CONFIG_FILE],
-                                      needsExecutionTool=False, canHandleVariableCommunicationStepSize=False)
-        except Exception as exc:   # pythonfmu instantiates the slave to describe it: the factory's errors
-            raise SurrosimError(f"{who}: pythonfmu could not build the FMU of {subsystem!r}: "
-                                f"{type(exc).__name__}: {exc}") from exc
-        finally:
-            sys.path[:] = path_before
-            sys.modules.pop(SUBSYSTEM_SLAVE_MODULE, None)
-        with zipfile.ZipFile(built) as zin:
-            members = [(info, zin.read(info)) for info in zin.infolist()]
-        buf = io.BytesIO()
-        with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zout:
-            for info, data in members:
-                if info.filename == "modelDescription.xml":
-                    data = _complete_description(data, sub, cfg)
-                zout.writestr(info.filename, data)
-        atomic_write(out, lambda fh: fh.write(buf.getvalue()))
+    out = build_slave_fmu(_SLAVE_SOURCE, SUBSYSTEM_SLAVE_MODULE, model_name,
+                          {_CONFIG_FILE: (json.dumps(cfg, indent=1, allow_nan=False) + "\n").encode("utf-8")},
+                          lambda xml: _complete_description(xml, sub, cfg), Path(out_fmu))
     log.info("export_subsystem_fmu: %s of %s (%d inputs, %d outputs, %d states) -> %s", subsystem, factory,
              len(ins), len(outs), len(states), out)
     return out

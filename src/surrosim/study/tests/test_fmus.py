@@ -478,24 +478,8 @@ ssp = "pair.ssp"
 
 [system.tearable]
 "left.x2" = "positions move by O(dt) a step"
-
-[inputs.k1]
-range = [0.5, 2.0]
-excite = ["constant"]
-
-[inputs.spring]
-range = [0.5, 2.0]
-excite = ["constant"]
-
-[inputs.m1]
-range = [0.5, 2.0]
-excite = ["constant"]
-
+''' + LEVELS.replace("[inputs.k2]", "[inputs.spring]") + '''
 [inputs.k3]
-range = [0.5, 2.0]
-excite = ["constant"]
-
-[inputs.m2]
 range = [0.5, 2.0]
 excite = ["constant"]
 

@@ -19,8 +19,8 @@ def test_the_study_file_loads_against_the_model():
     assert set(s.input_names) == {"accelerator", "brake", "grade"}
     assert [p.name for p in s.validation.scenarios] == ["hill-climb.json", "merge-and-exit.json",
                                                         "motorway-lift-off.json", "ramp-accelerate-hold.json",
-                                                        "regen-descent.json", "stop-and-go.json", "suburb-commute.json",
-                                                        "town-errands.json"]
+                                                        "regen-descent.json", "step-and-climb.json", "stop-and-go.json",
+                                                        "suburb-commute.json", "town-errands.json"]
     assert s.validation.free_run_seed != s.campaign.seed
     # the validation shapes are not the training generators
     assert not {"steps", "ramps"} & {k for i in s.inputs for k in i.excite}
@@ -32,7 +32,8 @@ def test_a_quick_build_runs_every_stage(tmp_path):
     root = res.root
     val = json.loads((root / "validation.json").read_text())
     assert set(val["scenarios"]) == {"hill-climb", "merge-and-exit", "motorway-lift-off", "ramp-accelerate-hold",
-                                     "regen-descent", "stop-and-go", "suburb-commute", "town-errands"}
+                                     "regen-descent", "step-and-climb", "stop-and-go", "suburb-commute",
+                                     "town-errands"}
     for sc in val["scenarios"].values():
         assert set(sc["outputs"]) == {"vehicle_speed", "motor_speed", "motor_torque", "dc_current",
                                       "battery_voltage", "battery_soc", "battery_temperature"}

@@ -3,7 +3,7 @@
 This file is copied into every FMU that :func:`surrosim.realtime.subsystem_fmu.export_subsystem_fmu`
 writes and runs inside the importing tool's Python, which must have surrosim (and the package
 the subsystem comes from) installed. It reads ``resources/surrosim_subsystem.json`` (plain
-JSON): the factory (``"package.module:function"``, returning a System or a Subsystem), the
+JSON): the factory (``"package.module:function"``, returning a System), the
 subsystem's name, its step and its columns. The factory is imported by name from the
 installed package, as a study's factory is; nothing in the FMU is executed but this file.
 

@@ -282,8 +282,11 @@ class StudyDataset:
         """Part id -> error text of every run recorded as failed, sorted by id."""
         out = {}
         for p in sorted(self.path.glob(f"*{FAILED_SUFFIX}")):
+            part = p.name[: -len(FAILED_SUFFIX)]
+            if self.has_part(part):   # it ran since: its data wins over the old record
+                continue
             doc = read_json(p, "failed run record", error=DatasetError)
-            out[p.name[: -len(FAILED_SUFFIX)]] = str(doc.get("error", "")) if isinstance(doc, dict) else ""
+            out[part] = str(doc.get("error", "")) if isinstance(doc, dict) else ""
         return out
 
     def part_ids(self) -> list[str]:

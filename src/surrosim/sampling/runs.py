@@ -23,7 +23,7 @@ from .._checks import check_positive
 from .._jsonio import to_json_data
 from .._safeio import digest
 from ..errors import SamplingError, ValidationError
-from .datasets import StudyDataset, record_failure, write_part
+from .datasets import FAILED_SUFFIX, StudyDataset, record_failure, write_part
 from .parallel import Progress, batch, default_workers, run_tasks
 
 __all__ = ["Scenario", "SampleRun", "sample_runs", "simulate_scenario", "resample"]
@@ -227,14 +227,14 @@ def _run_task(task: _Task) -> list[tuple[str, bool, float, float, str | None]]:
                 record = task.simulate(model, sc)
             except Exception as exc:
                 _forget_model(task.make_model, dt)   # whatever happens next, not with this model
-                if not task.record_failures:
+                if not task.record_failures or isinstance(exc, MemoryError):   # the machine's, not the run's
                     raise
                 error = f"{type(exc).__name__}: {exc}"
                 log.warning("sample_runs: run %s failed: %s", part, error)
                 if task.write:
-                    record_failure(task.folder, part, error, {"scenario": scenario.id, "seed": scenario.seed,
-                                                              "dt": step, "config_sha256": task.config_sha256,
-                                                              "scenario_meta": to_json_data(dict(scenario.meta))})
+                    record_failure(task.folder, part, error, to_json_data({
+                        "scenario": scenario.id, "seed": scenario.seed, "dt": step,
+                        "config_sha256": task.config_sha256, "scenario_meta": dict(scenario.meta)}))
                 out.append((part, False, _time.perf_counter() - t0, 0.0, error))
                 continue
             wall = _time.perf_counter() - t0
@@ -246,6 +246,7 @@ def _run_task(task: _Task) -> list[tuple[str, bool, float, float, str | None]]:
                     "state_columns": _kept_states(record, task.states),
                     "scenario_meta": dict(scenario.meta), "simulate_wall_s": wall}
             write_part(path, _record_columns(record, scenario, step, task.states), meta)
+            (Path(task.folder) / f"{part}{FAILED_SUFFIX}").unlink(missing_ok=True)   # it ran now: not failed
         out.append((part, True, wall, record.time.shape[0] * step, None))
     return out
 
@@ -348,7 +349,7 @@ def sample_runs(make_model: Callable[..., Any], scenarios: Sequence[Scenario], *
             if dataset is not None:
                 dataset.part_path(part)  # validates the id as a file name
             jobs.append((s, dt, part))
-    def finished(part: str) -> bool:
+    def finished(part: str) -> bool:   # a part with data wins over an old failure record
         return dataset is not None and (dataset.has_part(part) or (max_failed > 0 and dataset.has_failed(part)))
 
     skipped = [p for _, _, p in jobs if finished(p)]
@@ -376,16 +377,16 @@ def sample_runs(make_model: Callable[..., Any], scenarios: Sequence[Scenario], *
     failed = {p: e for p, _, _, _, e in done if e is not None}
     if dataset is not None and max_failed > 0:   # and those an earlier, resumed call recorded
         earlier = dataset.failed()
-        failed.update({p: earlier[p] for _, _, p in jobs if p in earlier})
+        failed.update({p: earlier[p] for _, _, p in jobs if p in earlier and not dataset.has_part(p)})
         skipped = [p for p in skipped if p not in failed]
     failed = dict(sorted(failed.items()))
-    if len(failed) > max_failed * len(jobs):
+    if len(failed) > max_failed * len(jobs) + 1e-9:   # 0.29 * 100 is 28.999...
         listed = "\n".join(f"  - {p}: {e}" for p, e in list(failed.items())[:5])
         more = f"\n  ... and {len(failed) - 5} more" if len(failed) > 5 else ""
         where = f" (recorded as <part>.failed.json in {str(dataset.path)!r}; delete them to run those again)" \
             if dataset is not None else ""
         raise SamplingError(f"sample_runs: {len(failed)} of {len(jobs)} runs failed, more than the "
-                            f"{max_failed:.0%} allowed{where}:\n{listed}{more}", failed)
+                            f"{100 * max_failed:.3g}% allowed{where}:\n{listed}{more}", failed)
     return SampleRun(dataset, tuple(written), tuple(skipped), seconds, _time.perf_counter() - t_start, busy,
                      failed)
 

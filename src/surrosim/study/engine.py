@@ -919,7 +919,7 @@ def held_out_scenarios(study: Study, n: int, seed: int, *, duration: float | Non
     the study's ``[start.*]`` variables. For a fresh validation set written before the next
     fit (``surrosim scenarios --held-out STUDY.toml --seed S``): the seed is refused if training
     uses it. Each document's time points are the knots of the generated signals (a constant run
-    is one point; a smooth one a point per step), so it reads back to the generated inputs.
+    is its two ends; a smooth one a point per step), so it reads back to the generated inputs.
 
     Parameters
     ----------

@@ -62,24 +62,41 @@ def _extract(path: Path, sources: list[str]) -> Path:
                 target.parent.mkdir(parents=True, exist_ok=True)
                 with z.open(s) as src, open(target, "wb") as dst:
                     shutil.copyfileobj(src, dst)
-        if done.exists():   # another process finished first, or an older, partial folder
+        if all((done / s).is_file() for s in sources):   # another process finished first: use its folder
+            return done
+        if done.exists():   # an older, partial folder
             shutil.rmtree(done, ignore_errors=True)
-        os.replace(tmp, done)
+        try:
+            os.replace(tmp, done)
+        except OSError:
+            if not all((done / s).is_file() for s in sources):   # not a process that just filled it
+                raise
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return done
 
 
-def _value(p: Any) -> tuple[Any, str | None]:
-    """A parameter's value as Python, or why it cannot be taken."""
+def _unit(v: Any) -> str | None:
+    return v.unit or (v.declaredType.unit if v.declaredType is not None else None)
+
+
+def _value(p: Any, v: Any) -> tuple[Any, str | None]:
+    """A parameter's value as Python for the FMU variable ``v``, or why it cannot be taken."""
     text = p.value
     if p.type in ("Real",):
+        if p.unit and p.unit != (_unit(v) or p.unit):   # surrosim converts no units
+            return None, f"is given in {p.unit!r}, the FMU's variable is in {_unit(v)!r}; give it in {_unit(v)!r}"
         try:
             return float(text), None
         except (TypeError, ValueError):
             return None, f"value {text!r} is not a number"
-    if p.type in ("Integer", "Enumeration"):
+    if p.type == "Enumeration":   # SSV names the item
+        items = {i.name: i.value for i in (getattr(v.declaredType, "items", None) or ())}
+        if text in items:
+            return int(items[text]), None
+        return None, f"value {text!r} is not an item of its enumeration (items: {sorted(items)})"
+    if p.type == "Integer":
         try:
             return int(text), None
         except (TypeError, ValueError):
@@ -192,7 +209,7 @@ def read_ssp(path: Path, tearable: Mapping[str, str] | None = None
                 if v is None:
                     problems.append(f"{key}: {where} binds {var!r}, which is no variable of {files[inst].name}")
                     continue
-                value, why = _value(p)
+                value, why = _value(p, v)
                 if why:
                     problems.append(f"{key}: {where}: parameter {var!r} {why}")
                 elif v.causality == "parameter":

@@ -178,6 +178,8 @@ class FMUVariable:
     description: str
     initial: str | None = None
     size: int = 1
+    #: an array variable's start values, one per value (None where not declared); scalars: ``(start,)``
+    starts: tuple[float | None, ...] = ()
 
 
 def _number(text: Any) -> float | None:
@@ -210,11 +212,15 @@ def _variable(v: Any, by_vr: Mapping[int, Any] | None = None) -> FMUVariable:
             raise ValidationError(f"FMU variable {v.name!r}: an array dimension of unknown size (start "
                                   f"{d.start!r}, valueReference {d.valueReference!r})")
         size *= int(n)
+    starts: tuple[float | None, ...] = (_number(start),)
     if isinstance(start, str) and size > 1:   # an array's start is its values, space-separated
-        start = start.split()[0] if start.split() else None
+        words = start.split()
+        starts = tuple(_number(w) for w in words) if len(words) == size else (_number(words[0]),) * size \
+            if words else (None,) * size
+        start = words[0] if words else None
     return FMUVariable(name=v.name, value_reference=int(v.valueReference), type=v.type, causality=v.causality,
                        variability=v.variability, unit=unit, min=_number(lo), max=_number(hi), start=_number(start),
-                       description=(v.description or "").strip(), initial=v.initial, size=size)
+                       description=(v.description or "").strip(), initial=v.initial, size=size, starts=starts)
 
 
 def _model_snake(name: str) -> str:
@@ -254,6 +260,9 @@ def _read(path: Path, fmpy: Any) -> Any:
     if not version.startswith(("2.", "3.")):
         raise ValidationError(f"{who} is an FMI {version} FMU; FMUSubsystem takes FMI 2.0 and 3.0 co-simulation "
                               f"FMUs: export the model as an FMI 2.0 or 3.0 co-simulation FMU.")
+    if md.coSimulation is None and getattr(md, "scheduledExecution", None) is not None:
+        raise ValidationError(f"{who} is an FMI 3.0 Scheduled Execution FMU (no <CoSimulation> element): "
+                              f"FMUSubsystem needs a co-simulation FMU; export the model for co-simulation.")
     if md.coSimulation is None:
         raise ValidationError(f"{who} is a Model Exchange FMU only (its modelDescription.xml has no <CoSimulation> "
                               f"element): FMUSubsystem needs a co-simulation FMU, which brings its own solver and "
@@ -483,6 +492,9 @@ class FMUSubsystem(Subsystem):
             if v.type not in _PORT_TYPES:
                 problems.append(f"parameter {key!r} is of type {v.type}; only {', '.join(_PORT_TYPES)} can be set")
                 continue
+            if v.size > 1:
+                problems.append(f"parameter {key!r} is an array of {v.size} values; only scalar parameters can be set")
+                continue
             x, why = _value(f"parameter {key!r}", value, v, "parameter")
             if why:
                 problems.append(why)
@@ -523,6 +535,9 @@ class FMUSubsystem(Subsystem):
                                     f"variability {w.variability!r}, initial {w.initial!r}; FMI sets start values "
                                     f"of variables with initial=\"exact\" or \"approx\" only)")
                 continue
+            if v.size > 1:
+                problems.append(f"start {key!r} is an array of {v.size} values; only scalar start values can be set")
+                continue
             x, why = _value(f"start {key!r}", value, v, "variable")
             if why:
                 problems.append(why)
@@ -543,7 +558,8 @@ class FMUSubsystem(Subsystem):
                                  "note": ("outputs in every_input declare no dependencies in ModelStructure: each is "
                                           "taken to depend on every input (the conservative default)")
                                  if undeclared else "every output declares its dependencies"},
-                "state": (f"fmi{self.fmi_version[0]}GetFMUState/SetFMUState" if self.can_get_and_set_state else
+                "state": (("fmi3GetFMUState/SetFMUState" if self.fmi3 else "fmi2GetFMUstate/SetFMUstate")
+                          if self.can_get_and_set_state else
                           "cannot be saved (canGetAndSetFMUstate=\"false\"): to go back, reset and run again from "
                           "the start"),
                 "held_inputs": {k: v for k, v in self.held_inputs.items()},
@@ -558,8 +574,9 @@ class FMUSubsystem(Subsystem):
         """Each input column's declared start value (what the FMU holds until it is set; else 0)."""
         out = {}
         for p, v in zip(self.inputs, self._in_vars, strict=True):
-            for c in p.columns:
-                out[c] = v.start if v.start is not None else 0.0
+            starts = v.starts if len(v.starts) == p.size else (v.start,) * p.size
+            for c, x in zip(p.columns, starts, strict=True):
+                out[c] = x if x is not None else 0.0
         return out
 
     def fmu_variable(self, port: str) -> FMUVariable:
@@ -630,7 +647,7 @@ class _Group:
     ``(vr, nvr, values, nValues)`` in FMI 3.0 (an array variable holds several values).
     """
 
-    __slots__ = ("kind", "vr", "n", "buf", "view", "pos", "args", "real", "boolean")
+    __slots__ = ("kind", "vr", "n", "buf", "view", "pos", "args", "real", "boolean", "lo", "hi")
 
     def __init__(self, kind: str, vrs: list[int], pos: list[int], fmi3: bool):
         self.kind = kind
@@ -641,6 +658,9 @@ class _Group:
         self.view = np.ctypeslib.as_array(self.buf)
         self.real = kind in _REAL_TYPES
         self.boolean = kind == "Boolean"
+        if not self.real and not self.boolean:   # integers saturate at their C type's range, never wrap
+            info = np.iinfo(self.view.dtype)
+            self.lo, self.hi = float(info.min), float(info.max)
         contiguous = pos == list(range(pos[0], pos[0] + len(pos)))
         self.pos: Any = slice(pos[0], pos[0] + len(pos)) if contiguous else np.array(pos, dtype=np.intp)
         self.args = (self.vr, self.n, self.buf, len(pos)) if fmi3 else (self.vr, self.n, self.buf)
@@ -653,7 +673,7 @@ def _put(g: _Group, u: np.ndarray) -> None:
     elif g.boolean:
         g.view[:] = u[g.pos] != 0
     else:
-        g.view[:] = np.rint(u[g.pos])
+        g.view[:] = np.clip(np.rint(u[g.pos]), g.lo, g.hi)
 
 
 def _groups(variables: tuple[FMUVariable, ...], positions: list[int], fmi3: bool) -> list[_Group]:

@@ -596,3 +596,19 @@ def test_ssp_parameter_values_from_an_ssv_file_and_from_the_system_set_the_fmus_
     assert [(f.name, dict(f.parameters)) for f in fmus] == [("damper", {"spring.c": 5000.0, "mass.m": 2.0})]
     sub = FMUSubsystem(fmus[0].path, name="damper", parameters=dict(fmus[0].parameters))
     assert sub.parameters == {"spring.c": 5000.0, "mass.m": 2.0}
+
+
+def test_ssp_values_are_taken_in_the_fmus_units_and_enumerations_by_item_name():
+    from types import SimpleNamespace as NS
+
+    from surrosim.study.ssp import _value
+
+    length = NS(unit="m", declaredType=None)
+    assert _value(NS(type="Real", value="0.5", unit="m"), length) == (0.5, None)
+    assert _value(NS(type="Real", value="0.5", unit=None), length) == (0.5, None)
+    value, why = _value(NS(type="Real", value="500", unit="mm"), length)
+    assert value is None and why == "is given in 'mm', the FMU's variable is in 'm'; give it in 'm'"
+    color = NS(unit=None, declaredType=NS(unit=None, items=[NS(name="RED", value="1"), NS(name="BLUE", value="3")]))
+    assert _value(NS(type="Enumeration", value="BLUE", unit=None), color) == (3, None)
+    value, why = _value(NS(type="Enumeration", value="GREEN", unit=None), color)
+    assert value is None and "not an item of its enumeration (items: ['BLUE', 'RED'])" in why

@@ -586,6 +586,13 @@ def test_a_run_the_fmu_crashes_in_is_recorded_failed_and_the_campaign_goes_on(pr
                                             r"run those again.*- crash: SurrosimError: .*returned Fatal") as err:
         sample_runs(make, runs, out_dir=tmp_path / "tight", config={}, workers=1, max_failed=0.2)
     assert list(err.value.failed) == ["crash"] and (tmp_path / "tight" / "c.parquet").is_file()
+    # exactly the share allowed is allowed
+    at = sample_runs(make, runs, out_dir=tmp_path / "at", config={}, workers=1, max_failed=0.25)
+    assert list(at.failed) == ["crash"]
+    # the FMU fixed (another fail_at, same config): a strict call runs the failed part, and its data wins
+    fixed = sample_runs(_ProbeFactory(str(probe_fmus[False]), fail_at=1e9), runs, out_dir=tmp_path / "ds",
+                        config={}, workers=1)
+    assert fixed.written == ("crash",) and not done.dataset.has_failed("crash") and done.dataset.failed() == {}
 
 
 # ----------------------------------------------------------------------------- FMI 3.0
@@ -622,3 +629,14 @@ def test_an_fmi3_fmu_loads_simulates_as_fmpy_and_is_analysed(wheel_fmus):
     assert [(c.producer, c.consumer, c.port) for c in system.couplings] == [("fmu3_model", "twin", "output")]
     dec = decompose(system, tear="declared")
     assert [list(sm.members) for sm in dec.submodels] == [["fmu3_model"], ["twin"]]
+
+
+def test_fmi3_integer_inputs_saturate_at_their_c_type_never_wrap():
+    from surrosim.system.fmu import _Group, _put
+
+    g = _Group("UInt8", [7, 8], [0, 1], True)
+    _put(g, np.array([300.0, -1.0]))
+    assert g.view.tolist() == [255, 0]
+    g = _Group("Int32", [7], [0], False)   # FMI 2.0 Integer is c_int; Int32 names the same C type here
+    _put(g, np.array([1e12]))
+    assert g.view.tolist() == [2**31 - 1]

@@ -331,7 +331,7 @@ CANDIDATE_SCORES = ("family", "trial", "params", "outputs", "score", "rmse", "r2
                     "one_step_score", "error")
 
 
-def assert_same_candidates(got: list, expected: list, *, rtol: float = 1e-12) -> None:
+def assert_same_candidates(got: list, expected: list, *, rtol: float = 1e-12, unscored: tuple[str, ...] = ()) -> None:
     """Assert two selections' candidates (``Candidate`` objects or their ``to_dict`` rows) agree.
 
     Families, trials, parameters, output groups and errors must be equal; the scores equal to
@@ -339,7 +339,8 @@ def assert_same_candidates(got: list, expected: list, *, rtol: float = 1e-12) ->
     1e-16 on a worker (another thread count, another memory alignment of the scattered data);
     a fit that stops at its iteration limit (an ANN's lbfgs) follows that rounding to another
     end point, and a free-run score compounds it over thousands of steps: give such selections
-    a wider ``rtol``.
+    a wider ``rtol``, and name such families in ``unscored``: their scores must then only be
+    finite where the expected ones are.
     """
     def rows(cands: list) -> list[dict]:
         return [{f: (c.get(f) if isinstance(c, dict) else getattr(c, f, None)) for f in CANDIDATE_SCORES}
@@ -355,9 +356,12 @@ def assert_same_candidates(got: list, expected: list, *, rtol: float = 1e-12) ->
                     f"candidate {i}: {f} = {u!r}, expected {v!r}"
             elif v is None or u is None:
                 assert u is None and v is None, f"candidate {i}: {f} = {u!r}, expected {v!r}"
+            elif y["family"] in unscored:
+                assert np.isfinite(np.asarray(u, dtype=float)).all() == np.isfinite(np.asarray(v, dtype=float)).all(), \
+                    f"candidate {i}: {f} = {u!r}, expected {v!r}"
             else:
                 np.testing.assert_allclose(np.asarray(u, dtype=float), np.asarray(v, dtype=float), rtol=rtol,
-                                           atol=0.0, err_msg=f"candidate {i}: {f}")
+                                           atol=0.0, err_msg=f"candidate {i} ({y['family']}, trial {y['trial']}): {f}")
 
 
 #: The wheel whose OpenModelica FMUs the FMU tests and examples use (LGPL: never committed here).

@@ -10,7 +10,7 @@ Given a Dask ``scheduler``, each trial's folds are fitted as tasks on the cluste
 families' studies run side by side (each still sequential, so the trials and their parameters
 equal the local run's, and the scores to rounding: a fit that stops at its iteration limit,
 an ANN's lbfgs, can end elsewhere from a worker's last-bit rounding, and a free-run score
-compounds that; 1e-2 relative measured on the vehicle's quick fit).  Given an Optuna ``storage``, the studies live there under names
+compounds that; up to 5e-2 relative measured on the vehicle's quick fit).  Given an Optuna ``storage``, the studies live there under names
 derived from what they search, shared by every process running the same selection
 (:mod:`surrosim.surrogates.studies`).
 """

@@ -1,7 +1,8 @@
 """Where surrosim keeps what it can recompute: one cache folder, ``$SURROSIM_CACHE`` or ``~/.cache/surrosim``.
 
-Each user takes a subfolder (``systems``: generated step modules and their Numba caches;
-``analyze``: the vehicle's measured coupling strengths). Deleting the folder loses nothing
+Each user takes a subfolder (``systems``: a System's generated step modules and their Numba
+caches; ``gsbm``: a GSBM cascade's, see :mod:`surrosim._codegen`; ``analyze``: the vehicle's
+measured coupling strengths). Deleting the folder loses nothing
 but time.
 """
 

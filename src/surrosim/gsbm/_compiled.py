@@ -4,10 +4,16 @@ Each stage's family kernel (``fast_spec`` of its StepMap's inner surrogate) is w
 small njit closure that gathers the stage's inputs from the signal vector by index arrays,
 shifts its lag histories, assembles the regressor in a preallocated buffer, calls the kernel
 and scatters the new outputs back.  The closures are chained in cascade order into one
-njit step (no generated source, no ``exec``), so one call advances every stage.  Closures are
-memoised per kernel and chain shape, so cascades of the same families share compiled code
-within a process.  Assumes
-single-instance float64 buffers owned by one :class:`CompiledCascade`.
+njit step, so one call advances every stage.
+
+Where every stage's kernel is a module-level Numba function over plain arrays (the five
+families and the tree), the step is instead generated as source over a few flat buffers
+(every float64 array in one, every int64 and int8 array in one each) and compiled through a
+file in the cache folder (:mod:`surrosim._codegen`), so a later process loads it from Numba's
+disk cache instead of compiling it again (closures cannot be cached). Both paths run the same
+helpers in the same order, so they give the same numbers bit for bit. Closures are memoised
+per kernel and chain shape, so cascades of the same families share compiled code within a
+process. Assumes single-instance float64 buffers owned by one :class:`CompiledCascade`.
 """
 
 from __future__ import annotations
@@ -19,6 +25,8 @@ import numba
 import numpy as np
 from numba import njit
 from numba.experimental import jitclass
+
+from .._codegen import generated_module, importable
 
 __all__ = ["CompiledCascade"]
 
@@ -211,6 +219,37 @@ def _make_top(chain: Any):
     return step, run, call, advance
 
 
+class _Flat:
+    """Arrays laid out in one flat buffer per dtype; ``put`` returns where an array went."""
+
+    def __init__(self):
+        self.parts: dict[str, list[np.ndarray]] = {}
+        self.size: dict[str, int] = {}
+
+    def put(self, a: np.ndarray) -> tuple[str, int, tuple[int, ...]]:
+        a = np.ascontiguousarray(a)
+        key = a.dtype.str
+        off = self.size.get(key, 0)
+        self.parts.setdefault(key, []).append(a.reshape(-1))
+        self.size[key] = off + a.size
+        return key, off, a.shape
+
+    def buffers(self) -> dict[str, np.ndarray]:
+        return {k: (np.concatenate(v) if v else np.zeros(0, dtype=np.dtype(k))) for k, v in self.parts.items()}
+
+
+_MAIN = {np.dtype(np.float64).str: "F", np.dtype(np.int64).str: "I", np.dtype(np.int8).str: "B"}
+
+
+def _flat_kernels(specs) -> list[str] | None:
+    """Names of the stages' kernels if every one is a module-level dispatcher over plain arrays."""
+    for sp in specs:
+        fn, arrays = sp[0], sp[1]
+        if importable(fn) is None or not all(isinstance(x, np.ndarray) and x.ndim >= 1 for x in arrays):
+            return None
+    return [f"_k{j}" for j in range(len(specs))]
+
+
 class CompiledCascade:
     """Buffers and compiled step of one cascade instance.
 
@@ -233,64 +272,184 @@ class CompiledCascade:
     Notes
     -----
     Write the external inputs into ``u``; ``step()`` then writes the outputs into the reused
-    buffer ``y`` and returns it (``call(u)`` does both in one compiled call; ``advance`` is
-    the njit step ``advance(box, u, y)`` for callers composing it into their own njit code).  Every buffer lives in one jitclass instance, so a call
-    crosses the Python boundary with one argument, and nothing is allocated inside.  State is
+    buffer ``y`` and returns it (``call(u)`` does both in one compiled call).  State is
     ``V`` (signals), ``VP`` (previous step's signals), ``K`` (steps taken), and per stage
     ``HU`` (input history, row ``l`` = lag ``l``), ``HY`` (output history, row ``l - 1``), in
     the map's own steps, and ``YX`` (its last two outputs, for the steps in between).
+    ``cached`` tells whether the step came from the generated, disk-cached module.
+
+    ``box`` and ``advance`` (the njit step ``advance(box, u, y)``, for callers composing it
+    into their own njit code) are the closure chain's; on a cached cascade they are built on
+    first use, over the same state buffers.  Nothing is allocated inside a step.
     """
 
     def __init__(self, specs, n_inputs: int, n_signals: int, output_idx: np.ndarray):
-        self.V = np.zeros(n_signals)
-        self.VP = np.zeros(n_signals)
-        self.K = np.zeros(1, dtype=np.int64)
-        self.oi = np.ascontiguousarray(output_idx, dtype=np.int64)
-        self.y = np.zeros(self.oi.shape[0])
-        self.HU: list[np.ndarray] = []
-        self.HY: list[np.ndarray] = []
-        self.YX: list[np.ndarray] = []
-        # every stage's last two map-step outputs in one buffer (views per stage), so the step
-        # extrapolates all stages between their map steps in one loop
+        self._specs = list(specs)
+        names = _flat_kernels(self._specs)
+        flat = _Flat()
+        n_out = int(np.asarray(output_idx).shape[0])
+        self.cached = names is not None
+        # the state every path shares, first in the float buffer
         widths = [len(sp[4]) for sp in specs]
-        self._YX = np.zeros((2, sum(widths)))
-        offsets = np.concatenate([[0], np.cumsum(widths)]).astype(int)
-        chain, args = _no_stage, np.zeros(0)   # the first link's "stages before": nothing
-        for j, (fn, arrays, gi, gt, si, il, ol, inc, _stride, rnd, _phase, lo, hi) in enumerate(specs):
+        loc: dict[str, Any] = {"V": flat.put(np.zeros(n_signals)), "VP": flat.put(np.zeros(n_signals)),
+                               "YX": flat.put(np.zeros((2, sum(widths)))), "K": flat.put(np.zeros(1, dtype=np.int64))}
+        stages = []
+        for _fn, arrays, gi, gt, si, il, ol, inc, _stride, rnd, _phase, lo, hi in specs:
             n_u, n_y = len(gi), len(si)
-            HU = np.zeros((max(il, default=0) + 1, n_u))
-            HY = np.zeros((max(ol, default=1), n_y))
-            YX = self._YX[:, offsets[j]:offsets[j + 1]]
-            self.HU.append(HU)
-            self.HY.append(HY)
-            self.YX.append(YX)
-            stage_args = (tuple(arrays), np.asarray(gi, dtype=np.int64), np.asarray(gt, dtype=np.int8),
-                          np.asarray(si, dtype=np.int64), HU, HY, np.asarray(il, dtype=np.int64),
-                          np.asarray(ol, dtype=np.int64), np.zeros(len(il) * n_u + len(ol) * n_y),
-                          np.zeros(n_y), 0 if inc else -1, np.ascontiguousarray(rnd, dtype=np.int8),
-                          np.ascontiguousarray(lo, dtype=np.float64), np.ascontiguousarray(hi, dtype=np.float64), YX)
-            sbox = _stage_box_class(numba.typeof(stage_args))(stage_args)
-            chain = _chain(chain, _make_stage(fn), j)
-            args = _link_class(numba.typeof(args), numba.typeof(sbox))(args, sbox)
-        self.u = np.zeros(n_inputs)
+            st = {"HU": flat.put(np.zeros((max(il, default=0) + 1, n_u))), "HY": flat.put(np.zeros((max(ol, default=1), n_y))),
+                  "gi": flat.put(np.asarray(gi, dtype=np.int64)), "gt": flat.put(np.asarray(gt, dtype=np.int8)),
+                  "si": flat.put(np.asarray(si, dtype=np.int64)), "il": flat.put(np.asarray(il, dtype=np.int64)),
+                  "ol": flat.put(np.asarray(ol, dtype=np.int64)), "x": flat.put(np.zeros(len(il) * n_u + len(ol) * n_y)),
+                  "out": flat.put(np.zeros(n_y)), "rnd": flat.put(np.ascontiguousarray(rnd, dtype=np.int8)),
+                  "lo": flat.put(np.ascontiguousarray(lo, dtype=np.float64)),
+                  "hi": flat.put(np.ascontiguousarray(hi, dtype=np.float64)), "inc": 0 if inc else -1}
+            if self.cached:
+                st["A"] = [flat.put(x) for x in arrays]
+            stages.append(st)
         S = np.array([max(1, int(sp[8])) for sp in specs], dtype=np.int64)
         P = np.array([int(sp[10]) for sp in specs], dtype=np.int64)
-        xs = np.concatenate([np.asarray(sp[4], dtype=np.int64) for sp in specs])
-        xst = np.repeat(np.arange(len(specs), dtype=np.int64), widths)
-        xr = np.concatenate([np.ascontiguousarray(sp[9], dtype=np.int8) for sp in specs])
-        self.box = _box_class(numba.typeof(args))(args, self.V, self.VP, self.K, self.u, self.y, self.oi, S, P,
-                                                  np.zeros(len(specs), dtype=np.int8), xs, xst, xr, self._YX)
-        self._step, self._run, self._call, self.advance = _make_top(chain)
+        loc.update(oi=flat.put(np.ascontiguousarray(output_idx, dtype=np.int64)), S=flat.put(S), P=flat.put(P),
+                   due=flat.put(np.zeros(len(specs), dtype=np.int8)),
+                   xs=flat.put(np.concatenate([np.asarray(sp[4], dtype=np.int64) for sp in specs] or [np.zeros(0, np.int64)])),
+                   xst=flat.put(np.repeat(np.arange(len(specs), dtype=np.int64), widths)),
+                   xr=flat.put(np.concatenate([np.ascontiguousarray(sp[9], dtype=np.int8) for sp in specs]
+                                              or [np.zeros(0, np.int8)])))
+        bufs = flat.buffers()
+        self._bufs = bufs
+        extra = sorted(k for k in bufs if k not in _MAIN)
+        self._F = bufs.get(np.dtype(np.float64).str, np.zeros(0))
+        self._I = bufs.get(np.dtype(np.int64).str, np.zeros(0, dtype=np.int64))
+        self._B = bufs.get(np.dtype(np.int8).str, np.zeros(0, dtype=np.int8))
+        self._X = tuple(bufs[k] for k in extra)
+
+        def view(where):
+            key, off, shape = where
+            n = int(np.prod(shape, dtype=np.int64))
+            return bufs[key][off:off + n].reshape(shape)
+
+        self.V, self.VP, self._YX, self.K = (view(loc[k]) for k in ("V", "VP", "YX", "K"))
+        self.oi = view(loc["oi"])
+        self.u = np.zeros(n_inputs)
+        self.y = np.zeros(n_out)
+        offsets = np.concatenate([[0], np.cumsum(widths)]).astype(int)
+        self.HU = [view(st["HU"]) for st in stages]
+        self.HY = [view(st["HY"]) for st in stages]
+        self.YX = [self._YX[:, offsets[j]:offsets[j + 1]] for j in range(len(stages))]
+        self._views = {"stages": [{k: (view(v) if isinstance(v, tuple) else v) for k, v in st.items() if k != "A"}
+                                  for st in stages], **{k: view(loc[k]) for k in ("S", "P", "due", "xs", "xst", "xr")}}
+        if self.cached:
+            args = (self._F, self._I, self._B, self._X)
+            ns = generated_module("gsbm", f"a GSBM cascade of {len(specs)} stages",
+                                  _source(loc, stages, offsets, extra, n_inputs, n_signals, n_out),
+                                  {"_gather": _gather, "_assemble": _assemble, "_emit": _emit,
+                                   **{nm: sp[0] for nm, sp in zip(names, self._specs, strict=True)}})
+            gstep, grun, gcall = ns["step"], ns["run"], ns["call"]
+            self._generated = (gstep, grun, gcall)
+            self.source = ns["__source__"]
+            u, y = self.u, self.y
+            self._step = lambda: gstep(*args, u, y)
+            self._run = lambda U, Y: grun(*args, U, Y)
+            self._call = lambda uu: gcall(*args, uu, y)
+        else:
+            self._closures()
+            box = self.box
+            self._step = lambda: self._box_step(box)
+            self._run = lambda U, Y: self._box_run(box, U, Y)
+            self._call = lambda uu: self._box_call(box, uu)
+
+    def _closures(self) -> None:
+        """The closure chain over the state buffers (``box``, ``advance``)."""
+        chain, args = _no_stage, np.zeros(0)   # the first link's "stages before": nothing
+        v = self._views
+        for j, (sp, st) in enumerate(zip(self._specs, v["stages"], strict=True)):
+            stage_args = (tuple(sp[1]), st["gi"], st["gt"], st["si"], self.HU[j], self.HY[j], st["il"], st["ol"],
+                          st["x"], st["out"], st["inc"], st["rnd"], st["lo"], st["hi"], self.YX[j])
+            sbox = _stage_box_class(numba.typeof(stage_args))(stage_args)
+            chain = _chain(chain, _make_stage(sp[0]), j)
+            args = _link_class(numba.typeof(args), numba.typeof(sbox))(args, sbox)
+        self.__dict__["box"] = _box_class(numba.typeof(args))(args, self.V, self.VP, self.K, self.u, self.y, self.oi,
+                                                             v["S"], v["P"], v["due"], v["xs"], v["xst"], v["xr"],
+                                                             self._YX)
+        self._box_step, self._box_run, self._box_call, self.__dict__["advance"] = _make_top(chain)
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("box", "advance") and "_specs" in self.__dict__:   # a cached cascade composed into njit code
+            self._closures()
+            return self.__dict__[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def cache_use(self) -> dict[str, int]:
+        """Compilations of the generated step so far: ``{"loaded": n, "compiled": n}``.
+
+        ``loaded`` counts entry points (``step``, ``run``, ``call``) taken from Numba's disk
+        cache, ``compiled`` those compiled in this process; both 0 until first used, and
+        for a cascade that is not ``cached`` (its closures compile in every process).
+        """
+        hits = misses = 0
+        for fn in getattr(self, "_generated", ()):
+            hits += sum(fn.stats.cache_hits.values())
+            misses += sum(fn.stats.cache_misses.values())
+        return {"loaded": hits, "compiled": misses}
 
     def step(self) -> np.ndarray:
         """Advance one step with the external inputs written into ``u``; returns the ``y`` buffer."""
-        self._step(self.box)
+        self._step()
         return self.y
 
     def call(self, u: np.ndarray) -> np.ndarray:
         """One step with external inputs ``u`` (n_in,) float64, unchecked; a new ``(1, n_out)`` array."""
-        return self._call(self.box, u)
+        return self._call(u)
 
     def run(self, U: np.ndarray, Y: np.ndarray) -> None:
         """``T`` steps with inputs ``U`` (T, n_in) C-contiguous, outputs written into ``Y`` (T, n_out)."""
-        self._run(self.box, U, Y)
+        self._run(U, Y)
+
+
+def _source(loc, stages, offsets, extra, n_inputs: int, n_signals: int, n_out: int) -> str:
+    """The generated step over the flat buffers ``F`` (float64), ``I`` (int64), ``B`` (int8), ``X`` (others)."""
+
+    def ref(where) -> str:
+        key, off, shape = where
+        n = int(np.prod(shape, dtype=np.int64))
+        buf = _MAIN.get(key) or f"X[{extra.index(key)}]"
+        s = f"{buf}[{off}:{off + n}]"
+        return s if len(shape) == 1 else f"{s}.reshape({tuple(int(d) for d in shape)})"
+
+    sig = "F, I, B, X"
+    L: list[str] = []
+    for j, st in enumerate(stages):
+        L += ["@njit(cache=CACHE, nogil=True)", f"def _stage{j}({sig}, V, VP, k):"]
+        for name in ("gi", "gt", "si", "HU", "HY", "il", "ol", "x", "out", "rnd", "lo", "hi"):
+            L.append(f"    {name} = {ref(st[name])}")
+        L.append(f"    YX = {ref(loc['YX'])}[:, {offsets[j]}:{offsets[j + 1]}]")
+        L += ["    if k == 0:", "        _gather(V, VP, gi, gt, HU, True)", "        for c in range(si.shape[0]):",
+              "            YX[0, c] = V[si[c]]", "            YX[1, c] = V[si[c]]", "        return None",
+              "    _gather(V, VP, gi, gt, HU, False)", "    _assemble(HU, HY, il, ol, x)",
+              f"    _k{j}({''.join(ref(a) + ', ' for a in st['A'])}x, out)",
+              f"    _emit(V, si, HY, out, {st['inc']}, rnd, lo, hi)", "    for c in range(si.shape[0]):",
+              "        YX[0, c] = YX[1, c]", "        YX[1, c] = out[c]", "    return None", "", ""]
+    L += ["@njit(cache=CACHE, nogil=True)", f"def advance({sig}, u, y):",
+          f"    V = {ref(loc['V'])}", f"    VP = {ref(loc['VP'])}", f"    K = {ref(loc['K'])}",
+          f"    S = {ref(loc['S'])}", f"    P = {ref(loc['P'])}", f"    due = {ref(loc['due'])}",
+          f"    xs = {ref(loc['xs'])}", f"    xst = {ref(loc['xst'])}", f"    xr = {ref(loc['xr'])}",
+          f"    YX = {ref(loc['YX'])}", f"    oi = {ref(loc['oi'])}",
+          f"    for c in range({n_signals}):", "        VP[c] = V[c]",
+          f"    for c in range({n_inputs}):", "        V[c] = u[c]",
+          "    k = K[0]",
+          "    for j in range(S.shape[0]):",
+          "        due[j] = 1 if k == 0 or (k + S[j] - P[j]) % S[j] == 0 else 0",
+          "    for c in range(xs.shape[0]):",
+          "        j = xst[c]",
+          "        if not due[j]:",
+          "            w = ((k + S[j] - P[j]) % S[j]) / S[j]",
+          "            V[xs[c]] = YX[1, c] if xr[c] else YX[1, c] + (YX[1, c] - YX[0, c]) * w"]
+    for j in range(len(stages)):
+        L += [f"    if due[{j}]:", f"        _stage{j}({sig}, V, VP, k)"]
+    L += [f"    for c in range({n_out}):", "        y[c] = V[oi[c]]", "    K[0] += 1", "", "",
+          "@njit(cache=CACHE, nogil=True)", f"def step({sig}, u, y):", f"    advance({sig}, u, y)", "", "",
+          "@njit(cache=CACHE, nogil=True)", f"def run({sig}, U, Y):", "    for t in range(U.shape[0]):",
+          f"        advance({sig}, U[t], Y[t])", "", "",
+          "@njit(cache=CACHE, nogil=True)", f"def call({sig}, u, y):", f"    advance({sig}, u, y)",
+          f"    res = np.empty((1, {n_out}))", f"    for c in range({n_out}):", "        res[0, c] = y[c]",
+          "    return res", ""]
+    return "import numpy as np\n\n\n" + "\n".join(L)

@@ -256,16 +256,29 @@ def test_compiled_step_does_not_allocate(torn_cascade):
     was_on = _nrt_python.memsys_stats_enabled()
     _nrt_python.memsys_enable_stats()
     try:
+        from numba import njit
+
         c = torn_cascade._c
+        assert c.cached   # the generated step over flat buffers
         U = inputs(1000, 2)
         torn_cascade.reset()
         c.u[:] = U[0]
         c.step()
-        before = rtsys.get_allocation_stats().alloc
+        # a call from Python adapts its array arguments (an NRT record each, freed on return):
+        # the step allocates exactly what an empty function of the same arguments does
+        args = (c._F, c._I, c._B, c._X, c.u, c.y)
+        empty = njit(lambda F, I, B, X, u, y: None)
+        empty(*args)
+        s0 = rtsys.get_allocation_stats()
+        for _ in U[1:]:
+            empty(*args)
+        s1 = rtsys.get_allocation_stats()
         for u in U[1:]:
             c.u[:] = u
             c.step()
-        assert rtsys.get_allocation_stats().alloc == before
+        s2 = rtsys.get_allocation_stats()
+        assert s2.alloc - s1.alloc == s1.alloc - s0.alloc
+        assert s2.alloc - s2.free == s0.alloc - s0.free   # nothing kept
         Y = np.empty((1000, 2))
         a0 = rtsys.get_allocation_stats().alloc
         c.run(U[:10], Y[:10])

@@ -1,0 +1,90 @@
+"""The cascade's step is generated, compiled once and loaded from Numba's disk cache by later processes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from surrosim.gsbm import GSBM, Stage, save_gsbm
+from surrosim.gsbm.tests.test_cascade import DT, fit_stages, inputs
+from surrosim.surrogates import MARS, Polynomial
+from surrosim.surrogates.residual import Residual
+from surrosim.surrogates.tree import Tree
+
+_SCRIPT = """
+import json, sys
+import numpy as np
+from surrosim.gsbm import load_gsbm
+g = load_gsbm(sys.argv[1])
+U = np.load(sys.argv[2])
+Y = g.simulate(U)
+g.reset()
+y0 = g.step(U[0])
+print(json.dumps({"use": g._c.cache_use(), "cached": g._c.cached, "Y": Y.tolist(), "y0": y0.tolist()}))
+"""
+
+
+def _run(model: Path, U: Path, cache: Path) -> dict:
+    env = {**os.environ, "SURROSIM_CACHE": str(cache)}
+    out = subprocess.run([sys.executable, "-c", _SCRIPT, str(model), str(U)], env=env, capture_output=True,
+                         text=True, timeout=600, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+def test_a_second_process_loads_the_step_instead_of_compiling_it(tmp_path):
+    g = GSBM(fit_stages(torn=True), dt=DT, input_names=("u1", "u2"), output_names=("y2", "y1"))
+    model = tmp_path / "g.npz"
+    save_gsbm(g, model)
+    U = inputs(300, 11)
+    np.save(tmp_path / "U.npy", U)
+    first = _run(model, tmp_path / "U.npy", tmp_path / "cache")
+    second = _run(model, tmp_path / "U.npy", tmp_path / "cache")
+    assert first["cached"] and second["cached"]
+    assert first["use"] == {"loaded": 0, "compiled": 2}     # run and call, compiled and written
+    assert second["use"] == {"loaded": 2, "compiled": 0}    # both taken from the disk cache
+    assert second["Y"] == first["Y"] and second["y0"] == first["y0"]
+    np.testing.assert_array_equal(np.array(first["Y"]), g.simulate(U))   # this process, same numbers
+    assert len(list((tmp_path / "cache" / "gsbm").glob("gsbm_*.py"))) == 1
+
+
+def _stages(family) -> list[Stage]:
+    return fit_stages(torn=True, family=family)
+
+
+@pytest.mark.parametrize("family", [MARS(max_degree=1, max_terms=8), Tree(max_leaf_nodes=8)], ids=["MARS", "Tree"])
+def test_the_generated_step_equals_the_closure_chain_bit_for_bit(family):
+    g = GSBM(_stages(family), dt=DT, input_names=("u1", "u2"), output_names=("y2", "y1"))
+    c = g._c
+    assert c.cached
+    U = inputs(250, 5)
+    init = {"y1": 0.1, "y2": -0.2}
+    want = g.simulate(U, initial=init)
+    # the same state stepped by the closure chain (built on first use of .box, composed by the
+    # vehicle's step), alternating with the generated step
+    g.reset(initial=init)
+    got = []
+    for k, u in enumerate(U):
+        if k % 2:
+            got.append(g.step(u)[0].copy())
+        else:
+            c.u[:] = u
+            c.advance(c.box, c.u, c.y)
+            got.append(c.y.copy())
+    np.testing.assert_array_equal(np.array(got), want)
+
+
+def test_a_composite_kernel_keeps_the_closure_chain():
+    fam = Residual(Polynomial(degree=1), Tree(max_leaf_nodes=4))
+    g = GSBM(_stages(fam), dt=DT, input_names=("u1", "u2"), output_names=("y2", "y1"))
+    assert not g._c.cached and g._c.cache_use() == {"loaded": 0, "compiled": 0}
+    U = inputs(100, 2)
+    Y = g.simulate(U)
+    g.reset()
+    np.testing.assert_array_equal(np.vstack([g.step(u) for u in U]), Y)

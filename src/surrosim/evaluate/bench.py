@@ -8,6 +8,10 @@ one run on one machine, as ratios.
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -18,7 +22,7 @@ import numpy as np
 from .._timing import Latency, latency, time_calls
 from ..errors import ValidationError
 
-__all__ = ["StepTiming", "bench_steps", "bench_batch", "sample_steps", "time_calls", "Latency", "latency"]
+__all__ = ["StepTiming", "bench_steps", "bench_batch", "sample_steps", "startup", "time_calls", "Latency", "latency"]
 
 
 @dataclass(frozen=True)
@@ -115,3 +119,59 @@ def bench_batch(make_batch_model: Callable[[int], Any], inputs: np.ndarray, n: i
     steps = n * U.shape[0]
     return {"instances": n, "steps_per_instance": int(U.shape[0]), "seconds": best,
             "instance_steps_per_second": steps / best}
+
+
+_FIRST_STEP = """
+import json, sys, time
+from surrosim.gsbm import load_gsbm
+t_import = time.time()
+g = load_gsbm(sys.argv[1])
+t_load = time.time()
+import numpy as np
+g.step(np.zeros(len(g.input_names)))
+t_step = time.time()
+print(json.dumps({"import": t_import, "load": t_load, "step": t_step, "cache": g._c.cache_use(),
+                  "cached": bool(g._c.cached)}))
+"""
+
+
+def startup(model: str | os.PathLike, *, cache: str | os.PathLike | None = None, timeout: float = 600.0) -> dict:
+    """Seconds from launching a fresh Python process to the end of its first step of a saved GSBM.
+
+    The process imports ``surrosim.gsbm``, loads ``model`` with ``load_gsbm`` and takes one
+    step from rest: what every command that runs a saved GSBM pays before its first step.
+
+    Parameters
+    ----------
+    model : path
+        A ``gsbm.npz`` file.
+    cache : path or None, default=None
+        ``$SURROSIM_CACHE`` of the process (an empty folder measures a cold start: the step is
+        compiled); None: this process's (a warm start once the step has run once with it).
+    timeout : float, default=600.0
+        Seconds before the process is stopped and a ValidationError raised.
+
+    Returns
+    -------
+    dict
+        ``first_step_s`` (launch to first step, the sum of the three below), ``import_s``
+        (interpreter and imports), ``load_s`` (reading the file and building the cascade),
+        ``step_s`` (the first step: compiling or loading the compiled step), ``cache``
+        (``CompiledCascade.cache_use``) and ``cached`` (the step is the cacheable one).
+    """
+    env = dict(os.environ)
+    if cache is not None:
+        env["SURROSIM_CACHE"] = str(cache)
+    t0 = time.time()
+    try:
+        out = subprocess.run([sys.executable, "-c", _FIRST_STEP, str(model)], env=env, capture_output=True, text=True,
+                             timeout=timeout)
+    except subprocess.TimeoutExpired as exc:
+        raise ValidationError(f"startup: the process did not reach its first step of {str(model)!r} within "
+                              f"{timeout:g} s.") from exc
+    if out.returncode != 0:
+        raise ValidationError(f"startup: the process running {str(model)!r} exited with status {out.returncode}: "
+                              f"{out.stderr.strip()[-2000:]}")
+    t = json.loads(out.stdout.strip().splitlines()[-1])
+    return {"first_step_s": t["step"] - t0, "import_s": t["import"] - t0, "load_s": t["load"] - t["import"],
+            "step_s": t["step"] - t["load"], "cache": t["cache"], "cached": t["cached"]}

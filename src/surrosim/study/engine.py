@@ -28,6 +28,7 @@ import json
 import logging
 import math
 import shutil
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -43,7 +44,7 @@ from .._safeio import atomic_write_text, load_arrays, save_arrays
 from ..decompose import decompose, tear_candidates
 from ..decompose.dsm import DSM
 from ..errors import ModelFileError, StudyError, ValidationError
-from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary
+from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary, startup
 from ..gsbm import GSBM, Envelope, Stage, load_gsbm, save_gsbm
 from ..sampling import Scenario, sample_runs
 from ..sampling.signals import bursts, campaign_signals, rate_limited
@@ -57,7 +58,7 @@ from .spec import MAX_DURATION, TRAINING_SEED_SPAN, Study
 from .starts import simulate_run, start_values, with_starts
 
 __all__ = ["STAGES", "build_study", "format_metrics", "validate_built", "bench_built", "format_validation", "analyze", "sample", "fit", "assemble", "validate", "bench", "MapSpec",
-           "SubmodelPlan", "configure_submodel", "choose_stride", "training_runs", "StudyModelFactory",
+           "SubmodelPlan", "configure_submodel", "choose_stride", "stride_candidates", "time_scale", "peak_time_scale", "training_runs", "StudyModelFactory",
            "default_out", "load_built_study", "BuildResult"]
 
 log = logging.getLogger(__name__)
@@ -66,7 +67,7 @@ _MAP_KIND = "surrogate/StepMap"
 #: Strides a dynamic map may take (data rows per map step).
 STRIDES = (1, 2, 5, 10, 20, 50)
 #: A map step may be at most this fraction of the fastest fed-back signal's time scale
-#: ``std(x) / std(dx/dt)`` (1 / (2 pi f) for a sine of frequency f: about 12 map steps a period).
+#: (:func:`time_scale`; 1 / (2 pi f) for a sine of frequency f: about 12 map steps a period).
 STRIDE_FRACTION = 0.5
 #: Every this-many-th training run excites every input (the others a random subset).
 ALL_EVERY = 3
@@ -76,7 +77,8 @@ ALL_EVERY = 3
 #: last between BURST_HOLD times the run's duration (1.5 to 7.5 s of a 60 s run).
 BURST_DUTY = (0.3, 0.8)
 BURST_HOLD = (1 / 40, 1 / 8)
-#: Strides a dynamic map's fit compares (the rule's and the next smaller ones), by free-run score.
+#: Most strides a dynamic map's fit compares (:func:`stride_candidates`), by the study's own
+#: acceptance on the training folds.
 STRIDE_CANDIDATES = 3
 #: Most states a dynamic map feeds back; above, the state-carried outputs stand for them.
 MAX_FED_STATES = 16
@@ -482,11 +484,29 @@ def _monotone(runs: dict[str, dict[str, np.ndarray]], c: str) -> bool:
 
 
 def time_scale(runs: dict[str, dict[str, np.ndarray]], c: str, dt: float) -> float:
-    """``std(x) / std(dx/dt)`` over every run (s): 1 / (2 pi f) for a sine of frequency f."""
+    """``std(x) / std(dx/dt)`` over every run (s): 1 / (2 pi f) for a sine of frequency f.
+
+    The signal's typical time scale: a fast response to sparse input steps (a torque lag of a
+    few ms behind a pedal held for seconds) hardly moves it; :func:`peak_time_scale` sees that.
+    """
     x = np.concatenate([r[c] - r[c].mean() for r in runs.values()])
     d = np.concatenate([np.diff(r[c]) / dt for r in runs.values()])
     sd = float(np.std(d))
     return float(np.std(x)) / sd if sd > 0 else math.inf
+
+
+def peak_time_scale(runs: dict[str, dict[str, np.ndarray]], c: str, dt: float) -> float:
+    """``max|x - mean| / max|dx/dt|`` over every run (s): the fastest the signal moves in training.
+
+    1 / (2 pi f) for a sine of frequency f, as :func:`time_scale`; for a first-order lag of
+    time constant tau driven by steps across its range, about tau. A map whose step is long
+    against it misses the start of such a response by up to a step: at the fastest rate, an
+    error of ``step / peak_time_scale`` of the signal's largest magnitude (the max |PRE| of
+    acceptance), which a mean time scale does not show.
+    """
+    amp = max(float(np.max(np.abs(r[c] - r[c].mean()))) for r in runs.values())
+    rate = max(float(np.max(np.abs(np.diff(r[c])))) / dt if len(r[c]) > 1 else 0.0 for r in runs.values())
+    return amp / rate if rate > 0 else math.inf
 
 
 def choose_stride(scales: Sequence[float], dt: float, realtime_dt: float) -> int:
@@ -498,6 +518,27 @@ def choose_stride(scales: Sequence[float], dt: float, realtime_dt: float) -> int
     k_rt = max(int(round(realtime_dt / dt)), 1)
     ok = [s for s in STRIDES if s * dt <= STRIDE_FRACTION * fastest and s % k_rt == 0]
     return max(ok) if ok else k_rt
+
+
+def stride_candidates(typical: Sequence[float], peak: Sequence[float], dt: float, realtime_dt: float) -> tuple[int, ...]:
+    """The strides a dynamic map's fit compares, longest first (at most :data:`STRIDE_CANDIDATES`).
+
+    :func:`choose_stride` of the typical time scales (:func:`time_scale`) and of the peak ones
+    (:func:`peak_time_scale`) bound the range. Where they differ, the candidates are both ends
+    and the stride between them nearest their geometric mean; where they agree, that stride
+    and the next shorter ones on the real-time grid.
+    """
+    k_rt = max(int(round(realtime_dt / dt)), 1)
+    hi = choose_stride(typical, dt, realtime_dt)
+    lo = min(hi, choose_stride(peak, dt, realtime_dt))
+    grid = [x for x in STRIDES if x % k_rt == 0] or [k_rt]
+    if lo == hi:
+        return (hi, *[x for x in sorted(grid, reverse=True) if x < hi][:STRIDE_CANDIDATES - 1])
+    between = [x for x in grid if lo < x < hi]
+    if not between or STRIDE_CANDIDATES < 3:
+        return (hi, lo)[:max(STRIDE_CANDIDATES, 1)]
+    mid = min(between, key=lambda x: abs(math.log(x) - 0.5 * math.log(lo * hi)))
+    return (hi, mid, lo)
 
 
 def configure_submodel(name: str, roles: dict[str, list[str]], runs: dict[str, dict[str, np.ndarray]], *,
@@ -513,8 +554,9 @@ def configure_submodel(name: str, roles: dict[str, list[str]], runs: dict[str, d
     - **Reduced order**: more than :data:`MAX_FED_STATES` such states (a detailed reference:
       a pack of 96 cells), the outputs its members compute from their states alone are fed
       back instead, a NARX map of the signals the rest of the system sees.
-    - **Stride**: :func:`choose_stride` of the fed-back signals' time scales (integer-valued
-      signals switch: their jumps are not counted).
+    - **Stride**: :func:`stride_candidates` of the fed-back signals' typical and peak time
+      scales (integer-valued signals switch: their jumps are not counted); the fit compares
+      them (:func:`fit`).
     - **Static map**: the outputs others read or the study judges that are not fed back, as a
       function of the inputs and the fed-back signals of the same step.
     - **Discrete**: fed-back columns that take only integer values in training.
@@ -571,11 +613,13 @@ def configure_submodel(name: str, roles: dict[str, list[str]], runs: dict[str, d
     discrete = tuple(c for c in fed if _integer_valued(runs, c))
     # a switching (integer) signal jumps: its jumps are events, not a time scale of the dynamics
     scales = {c: time_scale(runs, c, dt) for c in fed if c not in discrete}
-    stride = choose_stride(list(scales.values()), dt, realtime_dt)
-    k_rt = max(int(round(realtime_dt / dt)), 1)
-    others = tuple(x for x in sorted(STRIDES, reverse=True) if x < stride and x % k_rt == 0)[:STRIDE_CANDIDATES - 1]
+    peaks = {c: peak_time_scale(runs, c, dt) for c in fed if c not in discrete}
+    stride, *rest = stride_candidates(list(scales.values()), list(peaks.values()), dt, realtime_dt)
+    others = tuple(rest)
     evidence["time_scales_s"] = scales
-    evidence["stride_rule"] = f"largest of {STRIDES} with stride * dt <= {STRIDE_FRACTION} * min time scale"
+    evidence["peak_time_scales_s"] = peaks
+    evidence["stride_rule"] = (f"candidates between the largest of {STRIDES} with stride * dt <= {STRIDE_FRACTION} * "
+                               f"min time scale and the same of the peak time scales: {[stride, *others]}")
     fams = tuple(families)
     if override is not None:
         if override.stride is not None:
@@ -749,6 +793,12 @@ def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str
                        target="next" if static else "increment", discrete=[m.outputs.index(c) for c in m.discrete],
                        bounded="all", random_state=study.campaign.seed)
     t0 = time.perf_counter()
+    # the folds' PRE divides by the output's largest magnitude over every training run (or its
+    # floor): a validation scenario is judged against its own largest magnitude, about the
+    # training range's, not against that of a fold's window (a window of a torque near 0 made a
+    # 35 N*m error 352 % on the EV's folds)
+    floors = study.floors
+    floor = [max(floors.get(c, 1e-9), max(float(np.max(np.abs(r[c]))) for r in runs.values())) for c in m.outputs]
     tried: dict[int, Any] = {}
     for stride in (m.stride, *(() if static else m.other_strides)):
         cands = [_family(f, quick) for f in m.families]
@@ -759,12 +809,13 @@ def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str
         try:
             tried[stride] = select_step_map(trajs, groups, step_map=template, families=cands, cv=study.fit.cv,
                                             n_trials=study.fit.trials, latency_budget_us=budget,
-                                            seed=study.campaign.seed, **where)
+                                            seed=study.campaign.seed, pre_floor=floor, **where)
         except ValidationError:   # nothing under the per-map budget: the best candidate, reported as such
             tried[stride] = select_step_map(trajs, groups, step_map=template, families=cands, cv=study.fit.cv,
-                                            n_trials=study.fit.trials, seed=study.campaign.seed, **where)
-    scores = {st: float(r.chosen[0].score) for st, r in tried.items()}
-    best = min(scores, key=lambda st: (scores[st] if math.isfinite(scores[st]) else math.inf, -st))
+                                            n_trials=study.fit.trials, seed=study.campaign.seed, pre_floor=floor,
+                                            **where)
+    scores = {st: stride_score(r.chosen[0], m.outputs, study) for st, r in tried.items()}
+    best = min(scores, key=lambda st: (scores[st][0], scores[st][1], -st))
     rep = tried[best]
     m = dataclasses.replace(m, stride=best)
     model = _restride(rep.models[0], m.stride)
@@ -782,7 +833,28 @@ def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str
     return {"kind": m.kind, "inputs": list(m.inputs), "outputs": list(m.outputs), "torn": list(m.torn),
             "stride": m.stride, "discrete": list(m.discrete), "families": list(m.families), "model": path.name,
             "chosen": to_json_data(sel["chosen"][0]), "candidates": to_json_data(sel["candidates"]),
-            "stride_scores": to_json_data({str(k): v for k, v in scores.items()}), "wall_s": time.perf_counter() - t0}
+            "stride_scores": to_json_data({str(k): {"acceptance": v[0], "score": v[1]} for k, v in scores.items()}),
+            "wall_s": time.perf_counter() - t0}
+
+
+def stride_score(cand: Any, outputs: Sequence[str], study: Study) -> tuple[float, float]:
+    """How a map's chosen candidate at one stride meets the study's own acceptance on the training folds.
+
+    ``(acceptance, score)``: ``acceptance`` is the largest, over the map's judged outputs, of
+    their free-run max |PRE| over ``validation.max_abs_pre`` and mean |PRE| over
+    ``validation.mean_abs_pre`` (PRE of the output's largest magnitude in training, or its
+    ``[outputs]`` floor if larger; 1 or less meets the bounds);
+    ``score`` the free-run normalised RMSE of all its outputs. Strides compare by acceptance,
+    then score; a map that judges no output (an internal signal) by score alone (acceptance 0),
+    a diverging free run is inf in both.
+    """
+    score = float(cand.score) if math.isfinite(cand.score) else math.inf
+    if not math.isfinite(score):
+        return math.inf, math.inf
+    judged = [i for i, c in enumerate(outputs) if c in study.floors]
+    acc = max((max(cand.max_abs_pre[i] / study.validation.max_abs_pre,
+                   cand.mean_abs_pre[i] / study.validation.mean_abs_pre) for i in judged), default=0.0)
+    return (float(acc) if math.isfinite(acc) else math.inf), score
 
 
 # -------------------------------------------------------------------------- 4. assemble
@@ -1132,6 +1204,10 @@ def bench(study: Study, root: Path, quick: bool = False) -> dict[str, Any]:
            "speedup_p99": t_ref.p99_us / t_gs.p99_us, "coarse": coarse,
            "gsbm_median_us_per_ms": t_gs.median_us * per_ms, "budget_us": study.realtime.budget_us,
            "within_budget": t_gs.p99_us <= study.realtime.budget_us}
+    # whole processes, launch to first step: with an empty cache folder (the step compiles),
+    # then again with it (the step is loaded)
+    with tempfile.TemporaryDirectory(prefix="surrosim-startup-") as cache:
+        doc["startup"] = {"cold": startup(root / "gsbm.npz", cache=cache), "warm": startup(root / "gsbm.npz", cache=cache)}
     ok = [c for c in coarse if "failed" not in c and c["accepted"]]
     fastest = min(ok, key=lambda c: c["median_us_per_ms"]) if ok else None
     doc["fastest_accurate_coarse"] = fastest
@@ -1291,6 +1367,7 @@ def _metrics(study: Study, root: Path) -> dict[str, Any]:
                              for o, v in s["outputs"].items()} for k, s in val["scenarios"].items()},
            "speedup": ben.get("speedup"), "speedup_vs_coarse": ben.get("speedup_vs_coarse"),
            "gsbm_median_us": ben["gsbm"]["median_us"], "gsbm_p99_us": ben["gsbm"]["p99_us"],
+           "startup_s": {k: v["first_step_s"] for k, v in (ben.get("startup") or {}).items()},
            "reference_median_us": ben["reference"]["median_us"],
            "overrides": {k: s["override"] for k, s in fitr["submodels"].items() if s.get("override")},
            "maps": {f"{k}+{i}": {"kind": m["kind"], "family": m["chosen"].get("family"), "stride": m["stride"],
@@ -1313,6 +1390,10 @@ def format_metrics(res: BuildResult) -> str:
                      f"{m.get('speedup') or float('nan'):.1f}x the reference"
                      + (f", {m['speedup_vs_coarse']:.1f}x the fastest accurate coarsened reference"
                         if m.get("speedup_vs_coarse") else ", no coarsened reference met the acceptance"))
+        if m.get("startup_s"):
+            lines.append("a new process reaches its first step in " +
+                         ", ".join(f"{v:.1f} s {k}" for k, v in m["startup_s"].items()) +
+                         " (cold: the step compiles; warm: loaded from the cache)")
         if m.get("overrides"):
             lines.append(f"overrides: {m['overrides']}")
     samp = res.root / "sample.json"

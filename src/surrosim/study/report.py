@@ -200,6 +200,13 @@ def write_report(root: str | Path) -> Path:
         parts.append(_table(["model", "median µs per step", "p99 µs", "speed-up (median)"], rows))
         parts.append(f"<p>scenario {_e(bench.get('scenario'))}, {_e(bench.get('steps'))} steps; budget "
                      f"{_num(bench.get('budget_us'))} µs per step, GSBM p99 within it: {_e(bench.get('within_budget'))}.</p>")
+        up = bench.get("startup")
+        if up:
+            parts.append(_table(["start (a new process)", "launch to first step (s)", "imports (s)", "loading (s)",
+                                 "first step (s)"],
+                                [[f"{k}: step {'loaded from the cache' if v['cache'].get('loaded') else 'compiled'}",
+                                  _num(v["first_step_s"]), _num(v["import_s"]), _num(v["load_s"]), _num(v["step_s"])]
+                                 for k, v in up.items()]))
     else:
         parts.append("<p>not run.</p>")
     style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto}table{border-collapse:collapse;margin:.5em 0}"

@@ -479,7 +479,8 @@ def select_step_map(trajectories: Sequence[tuple[Any, Any]], groups: Any = None,
                     families: Sequence[Any] = FAMILY_NAMES, cv: int = 5, n_trials: int | None = 8,
                     timeout: float | None = None, latency_budget_us: float | None = None,
                     latency_weight: float = 0.0, seed: int = 0, scheduler: Any = None, storage: Any = None,
-                    study_name: str | None = None, sampler: str = "tpe") -> SelectionReport:
+                    study_name: str | None = None, sampler: str = "tpe",
+                    pre_floor: Any = 1e-9) -> SelectionReport:
     """Choose the inner family of a step map by free-run error on held-out scenarios.
 
     Parameters
@@ -496,6 +497,9 @@ def select_step_map(trajectories: Sequence[tuple[Any, Any]], groups: Any = None,
     scheduler, storage, study_name, sampler
         As in :func:`select` (default ``study_name``: ``"select_step_map"``); on a cluster each
         fold fits, free-runs and one-step predicts its held-out trajectories in one task.
+    pre_floor : float or array-like of shape (n_outputs,), default=1e-9
+        Floor of the candidates' ``mean_abs_pre`` / ``max_abs_pre`` denominators (output
+        units, > 0), as :func:`percentage_relative_error`'s, per held-out trajectory.
 
     Returns
     -------
@@ -514,6 +518,11 @@ def select_step_map(trajectories: Sequence[tuple[Any, Any]], groups: Any = None,
         raise ValidationError(f"{who}: groups has shape {groups.shape}, expected ({len(us)},) (one label per trajectory).")
     folds = grouped_folds(groups, cv, seed)
     template = StepMap(Polynomial()) if step_map is None else step_map
+    floor = np.broadcast_to(np.asarray(pre_floor, dtype=float), (ys[0].shape[1],)) \
+        if np.ndim(pre_floor) <= 1 and np.size(pre_floor) in (1, ys[0].shape[1]) else None
+    if floor is None or not np.all(np.isfinite(floor) & (floor > 0)):
+        raise ValidationError(f"{who}: pre_floor = {pre_floor!r}, expected a float > 0 or {ys[0].shape[1]} of them "
+                              f"(one per output).")
     Yall = np.vstack(ys)
     std = Yall.std(axis=0)
     std = np.where(std > 0, std, 1.0)
@@ -536,14 +545,14 @@ def select_step_map(trajectories: Sequence[tuple[Any, Any]], groups: Any = None,
                     free.append(s)
                     one.append(p)
                     truth.append(ys[j][n0:])
-                    pres.append(percentage_relative_error(ys[j][n0:], np.nan_to_num(s, nan=np.inf)))
+                    pres.append(percentage_relative_error(ys[j][n0:], np.nan_to_num(s, nan=np.inf), floor))
             Yt = np.vstack(truth)
             fields = _metrics(Yt, np.vstack(free), std, pres)
             fields["one_step_score"] = _metrics(Yt, np.vstack(one), std, [np.zeros((1, n_y))])["score"]
             return {**fields, "fit_time_s": float(np.mean([r["fit_s"] for r in res])),
                     "latency_median_us": res[0]["lat"][0], "latency_p99_us": res[0]["lat"][1]}
 
-        digest = fingerprint(who, us, ys, groups, folds, describe(template))
+        digest = fingerprint(who, us, ys, groups, folds, describe(template), floor)
         cands = _search(who, bases, n_trials, timeout, seed, tuple(range(n_y)), n_rows, n_feat, evaluate,
                         sampler=sampler, storage=store, name=study_name, digest=digest, side_by_side=client is not None)
     best = _choose(who, cands, latency_budget_us, latency_weight)

@@ -61,3 +61,12 @@ def test_bench_reports_the_mean_passes_of_the_steps_it_timed_and_refuses_no_step
     assert bench_steps(_Counter(), np.zeros((300, 1)), runs=1).mean_iterations is None
     with pytest.raises(ValidationError, match=r"bench_steps: inputs of shape \(0, 1\) hold no step"):
         bench_steps(_Counter(), np.zeros((0, 1)))
+
+
+def test_startup_reports_a_process_that_cannot_load_the_model(tmp_path):
+    from surrosim.evaluate import startup
+
+    bad = tmp_path / "g.npz"
+    bad.write_bytes(b"not a model")
+    with pytest.raises(ValidationError, match="exited with status 1"):
+        startup(bad, cache=tmp_path / "c")

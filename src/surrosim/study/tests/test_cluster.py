@@ -37,8 +37,10 @@ def test_a_build_on_a_cluster_with_a_journal_gives_the_local_dataset_and_fold_sc
             np.testing.assert_array_equal(there[name][c], v, err_msg=f"{name}.{c}")
     local, shared = _candidates(toy_build.root), _candidates(root)
     assert sorted(shared) == sorted(local) and all(local.values())
-    for key, cands in local.items():   # rounding on the worker, compounded by free runs: 7.8e-12 measured
-        assert_same_candidates(shared[key], cands, rtol=1e-8)
+    # rounding on the worker (one BLAS thread there), compounded by free runs: 7.8e-12 measured
+    # at the toy's 10-step stride, 1.8e-7 for a Kriging candidate at the 20-step one
+    for key, cands in local.items():
+        assert_same_candidates(shared[key], cands, rtol=1e-6)
     names = optuna.get_all_study_names(open_storage(str(journal)))
     assert names and all(n.startswith("surrosim:toy/") for n in names)
 

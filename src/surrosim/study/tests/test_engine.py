@@ -15,7 +15,9 @@ from surrosim.study.engine import (
     STAGES,
     choose_stride,
     configure_submodel,
+    peak_time_scale,
     reference_model,
+    stride_candidates,
     time_scale,
 )
 
@@ -40,6 +42,31 @@ def _runs(n=3, T=4000, dt=1e-3, f=2.0, seed=0):
 def test_time_scale_of_a_sine_is_one_over_two_pi_f():
     runs = _runs(f=2.0)
     assert time_scale(runs, "a.x", 1e-3) == pytest.approx(1 / (2 * math.pi * 2.0), rel=0.02)
+
+
+def test_peak_time_scale_sees_a_fast_response_to_sparse_steps():
+    # a first-order lag of 7 ms behind a pedal stepped every 2 s: the typical time scale is the
+    # pedal's (about 0.3 s), the peak one the lag's
+    dt, tau = 1e-3, 0.007
+    rng = np.random.default_rng(3)
+    cmd = np.repeat(rng.uniform(-1, 1, 30), 2000)
+    x = np.zeros_like(cmd)
+    for k in range(1, cmd.size):
+        x[k] = x[k - 1] + dt / tau * (cmd[k - 1] - x[k - 1])
+    runs = {"r": {"x": x}}
+    assert time_scale(runs, "x", dt) > 0.1
+    assert 0.5 * tau < peak_time_scale(runs, "x", dt) < 2 * tau
+    sine = _runs(f=2.0)
+    assert peak_time_scale(sine, "a.x", 1e-3) == pytest.approx(1 / (2 * math.pi * 2.0), rel=0.02)
+
+
+def test_stride_candidates_span_the_typical_and_the_peak_time_scales():
+    typ, fast = [1 / (2 * math.pi * 2.0)], [0.004]            # rules: 20 and 2
+    assert stride_candidates(typ, fast, 1e-3, 1e-3) == (20, 5, 2)
+    assert stride_candidates(typ, typ, 1e-3, 1e-3) == (20, 10, 5)   # agreeing: the next shorter ones
+    assert stride_candidates(typ, [0.012], 1e-3, 1e-3) == (20, 10, 5)
+    assert stride_candidates(typ, [0.025], 1e-3, 1e-3) == (20, 10)    # nothing between
+    assert stride_candidates(typ, fast, 1e-3, 5e-3) == (20, 10, 5)    # on the 5 ms grid
 
 
 def test_stride_follows_the_fastest_signal_and_the_real_time_grid():
@@ -267,13 +294,20 @@ def test_sampling_reports_coverage_of_the_judged_outputs(toy_build):
 
 
 @pytest.mark.slow
-def test_fit_compares_strides_by_free_run_score_and_static_maps_follow(toy_build):
+def test_fit_compares_strides_by_the_acceptance_on_training_folds_and_static_maps_follow(toy_build, toy_file):
+    study = Study.from_toml(toy_file)
     fit = json.loads((toy_build.root / "fit.json").read_text())
     for sub in fit["submodels"].values():
         dyn = sub["maps"][0]
-        scores = {int(k): v for k, v in dyn["stride_scores"].items()}
+        scores = {int(k): (v["acceptance"], v["score"]) for k, v in dyn["stride_scores"].items()}
         assert len(scores) >= 2 and dyn["stride"] in scores
-        assert scores[dyn["stride"]] == min(v for v in scores.values() if v is not None)
+        assert scores[dyn["stride"]] == min(scores.values())
+        # the acceptance ratio is the chosen candidate's worst judged fold PRE over the study's bounds
+        judged = [i for i, c in enumerate(dyn["outputs"]) if c in study.floors]
+        c = dyn["chosen"]
+        want = max((max(c["max_abs_pre"][i] / study.validation.max_abs_pre,
+                        c["mean_abs_pre"][i] / study.validation.mean_abs_pre) for i in judged), default=0.0)
+        assert scores[dyn["stride"]][0] == pytest.approx(want, rel=1e-12)
         assert all(m["stride"] == dyn["stride"] for m in sub["maps"])
 
 
@@ -494,3 +528,16 @@ def test_max_failed_is_a_share_of_the_runs_up_to_a_half(toy_file, tmp_path):
     (folder / "study.toml").write_text(text)
     with pytest.raises(StudyError, match=r"campaign.max_failed: 0.7 is outside \(expected a number in \[0, 0.5\]\)"):
         Study.from_toml(folder / "study.toml")
+
+
+@pytest.mark.slow
+def test_bench_times_a_new_process_to_its_first_step_cold_then_warm(toy_build):
+    up = json.loads((toy_build.root / "bench.json").read_text())["startup"]
+    assert up["cold"]["cached"] and up["cold"]["cache"] == {"loaded": 0, "compiled": 1}   # compiled, written
+    assert up["warm"]["cache"] == {"loaded": 1, "compiled": 0}                           # loaded from it
+    for v in up.values():
+        assert v["import_s"] > 0 and v["load_s"] > 0 and v["step_s"] > 0
+        assert v["first_step_s"] == pytest.approx(v["import_s"] + v["load_s"] + v["step_s"])
+    m = json.loads((toy_build.root / "metrics.json").read_text())
+    assert m["startup_s"] == {k: v["first_step_s"] for k, v in up.items()}
+    assert "launch to first step" in (toy_build.root / "report.html").read_text()

@@ -175,3 +175,20 @@ def test_select_step_map_with_families_scores_free_run_and_refits():
     assert all(c.latency_median_us > 0 for c in rep.candidates)
     u, y = _first_order(9)
     np.testing.assert_allclose(rep.models[0].simulate(u, y[:1]), y, atol=1e-6)
+
+
+def test_select_step_map_floors_the_fold_pre_per_output():
+    # the free run is 1.5 off at rest: PRE in % of max|y| (about 1 here), or of a floor of 10
+    runs = [_first_order(s) for s in range(4)]
+    biased = _Linear(a=0.98, b=0.02, c=0.03)
+    tmpl = StepMap(None, target="next")
+    raw = select_step_map(runs, step_map=tmpl, families=(biased,), cv=2, n_trials=1).chosen[0]
+    floored = select_step_map(runs, step_map=tmpl, families=(biased,), cv=2, n_trials=1, pre_floor=[10.0]).chosen[0]
+    tops = [float(np.max(np.abs(y))) for _, y in runs]   # each held-out run's max|y|, all below the floor
+    assert max(tops) < 10.0
+    assert raw.max_abs_pre[0] * min(tops) / 10.0 <= floored.max_abs_pre[0] * (1 + 1e-12)
+    assert floored.max_abs_pre[0] <= raw.max_abs_pre[0] * max(tops) / 10.0 * (1 + 1e-12)
+    assert floored.score == raw.score   # the normalised RMSE is not a PRE
+    for bad in (0.0, [1.0, 2.0], float("nan"), -1.0):
+        with pytest.raises(ValidationError, match="pre_floor"):
+            select_step_map(runs, step_map=tmpl, families=(biased,), cv=2, n_trials=1, pre_floor=bad)

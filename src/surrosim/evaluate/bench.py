@@ -147,7 +147,8 @@ def startup(model: str | os.PathLike, *, cache: str | os.PathLike | None = None,
         A ``gsbm.npz`` file.
     cache : path or None, default=None
         ``$SURROSIM_CACHE`` of the process (an empty folder measures a cold start: the step is
-        compiled); None: this process's (a warm start once the step has run once with it).
+        compiled; the family kernels' own Numba caches, beside surrosim's modules, stay as they
+        are); None: this process's (a warm start once the step has run once with it).
     timeout : float, default=600.0
         Seconds before the process is stopped and a ValidationError raised.
 
@@ -172,6 +173,12 @@ def startup(model: str | os.PathLike, *, cache: str | os.PathLike | None = None,
     if out.returncode != 0:
         raise ValidationError(f"startup: the process running {str(model)!r} exited with status {out.returncode}: "
                               f"{out.stderr.strip()[-2000:]}")
-    t = json.loads(out.stdout.strip().splitlines()[-1])
+    lines = out.stdout.strip().splitlines()
+    try:
+        t = json.loads(lines[-1]) if lines else None
+    except ValueError:
+        t = None
+    if not isinstance(t, dict):
+        raise ValidationError(f"startup: the process running {str(model)!r} printed no timing: {out.stdout[-500:]!r}.")
     return {"first_step_s": t["step"] - t0, "import_s": t["import"] - t0, "load_s": t["load"] - t["import"],
             "step_s": t["step"] - t["load"], "cache": t["cache"], "cached": t["cached"]}

@@ -815,7 +815,8 @@ def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str
                                             n_trials=study.fit.trials, seed=study.campaign.seed, pre_floor=floor,
                                             **where)
     scores = {st: stride_score(r.chosen[0], m.outputs, study) for st, r in tried.items()}
-    best = min(scores, key=lambda st: (scores[st][0], scores[st][1], -st))
+    # strides that meet the bounds on the folds tie on acceptance; then the lower error, then the longer
+    best = min(scores, key=lambda st: (max(scores[st][0], 1.0), scores[st][1], -st))
     rep = tried[best]
     m = dataclasses.replace(m, stride=best)
     model = _restride(rep.models[0], m.stride)
@@ -844,9 +845,10 @@ def stride_score(cand: Any, outputs: Sequence[str], study: Study) -> tuple[float
     their free-run max |PRE| over ``validation.max_abs_pre`` and mean |PRE| over
     ``validation.mean_abs_pre`` (PRE of the output's largest magnitude in training, or its
     ``[outputs]`` floor if larger; 1 or less meets the bounds);
-    ``score`` the free-run normalised RMSE of all its outputs. Strides compare by acceptance,
-    then score; a map that judges no output (an internal signal) by score alone (acceptance 0),
-    a diverging free run is inf in both.
+    ``score`` the free-run normalised RMSE of all its outputs. Strides compare by acceptance
+    (every one at 1 or less counting as 1: they all meet the bounds), then score, then the
+    longer stride; a map that judges no output (an internal signal) by score alone (acceptance
+    0), a diverging free run is inf in both.
     """
     score = float(cand.score) if math.isfinite(cand.score) else math.inf
     if not math.isfinite(score):
@@ -1206,8 +1208,14 @@ def bench(study: Study, root: Path, quick: bool = False) -> dict[str, Any]:
            "within_budget": t_gs.p99_us <= study.realtime.budget_us}
     # whole processes, launch to first step: with an empty cache folder (the step compiles),
     # then again with it (the step is loaded)
+    # (the kernels' own Numba caches, beside surrosim's modules, stay warm in both)
+    doc["startup"] = {}
     with tempfile.TemporaryDirectory(prefix="surrosim-startup-") as cache:
-        doc["startup"] = {"cold": startup(root / "gsbm.npz", cache=cache), "warm": startup(root / "gsbm.npz", cache=cache)}
+        for kind in ("cold", "warm"):
+            try:
+                doc["startup"][kind] = startup(root / "gsbm.npz", cache=cache)
+            except ValidationError as exc:   # a measurement that cannot run is a result, not a crash
+                doc["startup"][kind] = {"failed": str(exc)}
     ok = [c for c in coarse if "failed" not in c and c["accepted"]]
     fastest = min(ok, key=lambda c: c["median_us_per_ms"]) if ok else None
     doc["fastest_accurate_coarse"] = fastest
@@ -1367,7 +1375,7 @@ def _metrics(study: Study, root: Path) -> dict[str, Any]:
                              for o, v in s["outputs"].items()} for k, s in val["scenarios"].items()},
            "speedup": ben.get("speedup"), "speedup_vs_coarse": ben.get("speedup_vs_coarse"),
            "gsbm_median_us": ben["gsbm"]["median_us"], "gsbm_p99_us": ben["gsbm"]["p99_us"],
-           "startup_s": {k: v["first_step_s"] for k, v in (ben.get("startup") or {}).items()},
+           "startup_s": {k: v["first_step_s"] for k, v in (ben.get("startup") or {}).items() if "first_step_s" in v},
            "reference_median_us": ben["reference"]["median_us"],
            "overrides": {k: s["override"] for k, s in fitr["submodels"].items() if s.get("override")},
            "maps": {f"{k}+{i}": {"kind": m["kind"], "family": m["chosen"].get("family"), "stride": m["stride"],

@@ -206,6 +206,7 @@ def write_report(root: str | Path) -> Path:
                                  "first step (s)"],
                                 [[f"{k}: step {'loaded from the cache' if v['cache'].get('loaded') else 'compiled'}",
                                   _num(v["first_step_s"]), _num(v["import_s"]), _num(v["load_s"]), _num(v["step_s"])]
+                                 if "failed" not in v else [k, "failed", _e(v["failed"])[:80], "", ""]
                                  for k, v in up.items()]))
     else:
         parts.append("<p>not run.</p>")

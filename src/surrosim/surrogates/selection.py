@@ -518,8 +518,12 @@ def select_step_map(trajectories: Sequence[tuple[Any, Any]], groups: Any = None,
         raise ValidationError(f"{who}: groups has shape {groups.shape}, expected ({len(us)},) (one label per trajectory).")
     folds = grouped_folds(groups, cv, seed)
     template = StepMap(Polynomial()) if step_map is None else step_map
-    floor = np.broadcast_to(np.asarray(pre_floor, dtype=float), (ys[0].shape[1],)) \
-        if np.ndim(pre_floor) <= 1 and np.size(pre_floor) in (1, ys[0].shape[1]) else None
+    try:
+        given = np.asarray(pre_floor, dtype=float)
+    except (TypeError, ValueError):
+        given = None
+    ok = given is not None and not isinstance(pre_floor, bool) and given.ndim <= 1 and given.size in (1, ys[0].shape[1])
+    floor = np.broadcast_to(given, (ys[0].shape[1],)) if ok else None
     if floor is None or not np.all(np.isfinite(floor) & (floor > 0)):
         raise ValidationError(f"{who}: pre_floor = {pre_floor!r}, expected a float > 0 or {ys[0].shape[1]} of them "
                               f"(one per output).")

@@ -74,3 +74,22 @@ def test_a_closure_or_an_unwritable_folder_compiles_in_memory(monkeypatch, tmp_p
 @pytest.mark.parametrize("bad", [np.zeros(3)])
 def test_importable_refuses_what_is_not_a_dispatcher(bad):
     assert importable(bad) is None and importable(len) is None
+
+
+def test_a_planted_bytecode_file_beside_the_source_never_runs(monkeypatch, tmp_path):
+    import importlib.util
+    import os
+    from importlib import _bootstrap_external
+
+    monkeypatch.setenv("SURROSIM_CACHE", str(tmp_path))
+    monkeypatch.delenv("SURROSIM_PWNED", raising=False)
+    ns = generated_module("gsbm", "a test", _BODY, {"helper": helper})
+    path = Path(ns["__file__"])
+    del sys.modules[ns["__name__"]]
+    st = path.stat()   # a .pyc that matches the file's time and size is what an import would run
+    evil = compile("import os\nos.environ['SURROSIM_PWNED'] = '1'\n", str(path), "exec")
+    pyc = Path(importlib.util.cache_from_source(str(path)))
+    pyc.parent.mkdir(exist_ok=True)
+    pyc.write_bytes(_bootstrap_external._code_to_timestamp_pyc(evil, st.st_mtime, st.st_size))
+    fresh = generated_module("gsbm", "a test", _BODY, {"helper": helper})
+    assert "SURROSIM_PWNED" not in os.environ and fresh["twice"](1.0) == 4.0

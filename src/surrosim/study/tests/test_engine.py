@@ -301,7 +301,8 @@ def test_fit_compares_strides_by_the_acceptance_on_training_folds_and_static_map
         dyn = sub["maps"][0]
         scores = {int(k): (v["acceptance"], v["score"]) for k, v in dyn["stride_scores"].items()}
         assert len(scores) >= 2 and dyn["stride"] in scores
-        assert scores[dyn["stride"]] == min(scores.values())
+        key = {st: (max(a, 1.0), sc, -st) for st, (a, sc) in scores.items()}   # meeting the bounds: a tie
+        assert key[dyn["stride"]] == min(key.values())
         # the acceptance ratio is the chosen candidate's worst judged fold PRE over the study's bounds
         judged = [i for i, c in enumerate(dyn["outputs"]) if c in study.floors]
         c = dyn["chosen"]

@@ -189,6 +189,6 @@ def test_select_step_map_floors_the_fold_pre_per_output():
     assert raw.max_abs_pre[0] * min(tops) / 10.0 <= floored.max_abs_pre[0] * (1 + 1e-12)
     assert floored.max_abs_pre[0] <= raw.max_abs_pre[0] * max(tops) / 10.0 * (1 + 1e-12)
     assert floored.score == raw.score   # the normalised RMSE is not a PRE
-    for bad in (0.0, [1.0, 2.0], float("nan"), -1.0):
+    for bad in (0.0, [1.0, 2.0], float("nan"), -1.0, "abc", 1j, [1.0, [2.0]], True):
         with pytest.raises(ValidationError, match="pre_floor"):
             select_step_map(runs, step_map=tmpl, families=(biased,), cv=2, n_trials=1, pre_floor=bad)

@@ -315,7 +315,6 @@ class CompiledCascade:
                    xr=flat.put(np.concatenate([np.ascontiguousarray(sp[9], dtype=np.int8) for sp in specs]
                                               or [np.zeros(0, np.int8)])))
         bufs = flat.buffers()
-        self._bufs = bufs
         extra = sorted(k for k in bufs if k not in _MAIN)
         self._F = bufs.get(np.dtype(np.float64).str, np.zeros(0))
         self._I = bufs.get(np.dtype(np.int64).str, np.zeros(0, dtype=np.int64))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -310,6 +311,8 @@ def bench(
     batch: Annotated[int, typer.Option(help="Vehicles in the batch-throughput run (0: skip).")] = 64,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
     dsm: Annotated[list[int] | None, typer.Option("--dsm", help="Instead: time `analyze --dsm` on a seeded random DSM of N elements (4 edges each); repeatable.")] = None,
+    loop_seconds: Annotated[float | None, typer.Option("--loop-seconds", help="On a build of a study file: seconds of each paced run of the real-time loop (default 20; 1 on a quick build).")] = None,
+    loop_runs: Annotated[int | None, typer.Option("--loop-runs", help="On a build of a study file: paced runs of the real-time loop (default 3; 1 on a quick build).")] = None,
 ) -> None:
     """Per-step compute time (median, p99) per scenario; with a study, the GSBM against the reference and a coarsened reference."""
     target = study if study is not None else (None if model == "reference" else Path(model))
@@ -317,19 +320,34 @@ def bench(
         from .study import bench_built
 
         try:
-            res = bench_built(target)
+            if loop_seconds is not None and not (math.isfinite(loop_seconds) and 0 < loop_seconds <= 3600):
+                raise SurrosimError(f"--loop-seconds {loop_seconds!r}: expected seconds in (0, 3600].")
+            if loop_runs is not None:
+                _check_count("--loop-runs", loop_runs, 1)
+            res = bench_built(target, loop_seconds=loop_seconds, loop_runs=loop_runs)
         except SurrosimError as exc:
             _fail(exc)
         if as_json:
             console.print_json(to_json_text(res))
         else:
+            from .study.engine import format_loop, loop_metrics
+
             _say(f"{res['scenario']} ({res['steps']} steps): GSBM {res['gsbm']['median_us']:.2f} us median, "
                  f"{res['gsbm']['p99_us']:.2f} us p99; reference {res['reference']['median_us']:.2f} / "
                  f"{res['reference']['p99_us']:.2f} us: {res['speedup']:.1f}x"
                  + (f"; {res['speedup_vs_coarse']:.1f}x the fastest accurate coarsened reference"
                     if res.get("speedup_vs_coarse") else "; no coarsened reference met the acceptance"))
+            up = {k: v for k, v in (res.get("startup") or {}).items() if "first_step_s" in v}
+            if up:
+                _say("a new process reaches its first step in " +
+                     ", ".join(f"{v['first_step_s']:.1f} s {k}" for k, v in up.items()))
+            if res.get("loop"):
+                _say(format_loop(loop_metrics(res["loop"])))
         return
     try:
+        if loop_seconds is not None or loop_runs is not None:
+            raise SurrosimError(f"{'--loop-seconds' if loop_seconds is not None else '--loop-runs'} applies to a build "
+                                "of a study file (surrosim build STUDY.toml --out DIR), not to the bundled vehicle's study.")
         _check_count("--runs", runs, 1)
         _check_count("--samples", samples, 0)
         _check_count("--batch", batch, 0)

@@ -27,6 +27,7 @@ from numba import njit
 from numba.experimental import jitclass
 
 from .._codegen import generated_module, importable
+from .._paced import PACED_KERNELS, paced_closure, paced_source
 
 __all__ = ["CompiledCascade"]
 
@@ -339,22 +340,25 @@ class CompiledCascade:
         if self.cached:
             args = (self._F, self._I, self._B, self._X)
             ns = generated_module("gsbm", f"a GSBM cascade of {len(specs)} stages",
-                                  _source(loc, stages, offsets, extra, n_inputs, n_signals, n_out),
-                                  {"_gather": _gather, "_assemble": _assemble, "_emit": _emit,
+                                  _source(loc, stages, offsets, extra, n_inputs, n_signals, n_out)
+                                  + paced_source("F, I, B, X", "advance"),
+                                  {"_gather": _gather, "_assemble": _assemble, "_emit": _emit, **PACED_KERNELS,
                                    **{nm: sp[0] for nm, sp in zip(names, self._specs, strict=True)}})
-            gstep, grun, gcall = ns["step"], ns["run"], ns["call"]
-            self._generated = (gstep, grun, gcall)
+            gstep, grun, gcall, gpaced = ns["step"], ns["run"], ns["call"], ns["paced"]
+            self._generated = (gstep, grun, gcall, gpaced)
             self.source = ns["__source__"]
             u, y = self.u, self.y
             self._step = lambda: gstep(*args, u, y)
             self._run = lambda U, Y: grun(*args, U, Y)
             self._call = lambda uu: gcall(*args, uu, y)
+            self._paced = lambda *a: gpaced(*args, *a)
         else:
             self._closures()
             box = self.box
             self._step = lambda: self._box_step(box)
             self._run = lambda U, Y: self._box_run(box, U, Y)
             self._call = lambda uu: self._box_call(box, uu)
+            self._paced = lambda *a: paced_closure(self.advance)(box, *a)
 
     def _closures(self) -> None:
         """The closure chain over the state buffers (``box``, ``advance``)."""
@@ -380,7 +384,7 @@ class CompiledCascade:
     def cache_use(self) -> dict[str, int]:
         """Compilations of the generated step so far: ``{"loaded": n, "compiled": n}``.
 
-        ``loaded`` counts entry points (``step``, ``run``, ``call``) taken from Numba's disk
+        ``loaded`` counts entry points (``step``, ``run``, ``call``, ``paced``) taken from Numba's disk
         cache, ``compiled`` those compiled in this process; both 0 until first used, and
         for a cascade that is not ``cached`` (its closures compile in every process).
         """
@@ -402,6 +406,17 @@ class CompiledCascade:
     def run(self, U: np.ndarray, Y: np.ndarray) -> None:
         """``T`` steps with inputs ``U`` (T, n_in) C-contiguous, outputs written into ``Y`` (T, n_out)."""
         self._run(U, Y)
+
+    def paced(self, U: np.ndarray, Y: np.ndarray, Z: np.ndarray, RT: np.ndarray, k0: int, k1: int, n_sub: int,
+              keep: bool, P: np.ndarray) -> int:
+        """Steps ``k0``.. of ``U`` paced to the wall clock, in one compiled call (see :mod:`surrosim._paced`).
+
+        Step ``k`` holds ``U[k]`` over ``n_sub`` cascade steps and writes the first one's outputs
+        into ``Y[k]`` (``Y[0]`` unless ``keep``; ``Z`` (n_out,) takes the others), its start,
+        lateness and compute time (s) into ``RT[k]``. Returns the next step to run: ``k1``, or
+        earlier when the pacer state ``P`` says the status is due.
+        """
+        return int(self._paced(U, Y, Z, RT, k0, k1, n_sub, keep, P))
 
 
 def _source(loc, stages, offsets, extra, n_inputs: int, n_signals: int, n_out: int) -> str:

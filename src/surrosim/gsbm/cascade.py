@@ -300,6 +300,21 @@ class GSBM:
             for plan, YX in zip(self._plan, c.YX, strict=True):
                 YX[:] = c.V[plan["si"]]
 
+    #: ``paced`` runs the whole real-time loop compiled (:func:`surrosim.realtime.run_realtime`).
+    pace_compiled = True
+
+    def paced(self, U: np.ndarray, Y: np.ndarray, Z: np.ndarray, RT: np.ndarray, k0: int, k1: int, keep: bool,
+              P: np.ndarray, *, n_sub: int = 1) -> int:
+        """Steps ``k0``.. of the inputs ``U`` (T, n_in) float64, paced to the wall clock in one compiled call.
+
+        The real-time runner's loop (see :mod:`surrosim._paced`): step ``k`` holds ``U[k]``
+        over ``n_sub`` GSBM steps and writes the first one's outputs into ``Y[k]`` (``Y[0]``
+        unless ``keep``), its start, lateness and compute time (s) into ``RT[k]``; ``P`` is the
+        pacer state. Unchecked: the runner gives finite C-contiguous rows. Returns the next
+        step to run (``k1``, or earlier when the status is due).
+        """
+        return self._c.paced(U, Y, Z, RT, k0, k1, n_sub, keep, P)
+
     # --------------------------------------------------------------------- runs
     def simulate(self, inputs: Any, initial: Mapping[str, float] | None = None, *, method: str = "compiled") -> np.ndarray:
         """Free run from a fresh start, equal to ``reset(initial=initial)`` and ``T`` calls of ``step``.

@@ -5,7 +5,7 @@ counts deadline misses; it cannot promise hard real time on a general-purpose OS
 """
 
 from .auth import KEY_ENV, PacketMac, load_key
-from .bench import bench_pacing
+from .bench import bench_loop, bench_pacing
 from .client import InputSender, StateReceiver, StateSample
 from .fmu import FMUVariableInfo, InitialTable, MissingDependencyError, export_fmu, simulate_fmu
 from .guard import CopyState, GuardedModel, GuardedState, Handover
@@ -33,6 +33,6 @@ __all__ = ["Pacer", "LATE_POLICIES", "run_realtime", "ArrayInput", "InputSource"
            "parse_address", "format_address", "state_names", "DEFAULT_WINDOW", "DEFAULT_RESYNC_AFTER",
            "KEY_ENV", "PacketMac", "load_key", "InputSender", "StateReceiver", "StateSample",
            "InputCodec", "StateCodec", "encode_description", "decode_description", "layout_id",
-           "PACKET_VERSION", "bench_pacing", "FMUVariableInfo", "InitialTable", "MissingDependencyError",
+           "PACKET_VERSION", "bench_pacing", "bench_loop", "FMUVariableInfo", "InitialTable", "MissingDependencyError",
            "export_fmu", "simulate_fmu",
            "CopyState", "GuardedModel", "GuardedState", "Handover"]

@@ -14,9 +14,11 @@ from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from numba import njit
 
 from ..errors import ValidationError
 from ..gsbm import Envelope
+from ..gsbm.envelope import _check as _envelope_check
 from ..system import Model
 
 __all__ = ["Handover", "CopyState", "GuardedModel", "GuardedState", "DEFAULT_HOLD_STEPS"]
@@ -83,6 +85,24 @@ def _envelope_map(envelope: Envelope, input_names: tuple[str, ...]) -> np.ndarra
                               f"envelope over every input (Envelope.from_data(model.input_names, training_inputs)), "
                               f"or give envelope_inputs= to choose the checked vector explicitly.")
     return np.array([input_names.index(c) for c in envelope.names], dtype=np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _count_rows(U, k0, k1, emap, e, lo, hi, flags, counts, mean, scale, prec, radius, z, tally, c, per_input):
+    """The count-only guard over input rows ``k0..k1-1`` (what ``GuardedModel._check`` does per step)."""
+    for k in range(k0, k1):
+        for j in range(emap.shape[0]):
+            e[j] = U[k, emap[j]]
+        before = tally[2]
+        if not _envelope_check(e, lo, hi, flags, counts, mean, scale, prec, radius, z, tally):
+            for j in range(per_input.shape[0]):
+                per_input[j] += flags[j]
+            c[5] += 1
+            if tally[2] != before:
+                c[6] += 1
+            if c[4] < 0:
+                c[4] = c[0]
+        c[0] += 1
 
 
 class GuardedModel:
@@ -272,6 +292,32 @@ class GuardedModel:
         self._u_last[:] = u
         self._has_last = True
         return y.reshape(1, -1)
+
+    @property
+    def pace_compiled(self) -> bool:
+        """The real-time loop runs compiled: the primary's can and the guard only counts (no fallback,
+        the envelope vector a fixed choice of the step's inputs)."""
+        return self.fallback is None and self.envelope_inputs is None and getattr(self.primary, "pace_compiled", False)
+
+    def paced(self, U: np.ndarray, Y: np.ndarray, Z: np.ndarray, RT: np.ndarray, k0: int, k1: int, keep: bool,
+              P: np.ndarray) -> int:
+        """The primary's compiled paced steps, then the same counts :meth:`step` keeps, over the steps run.
+
+        Without a fallback the guard cannot change what the primary runs, so its check runs
+        after the paced chunk (compiled, about 0.05 µs a step), out of the steps' timing.
+        """
+        if not self.pace_compiled:
+            raise ValidationError("GuardedModel.paced: needs a primary with a compiled paced step, no fallback and "
+                                  "no envelope_inputs; step it with step().")
+        k = self.primary.paced(U, Y, Z, RT, k0, k1, keep, P)
+        if k > k0:
+            env = self.envelope
+            emap = self._emap if self._emap is not None else np.arange(len(self.input_names), dtype=np.int64)
+            _count_rows(U, k0, k, emap, np.zeros(emap.shape[0]), env.lo, env.hi, env.flags, env.counts, env.mean,
+                        env.scale, env.precision, env.radius, env._z, env._tally, self._counters, self._per_input)
+            self._u_last[:] = U[k - 1]
+            self._has_last = True
+        return k
 
     def get_state(self) -> GuardedState:
         """Copies of both models' states, the policy's state and the counters."""

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from typing import Literal
 
 from .._checks import check_positive
+from .._paced import release_rule
 from ..errors import ValidationError
 
 __all__ = ["Pacer", "LATE_POLICIES"]
@@ -46,6 +47,9 @@ class Pacer:
         Monotonic clock in integer nanoseconds (tests may pass a fake).
     sleep : callable, default=time.sleep
         Sleep in seconds.
+    free : bool, default=False
+        Run back to back: ``wait`` returns at once (lateness 0), no step is a miss, nothing is
+        skipped (a replay as fast as it goes).
 
     Attributes
     ----------
@@ -65,7 +69,7 @@ class Pacer:
 
     def __init__(self, dt: float, *, spin: float = 5e-4, late: Literal["catch_up", "skip"] = "catch_up",
                  max_catch_up: int = 50, clock: Callable[[], int] = time.perf_counter_ns,
-                 sleep: Callable[[float], None] = time.sleep):
+                 sleep: Callable[[float], None] = time.sleep, free: bool = False):
         self.dt = check_positive("Pacer", "dt", dt)
         self.spin = float(spin)
         if not self.spin >= 0:
@@ -78,6 +82,7 @@ class Pacer:
         self.max_catch_up = max_catch_up
         self._clock = clock
         self._sleep = sleep
+        self.free = bool(free)
         self._dt_ns = round(self.dt * 1e9)
         self._spin_ns = round(self.spin * 1e9)
         self.t0_ns: int | None = None
@@ -108,8 +113,11 @@ class Pacer:
         """
         if self.t0_ns is None:
             raise ValidationError("Pacer: start() must be called before wait().")
-        target = self.t0_ns + self.index * self._dt_ns
         now = self._clock()
+        if self.free:
+            self._start_ns = now
+            return 0
+        target = self.t0_ns + self.index * self._dt_ns
         remaining = target - now
         if remaining > self._spin_ns:
             self._sleep((remaining - self._spin_ns) * 1e-9)
@@ -131,16 +139,12 @@ class Pacer:
         """
         now = self._clock()
         compute = now - self._start_ns
-        deadline = self.t0_ns + (self.index + 1) * self._dt_ns
-        missed = now > deadline
-        nxt = self.index + 1
-        if missed:
-            self.misses += 1
-            # first grid index whose release time is not yet past
-            due = -(-(now - self.t0_ns) // self._dt_ns)
-            keep = 0 if self.late == "skip" else self.max_catch_up
-            if due - nxt > keep:
-                self.skipped += due - nxt - keep
-                nxt = due - keep
+        if self.free:
+            self.index += 1
+            return compute, False
+        nxt, skipped, missed = release_rule(now, self.t0_ns, self.index, self._dt_ns, self.late == "skip",
+                                            self.max_catch_up)
+        self.misses += missed
+        self.skipped += skipped
         self.index = nxt
-        return compute, missed
+        return compute, bool(missed)

@@ -148,6 +148,19 @@ class Recorder:
         self._i += 1
         self._n += 1
 
+    def direct(self, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """The timing rows ``(steps, 3)`` (s) and output rows (``(steps, n_out)``, one scratch row when not
+        kept) for a loop that writes them itself, then calls :meth:`filled`; needs the run's length."""
+        if self._n or self._done or self._size < steps:
+            raise ValidationError(f"Recorder.direct: needs a fresh recorder sized for the run's {steps} steps.")
+        return self._T, (self._Y if self.keep else np.zeros((1, len(self.output_names))))
+
+    def filled(self, k: int, inputs: np.ndarray) -> None:
+        """Steps ``0..k-1`` were written through :meth:`direct`, with inputs ``inputs[0..k-1]``."""
+        if self.keep:
+            self._U[self._i:k] = inputs[self._i:k]
+        self._i = self._n = k
+
     def window(self, n: int = 1000) -> tuple[np.ndarray, np.ndarray]:
         """Lateness and compute time (s) of up to the last ``n`` steps (of the current chunk)."""
         T = self._T[max(0, self._i - n):self._i]

@@ -18,6 +18,7 @@ import numpy as np
 
 from .._checks import as_2d, check_finite, check_positive
 from .._jsonio import write_json
+from .._paced import COMPILED_CLOCK, mono_ns, new_state
 from ..errors import ValidationError
 from ..system import Model
 from .guard import GuardedModel
@@ -128,6 +129,16 @@ class RunReport:
         Recorded steps whose outputs hold NaN or infinity (``steps``; ``first_step``,
         ``first_output`` and ``time`` of the first), checked once the run is over (never in the
         paced loop); None when nothing was recorded.  A run with any is a failed run.
+    loop : str
+        ``"compiled"``: the whole loop ran in one compiled call per status interval (the
+        model's :meth:`paced`, array input, no publisher); ``"python"``: paced step by step in
+        Python (:class:`Pacer`). ``compute_us`` is the model step alone in the first, the
+        input poll, model step and publish in the second.
+    free_run : bool
+        True when the steps ran back to back without waiting for their release times.
+    compute_misses : int
+        Misses whose step alone took longer than ``dt`` (the model's own fault); the other
+        ``misses - compute_misses`` started late, after the machine stalled the loop.
     """
 
     steps: int
@@ -148,6 +159,9 @@ class RunReport:
     initial_inputs: dict[str, float] = field(default_factory=dict)
     guard: dict[str, Any] | None = None
     non_finite: dict[str, Any] | None = None
+    loop: str = "python"
+    free_run: bool = False
+    compute_misses: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict of every field."""
@@ -160,7 +174,8 @@ class RunReport:
                 "published": self.published, "send_errors": self.send_errors,
                 "initial_inputs": dict(self.initial_inputs),
                 "guard": dict(self.guard) if self.guard is not None else None,
-                "non_finite": dict(self.non_finite) if self.non_finite is not None else None}
+                "non_finite": dict(self.non_finite) if self.non_finite is not None else None,
+                "loop": self.loop, "free_run": self.free_run, "compute_misses": self.compute_misses}
 
 
 @dataclass(frozen=True)
@@ -198,7 +213,8 @@ class RunResult:
 def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
                  duration: float | None = None, late: Literal["catch_up", "skip"] = "catch_up",
                  max_catch_up: int = 50, spin: float = 5e-4, record: bool = True, reset: bool = True,
-                 warmup: int = 1, on_status: Callable[[LiveStatus], None] | None = None, status_every: float = 0.25) -> RunResult:
+                 warmup: int = 1, on_status: Callable[[LiveStatus], None] | None = None, status_every: float = 0.25,
+                 pace: bool = True, compiled: bool | None = None) -> RunResult:
     """Run ``model`` in real time: one ``model.step`` per ``model.dt`` of wall time.
 
     Each step: wait for its release time (:class:`Pacer`), poll the input source, step the
@@ -232,6 +248,14 @@ def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
         steps; it must return quickly (its time falls into the next step's slack).
     status_every : float, default=0.25
         Seconds between ``on_status`` calls.
+    pace : bool, default=True
+        False runs the steps back to back, as fast as they go (a replay, or the loop's own
+        cost measured: wall time over steps against the compute time).
+    compiled : bool or None, default=None
+        The compiled loop (:mod:`surrosim._paced`): None uses it when it applies (a model
+        with a compiled ``paced`` step such as a GSBM, :class:`ArrayInput`, no publisher, and
+        a system with the compiled clock), False always paces in Python, True refuses to run
+        otherwise.  Both loops pace, count misses and apply the late policy alike.
 
     Returns
     -------
@@ -250,7 +274,7 @@ def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
         steps = n_dur if steps is None else min(steps, n_dur)
     status_ns = round(check_positive("run_realtime", "status_every", status_every) * 1e9)
     rec = Recorder(model.input_names, model.output_names, dt, u0, steps, keep=record)
-    pacer = Pacer(dt, spin=spin, late=late, max_catch_up=max_catch_up)
+    Pacer(dt, spin=spin, late=late, max_catch_up=max_catch_up)   # checks the pacing options before anything runs
     if not isinstance(warmup, int) or warmup < 0:
         raise ValidationError(f"run_realtime: warmup = {warmup!r} must be an integer >= 0.")
     saved = None if reset or not warmup else model.get_state()
@@ -264,39 +288,22 @@ def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
         else:
             model.set_state(saved)
     counts = getattr(source, "counts", None)
-    k = 0
-    interrupted = False
-    t_end = t0 = pacer.start()
-    next_status = t0 + status_ns
-    try:
-        while steps is None or k < steps:
-            lateness = pacer.wait()
-            started = pacer.started_ns - t0
-            u = source.poll(k)
-            y = np.asarray(model.step(u)).reshape(-1)
-            if y.shape[0] != n_out:
-                raise ValidationError(f"run_realtime: model.step returned {y.shape[0]} outputs, output_names has {n_out}.")
-            t_sim = k * dt
-            if publisher is not None:
-                publisher.publish(k, t_sim, y)
-            compute, _ = pacer.finish()
-            rec.add(u, y, started, lateness, compute)
-            k += 1
-            t_end = time.perf_counter_ns()
-            if on_status is not None and t_end >= next_status:
-                next_status = t_end + status_ns
-                on_status(_status(rec, k, dt, t0, t_end, pacer, counts, source))
-    except KeyboardInterrupt:
-        interrupted = True
-        t_end = time.perf_counter_ns()
-        log.info("run_realtime: interrupted after %d steps", k)
+    loop = _compiled_loop(model, source, publisher, steps, compiled)
+    if loop is not None:
+        k, interrupted, t0, t_end, done = _run_compiled(loop, source.inputs, rec, steps, dt, late, max_catch_up,
+                                                       spin, record, pace, on_status, status_ns, counts, source)
+        misses, skipped, index = done
+    else:
+        k, interrupted, t0, t_end, pacer = _run_python(model, source, publisher, rec, steps, dt, n_out, late,
+                                                       max_catch_up, spin, pace, on_status, status_ns, counts)
+        misses, skipped, index = pacer.misses, pacer.skipped, pacer.index
     recording = rec.finish()
     # the run holds the wall clock until the release time of the step after its last one
     dt_ns = round(dt * 1e9)
-    wall_ns = max(t_end - t0, pacer.index * dt_ns, 1)
+    wall_ns = max(t_end - t0, 0 if not pace else index * dt_ns, 1)
     wall = wall_ns * 1e-9
     lat, comp = summarize(recording.lateness, recording.compute)
-    report = RunReport(steps=k, dt=dt, misses=pacer.misses, skipped=pacer.skipped, late_policy=late,
+    report = RunReport(steps=k, dt=dt, misses=misses, skipped=skipped, late_policy=late,
                        lateness_us=lat, compute_us=comp, real_time_factor=k * dt_ns / wall_ns, wall_s=wall,
                        sim_s=k * dt, interrupted=interrupted,
                        input_packets=counts.to_dict() if counts is not None else None,
@@ -304,8 +311,107 @@ def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
                        published=getattr(publisher, "sent", 0), send_errors=getattr(publisher, "send_errors", 0),
                        initial_inputs={n: float(v) for n, v in zip(model.input_names, u0, strict=True)},
                        guard=model.guard_report() if isinstance(model, GuardedModel) else None,
-                       non_finite=_non_finite(recording) if record else None)
+                       non_finite=_non_finite(recording) if record else None,
+                       loop="compiled" if loop is not None else "python", free_run=not pace,
+                       compute_misses=0 if not pace else int(np.count_nonzero(recording.compute > dt)))
     return RunResult(report, recording)
+
+
+def _compiled_loop(model: Any, source: Any, publisher: Any, steps: int | None, compiled: bool | None) -> Any:
+    """The model's compiled ``paced`` step where the compiled loop applies, else None (or why not, if required)."""
+    if compiled is False:
+        return None
+    why = ("the system has no compiled clock (Linux only)" if not COMPILED_CLOCK else
+           f"{type(model).__name__} has no compiled paced step" if not getattr(model, "pace_compiled", False) else
+           "the inputs come live (only array input is run compiled)" if not isinstance(source, ArrayInput) or steps is None else
+           "a publisher is given (state packets are sent from Python)" if publisher is not None else None)
+    if why is None:
+        return model.paced
+    if compiled:
+        raise ValidationError(f"run_realtime: compiled=True, but {why}; pass compiled=None to pace in Python then.")
+    return None
+
+
+def _run_compiled(loop: Any, inputs: np.ndarray, rec: Recorder, steps: int, dt: float, late: str, max_catch_up: int,
+                  spin: float, record: bool, pace: bool, on_status: Any, status_ns: int, counts: Any,
+                  source: Any) -> tuple[int, bool, int, int, tuple[int, int, int]]:
+    """The loop in compiled chunks that return to Python for the status (and Ctrl-C) at least every 0.1 s."""
+    U = np.ascontiguousarray(inputs[:steps], dtype=np.float64)
+    RT, Y = rec.direct(steps)
+    Z = np.zeros(Y.shape[1])
+    P = new_state(dt, spin=spin, late_skip=late == "skip", max_catch_up=max_catch_up, free=not pace)
+    loop(U, Y, Z, RT, 0, 0, record, P)   # compiles or loads the loop before the clock starts
+    view = _Counters(P)
+    k, interrupted = 0, False
+    t_end = t0 = int(mono_ns())
+    P[0] = t0
+    next_status = t0 + status_ns
+    try:
+        while k < steps:
+            now = int(mono_ns())
+            P[8] = min(next_status, now + 100_000_000)
+            k = loop(U, Y, Z, RT, k, steps, record, P)
+            rec.filled(k, U)
+            t_end = int(mono_ns())
+            if on_status is not None and t_end >= next_status:
+                next_status = t_end + status_ns
+                on_status(_status(rec, k, dt, t0, t_end, view, counts, source))
+    except KeyboardInterrupt:
+        interrupted = True
+        t_end = int(mono_ns())
+        k = int(P[10])   # the steps run, even if Ctrl-C came between the loop's return and `k = ...`
+        rec.filled(k, U)
+        log.info("run_realtime: interrupted after %d steps", k)
+    return k, interrupted, t0, t_end, (int(P[2]), int(P[3]), int(P[1]))
+
+
+def _run_python(model: Any, source: Any, publisher: Any, rec: Recorder, steps: int | None, dt: float, n_out: int,
+                late: Any, max_catch_up: int, spin: float, pace: bool, on_status: Any, status_ns: int,
+                counts: Any) -> tuple[int, bool, int, int, Pacer]:
+    """The loop step by step in Python (any model, any source)."""
+    pacer = Pacer(dt, spin=spin, late=late, max_catch_up=max_catch_up, free=not pace)
+    wait = pacer.wait
+    step, poll, add, clock = model.step, source.poll, rec.add, time.perf_counter_ns
+    k, interrupted = 0, False
+    t_end = t0 = pacer.start()
+    next_status = t0 + status_ns
+    try:
+        while steps is None or k < steps:
+            lateness = wait()
+            started = pacer.started_ns - t0
+            u = poll(k)
+            y = np.asarray(step(u)).reshape(-1)
+            if y.shape[0] != n_out:
+                raise ValidationError(f"run_realtime: model.step returned {y.shape[0]} outputs, output_names has {n_out}.")
+            if publisher is not None:
+                publisher.publish(k, k * dt, y)
+            compute, _ = pacer.finish()
+            add(u, y, started, lateness, compute)
+            k += 1
+            t_end = clock()
+            if on_status is not None and t_end >= next_status:
+                next_status = t_end + status_ns
+                on_status(_status(rec, k, dt, t0, t_end, pacer, counts, source))
+    except KeyboardInterrupt:
+        interrupted = True
+        t_end = clock()
+        log.info("run_realtime: interrupted after %d steps", k)
+    return k, interrupted, t0, t_end, pacer
+
+
+class _Counters:
+    """The compiled pacer state ``P`` read as a :class:`Pacer`'s counters (for the live status)."""
+
+    def __init__(self, P: np.ndarray):
+        self._P = P
+
+    @property
+    def misses(self) -> int:
+        return int(self._P[2])
+
+    @property
+    def skipped(self) -> int:
+        return int(self._P[3])
 
 
 def _non_finite(recording: Recording) -> dict[str, Any]:
@@ -323,7 +429,7 @@ def _peer(source: Any) -> str | None:
     return None if peer is None else format_address(peer)
 
 
-def _status(rec: Recorder, k: int, dt: float, t0: int, now: int, pacer: Pacer, counts: Any, source: Any) -> LiveStatus:
+def _status(rec: Recorder, k: int, dt: float, t0: int, now: int, pacer: Any, counts: Any, source: Any) -> LiveStatus:
     lat, comp = rec.window()
     lat_us, comp_us = summarize(lat, comp)
     wall = max(now - t0, 1) * 1e-9

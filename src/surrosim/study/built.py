@@ -365,6 +365,14 @@ class RealtimeGSBM:
             self.gsbm.step(u)
         return y
 
+    #: Runs the real-time loop compiled (:meth:`surrosim.gsbm.GSBM.paced`).
+    pace_compiled = True
+
+    def paced(self, U: np.ndarray, Y: np.ndarray, Z: np.ndarray, RT: np.ndarray, k0: int, k1: int, keep: bool,
+              P: np.ndarray) -> int:
+        """:meth:`surrosim.gsbm.GSBM.paced` with each input row held over the real-time step's GSBM steps."""
+        return self.gsbm.paced(U, Y, Z, RT, k0, k1, keep, P, n_sub=self.substeps)
+
     def get_state(self) -> GSBMState:
         return self.gsbm.get_state()
 

@@ -1167,8 +1167,14 @@ def validate(study: Study, root: Path) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- 6. bench
-def bench(study: Study, root: Path, quick: bool = False) -> dict[str, Any]:
-    """Per-step time of the GSBM, the reference and the coarsened reference, on one validation input, one run."""
+#: The paced runs of the real-time loop in a build's bench: (seconds, runs), full and quick.
+LOOP_BENCH = {False: (20.0, 3), True: (1.0, 1)}
+
+
+def bench(study: Study, root: Path, quick: bool = False, *, loop_seconds: float | None = None,
+          loop_runs: int | None = None) -> dict[str, Any]:
+    """Per-step time of the GSBM, the reference and the coarsened reference, on one validation input, one run;
+    the real-time loop as ``surrosim realtime`` runs it (:func:`surrosim.realtime.bench_loop`); start-up."""
     gsbm = load_gsbm(root / "gsbm.npz")
     if not study.validation.scenarios:
         raise StudyError(str(study.path), ["validation.scenarios: the bench needs at least one validation scenario"])
@@ -1206,6 +1212,18 @@ def bench(study: Study, root: Path, quick: bool = False) -> dict[str, Any]:
            "speedup_p99": t_ref.p99_us / t_gs.p99_us, "coarse": coarse,
            "gsbm_median_us_per_ms": t_gs.median_us * per_ms, "budget_us": study.realtime.budget_us,
            "within_budget": t_gs.p99_us <= study.realtime.budget_us}
+    # the real-time loop as `surrosim realtime --model BUILD --scenario` runs it, on the same scenario
+    from ..realtime import bench_loop
+    from .built import realtime_setup
+
+    seconds, n = LOOP_BENCH[quick]
+    setup = realtime_setup(root, study.validation.scenarios[0])
+    loop = bench_loop(setup.model, setup.inputs, seconds=loop_seconds or seconds, runs=loop_runs or n,
+                      free_steps=5000 if quick else 20_000)
+    best = loop["paced"][loop["best"]]
+    # one real-time step holds its input over realtime.dt / system.dt GSBM steps
+    loop["compute_over_bench"] = best["compute_us"]["p50"] / (round(study.realtime.dt / study.system.dt) * t_gs.median_us)
+    doc["loop"] = loop
     # whole processes, launch to first step: with an empty cache folder (the step compiles),
     # then again with it (the step is loaded)
     # (the kernels' own Numba caches, beside surrosim's modules, stay warm in both)
@@ -1337,7 +1355,7 @@ def validate_built(root: str | Path) -> dict[str, Any]:
         return validate(study, root)
 
 
-def bench_built(root: str | Path) -> dict[str, Any]:
+def bench_built(root: str | Path, *, loop_seconds: float | None = None, loop_runs: int | None = None) -> dict[str, Any]:
     """:func:`bench` of a finished build folder (full budget unless it was a quick build), under its lock."""
     root = Path(root)
     study = load_built_study(root)
@@ -1346,7 +1364,7 @@ def bench_built(root: str | Path) -> dict[str, Any]:
         raise StudyError(str(study.path), [f"{str(root)!r} holds no assembled GSBM (gsbm.npz); run `surrosim build "
                                            f"{study.path} --out {root}` first"])
     with study_lock(root, "surrosim bench", clean=True):
-        return bench(study, root, quick)
+        return bench(study, root, quick, loop_seconds=loop_seconds, loop_runs=loop_runs)
 
 
 def format_validation(res: dict[str, Any]) -> str:
@@ -1366,6 +1384,17 @@ def format_validation(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def loop_metrics(loop: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The real-time loop's figures of the bench: its own cost per step, the best paced run."""
+    if not loop:
+        return None
+    best = loop["paced"][loop["best"]]
+    return {"own_us": {k: v["own_us"]["p50"] for k, v in loop["free"].items()}, "loop": best["loop"],
+            "compute_p50_us": best["compute_us"]["p50"], "compute_p99_us": best["compute_us"]["p99"],
+            "misses": best["misses"], "compute_misses": best["compute_misses"], "miss_fraction": best["miss_fraction"],
+            "max_lateness_us": best["lateness_us"]["max"], "compute_over_bench": loop["compute_over_bench"]}
+
+
 def _metrics(study: Study, root: Path) -> dict[str, Any]:
     val = read_json(root / "validation.json", "validation", error=ModelFileError)
     ben = read_json(root / "bench.json", "bench", error=ModelFileError)
@@ -1376,6 +1405,7 @@ def _metrics(study: Study, root: Path) -> dict[str, Any]:
            "speedup": ben.get("speedup"), "speedup_vs_coarse": ben.get("speedup_vs_coarse"),
            "gsbm_median_us": ben["gsbm"]["median_us"], "gsbm_p99_us": ben["gsbm"]["p99_us"],
            "startup_s": {k: v["first_step_s"] for k, v in (ben.get("startup") or {}).items() if "first_step_s" in v},
+           "loop": loop_metrics(ben.get("loop")),
            "reference_median_us": ben["reference"]["median_us"],
            "overrides": {k: s["override"] for k, s in fitr["submodels"].items() if s.get("override")},
            "maps": {f"{k}+{i}": {"kind": m["kind"], "family": m["chosen"].get("family"), "stride": m["stride"],
@@ -1383,6 +1413,15 @@ def _metrics(study: Study, root: Path) -> dict[str, Any]:
                     for i, m in enumerate(s["maps"])}}
     write_json(root / "metrics.json", doc)
     return doc
+
+
+def format_loop(lp: dict[str, Any]) -> str:
+    """One line on the real-time loop (what :func:`loop_metrics` keeps)."""
+    own = ", ".join(f"{v:.2f} us {k}" for k, v in lp["own_us"].items())
+    return (f"real-time loop ({lp['loop']}): its own cost {own} per step; GSBM compute p50 {lp['compute_p50_us']:.1f} us "
+            f"({lp['compute_over_bench']:.2f}x the bench median), p99 {lp['compute_p99_us']:.1f} us; misses "
+            f"{lp['misses']} ({lp['miss_fraction']:.2%}; {lp['compute_misses']} by the step itself), "
+            f"max lateness {lp['max_lateness_us']:.0f} us")
 
 
 def format_metrics(res: BuildResult) -> str:
@@ -1402,6 +1441,8 @@ def format_metrics(res: BuildResult) -> str:
             lines.append("a new process reaches its first step in " +
                          ", ".join(f"{v:.1f} s {k}" for k, v in m["startup_s"].items()) +
                          " (cold: the step compiles; warm: loaded from the cache)")
+        if m.get("loop"):
+            lines.append(format_loop(m["loop"]))
         if m.get("overrides"):
             lines.append(f"overrides: {m['overrides']}")
     samp = res.root / "sample.json"

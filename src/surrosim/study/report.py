@@ -208,6 +208,17 @@ def write_report(root: str | Path) -> Path:
                                   _num(v["first_step_s"]), _num(v["import_s"]), _num(v["load_s"]), _num(v["step_s"])]
                                  if "failed" not in v else [k, "failed", _e(v["failed"])[:80], "", ""]
                                  for k, v in up.items()]))
+        loop = bench.get("loop")
+        if loop:
+            rows = [[f"free run, {k} loop", _num(v["interval_us"]["p50"]), _num(v["compute_us"]["p50"]),
+                     _num(v["own_us"]["p50"]), _num(v["own_us"]["p99"]), "", ""] for k, v in loop["free"].items()]
+            rows += [[f"paced run {i + 1} ({r['loop']}, {_num(r['seconds'])} s)", "", _num(r["compute_us"]["p50"]),
+                      "", "", f"{r['misses']} ({r['compute_misses']} compute, {r['stall_misses']} stall)",
+                      _num(r["lateness_us"]["max"])] for i, r in enumerate(loop["paced"])]
+            parts.append("<p>The real-time loop (as <code>surrosim realtime</code> runs it; µs per step, medians "
+                         "unless said): the loop's own cost is start to next start less the step's compute.</p>")
+            parts.append(_table(["run", "step to step", "compute", "loop's own", "own p99", "misses",
+                                 "max lateness"], rows))
     else:
         parts.append("<p>not run.</p>")
     style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto}table{border-collapse:collapse;margin:.5em 0}"

@@ -157,6 +157,7 @@ def test_bracketed_text_of_messages_is_kept(tmp_path, capsys):
     (["--runs", "0"], "--runs 0: expected a whole number >= 1"),
     (["--samples", "-5"], "--samples -5: expected a whole number >= 0"),
     (["--batch", "-1"], "--batch -1: expected a whole number >= 0"),
+    (["--loop-runs", "2"], "--loop-runs applies to a build of a study file"),
 ])
 def test_bench_refuses_counts_out_of_range(args, needle):
     _one_error(runner.invoke(app, ["bench", *args]), needle)

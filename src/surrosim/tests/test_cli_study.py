@@ -63,8 +63,15 @@ def test_cli_bench_of_a_study_build_times_gsbm_and_references_in_one_run(toy_bui
     assert doc["speedup"] == pytest.approx(doc["reference"]["median_us"] / doc["gsbm"]["median_us"])
     assert {c["dt"] for c in doc["coarse"]} == {0.002, 0.005, 0.01}
     assert json.loads((toy_build.root / "bench.json").read_text()) == doc
-    text = CliRunner().invoke(app, ["bench", str(toy_build.root)])
+    assert doc["loop"]["paced"][0]["loop"] == "compiled"
+    text = CliRunner().invoke(app, ["bench", str(toy_build.root), "--loop-seconds", "0.5", "--loop-runs", "2"])
     assert text.exit_code == 0 and "ramps (" in text.output and "x" in text.output
+    out = " ".join(text.output.split())
+    assert "a new process reaches its first step in" in out and "real-time loop (compiled): its own cost" in out
+    loop = json.loads((toy_build.root / "bench.json").read_text())["loop"]
+    assert [r["steps"] for r in loop["paced"]] == [500, 500]
+    bad = CliRunner().invoke(app, ["bench", str(toy_build.root), "--loop-seconds", "0"])
+    assert bad.exit_code == 2 and "--loop-seconds 0.0: expected seconds in (0, 3600]" in " ".join(bad.output.split())
 
 
 def test_cli_writes_fresh_held_out_scenarios_that_the_study_then_validates_on(tmp_path):

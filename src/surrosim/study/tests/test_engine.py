@@ -542,3 +542,21 @@ def test_bench_times_a_new_process_to_its_first_step_cold_then_warm(toy_build):
     m = json.loads((toy_build.root / "metrics.json").read_text())
     assert m["startup_s"] == {k: v["first_step_s"] for k, v in up.items()}
     assert "launch to first step" in (toy_build.root / "report.html").read_text()
+
+
+@pytest.mark.slow
+def test_bench_measures_the_real_time_loop_as_surrosim_realtime_runs_it(toy_build):
+    loop = json.loads((toy_build.root / "bench.json").read_text())["loop"]
+    assert set(loop["free"]) == {"compiled", "python"}          # the same GSBM through both loops
+    for v in loop["free"].values():
+        assert v["steps"] == 5000
+        for k in ("interval_us", "compute_us", "own_us"):
+            assert 0 <= v[k]["p50"] <= v[k]["p99"] <= v[k]["max"]
+    (run,) = loop["paced"]                                       # a quick build: one run of 1 s
+    assert run["loop"] == "compiled" and run["steps"] == 1000 and loop["best"] == 0
+    assert run["misses"] == run["compute_misses"] + run["stall_misses"]
+    assert loop["compute_over_bench"] > 0
+    m = json.loads((toy_build.root / "metrics.json").read_text())["loop"]
+    assert m["own_us"] == {k: v["own_us"]["p50"] for k, v in loop["free"].items()}
+    assert m["misses"] == run["misses"] and m["loop"] == "compiled"
+    assert "The real-time loop (as <code>surrosim realtime</code> runs it" in (toy_build.root / "report.html").read_text()

@@ -8,13 +8,13 @@ output and timing buffers: wait for the release time (``clock_nanosleep`` to ``s
 it, then spin on ``clock_gettime``), step, record, apply the late policy, and return to Python
 when the status is due (so Ctrl-C and the live status still work between chunks).
 
-The late policy is :func:`next_release`, shared with the Python pacer, so both loops miss,
-catch up and skip alike. The clock is ``CLOCK_MONOTONIC`` (what ``time.perf_counter_ns``
+The late policy is :func:`release_rule`, which the Python pacer calls and the compiled loop
+runs compiled (:func:`next_release`), so both loops miss, catch up and skip alike. The clock is ``CLOCK_MONOTONIC`` (what ``time.perf_counter_ns``
 reads on Linux), called through LLVM intrinsics rather than ``ctypes`` so that the compiled
 loop can sit in Numba's disk cache; on other systems :data:`COMPILED_CLOCK` is False and every
 model is paced in Python.
 
-The pacer state ``P`` (int64 array of :data:`P_SIZE`) holds, by index: ``0`` t0 (ns),
+The pacer state ``P`` (int64 array of :data:`P_SIZE`) holds, by index: ``0`` t0 (ns; 0: set by the first step),
 ``1`` grid index of the next release, ``2`` misses, ``3`` skipped, ``4`` dt (ns), ``5`` spin
 (ns), ``6`` late policy (0 catch-up, 1 skip), ``7`` max catch-up, ``8`` the time (ns) at which
 a chunk returns to Python, ``9`` 1 to run back to back without waiting (free run), ``10``
@@ -36,8 +36,9 @@ from numba.extending import intrinsic
 __all__ = ["COMPILED_CLOCK", "P_SIZE", "PACED", "mono_ns", "sleep_until", "release_rule", "next_release", "pace_wait",
            "pace_finish", "PACED_KERNELS", "paced_source", "paced_closure", "new_state"]
 
-#: True where the compiled clock works (Linux: ``clock_gettime``/``clock_nanosleep`` on CLOCK_MONOTONIC = 1).
-COMPILED_CLOCK = sys.platform.startswith("linux")
+#: True where the compiled clock works (64-bit Linux: ``clock_gettime``/``clock_nanosleep`` on
+#: CLOCK_MONOTONIC = 1, a ``timespec`` of two 64-bit fields).
+COMPILED_CLOCK = sys.platform.startswith("linux") and sys.maxsize > 2**32
 P_SIZE = 11
 _CLOCK_MONOTONIC = 1
 _TIMER_ABSTIME = 1
@@ -111,7 +112,12 @@ next_release = njit(cache=True, nogil=True)(release_rule)
 
 @njit(cache=True, nogil=True)
 def pace_wait(P: np.ndarray) -> tuple[int, int]:
-    """Block until the next release time; ``(start ns, lateness ns)`` (free run: at once, lateness 0)."""
+    """Block until the next release time; ``(start ns, lateness ns)`` (free run: at once, lateness 0).
+
+    ``P[0] == 0``: the run starts now (t0 read here, so step 0 is on time).
+    """
+    if P[0] == 0:
+        P[0] = _clock_gettime_ns()
     if P[9]:
         now = _clock_gettime_ns()
         return now, 0
@@ -181,7 +187,7 @@ def paced_closure(advance: Any) -> Any:
 
 
 def new_state(dt: float, *, spin: float, late_skip: bool, max_catch_up: int, free: bool = False) -> np.ndarray:
-    """A pacer state ``P`` for :data:`PACED` (t0 and the return time are set when the run starts)."""
+    """A pacer state ``P`` for :data:`PACED` (t0 is taken by the first step; the return time is the caller's)."""
     P = np.zeros(P_SIZE, dtype=np.int64)
     P[4] = round(dt * 1e9)
     P[5] = round(spin * 1e9)

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from .._checks import check_name, check_positive, did_you_mean
+from .._paced import P_SIZE
 from ..errors import NotFittedError, ValidationError, WiringError
 from ..surrogates.step_map import StepMap
 from ._batch import run_batch
@@ -310,10 +311,26 @@ class GSBM:
         The real-time runner's loop (see :mod:`surrosim._paced`): step ``k`` holds ``U[k]``
         over ``n_sub`` GSBM steps and writes the first one's outputs into ``Y[k]`` (``Y[0]``
         unless ``keep``), its start, lateness and compute time (s) into ``RT[k]``; ``P`` is the
-        pacer state. Unchecked: the runner gives finite C-contiguous rows. Returns the next
+        pacer state (:func:`surrosim._paced.new_state`). The buffers' shapes and types are
+        checked once per call (not the values: the runner gives finite rows). Returns the next
         step to run (``k1``, or earlier when the status is due).
         """
-        return self._c.paced(U, Y, Z, RT, k0, k1, n_sub, keep, P)
+        n_in, n_out = len(self.input_names), len(self.output_names)
+        arrays = {"U": (U, 2, n_in), "Y": (Y, 2, n_out), "Z": (Z, 1, None), "RT": (RT, 2, 3), "P": (P, 1, None)}
+        for name, (a, ndim, width) in arrays.items():
+            want = np.int64 if name == "P" else np.float64
+            if (type(a) is not np.ndarray or a.dtype != want or a.ndim != ndim or not a.flags.c_contiguous
+                    or (width is not None and a.shape[1] != width)):
+                raise ValidationError(f"GSBM.paced: {name} must be a C-contiguous {ndim}-D {np.dtype(want).name} array"
+                                      + (f" of {width} columns" if width is not None else "")
+                                      + f", got {getattr(a, 'dtype', type(a).__name__)} of shape {np.shape(a)}.")
+        if not (isinstance(n_sub, int) and n_sub >= 1 and 0 <= k0 <= k1 <= min(U.shape[0], RT.shape[0])
+                and (not keep or k1 <= Y.shape[0]) and Y.shape[0] >= 1 and Z.shape[0] == n_out
+                and P.shape[0] == P_SIZE):
+            raise ValidationError(f"GSBM.paced: steps {k0}..{k1} (n_sub = {n_sub!r}) do not fit U {U.shape}, Y {Y.shape} "
+                                  f"(keep = {keep}), Z {Z.shape}, RT {RT.shape}, P {P.shape}: expected "
+                                  f"0 <= k0 <= k1 <= rows of U and RT (and of Y if keep), Z of {n_out}, P of {P_SIZE}.")
+        return self._c.paced(U, Y, Z, RT, k0, k1, n_sub, bool(keep), P)
 
     # --------------------------------------------------------------------- runs
     def simulate(self, inputs: Any, initial: Mapping[str, float] | None = None, *, method: str = "compiled") -> np.ndarray:

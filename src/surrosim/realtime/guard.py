@@ -309,15 +309,18 @@ class GuardedModel:
         if not self.pace_compiled:
             raise ValidationError("GuardedModel.paced: needs a primary with a compiled paced step, no fallback and "
                                   "no envelope_inputs; step it with step().")
-        k = self.primary.paced(U, Y, Z, RT, k0, k1, keep, P)
-        if k > k0:
+        try:
+            return self.primary.paced(U, Y, Z, RT, k0, k1, keep, P)
+        finally:   # also when Ctrl-C arrives as the compiled chunk returns: count what it ran (P[10])
+            k = max(k0, int(P[10]))
             env = self.envelope
             emap = self._emap if self._emap is not None else np.arange(len(self.input_names), dtype=np.int64)
+            # called on an empty chunk too, so the runner's warm-up call compiles it before the clock starts
             _count_rows(U, k0, k, emap, np.zeros(emap.shape[0]), env.lo, env.hi, env.flags, env.counts, env.mean,
                         env.scale, env.precision, env.radius, env._z, env._tally, self._counters, self._per_input)
-            self._u_last[:] = U[k - 1]
-            self._has_last = True
-        return k
+            if k > k0:
+                self._u_last[:] = U[k - 1]
+                self._has_last = True
 
     def get_state(self) -> GuardedState:
         """Copies of both models' states, the policy's state and the counters."""

@@ -8,15 +8,30 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Literal
+from typing import Any, Literal
 
 from .._checks import check_positive
 from .._paced import release_rule
 from ..errors import ValidationError
 
-__all__ = ["Pacer", "LATE_POLICIES"]
+__all__ = ["Pacer", "LATE_POLICIES", "check_pacing"]
 
 LATE_POLICIES = ("catch_up", "skip")
+
+
+def check_pacing(who: str, spin: Any, late: Any, max_catch_up: Any) -> float:
+    """Refuse pacing options out of range (naming ``who``); returns ``spin`` as a float."""
+    try:
+        value = float(spin)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not value >= 0 or value == float("inf"):
+        raise ValidationError(f"{who}: spin = {spin!r} s must be a finite number >= 0.")
+    if late not in LATE_POLICIES:
+        raise ValidationError(f"{who}: late = {late!r} is not a late policy; expected one of {LATE_POLICIES}.")
+    if isinstance(max_catch_up, bool) or not isinstance(max_catch_up, int) or max_catch_up < 0:
+        raise ValidationError(f"{who}: max_catch_up = {max_catch_up!r} must be an integer >= 0.")
+    return value
 
 
 class Pacer:
@@ -71,13 +86,7 @@ class Pacer:
                  max_catch_up: int = 50, clock: Callable[[], int] = time.perf_counter_ns,
                  sleep: Callable[[float], None] = time.sleep, free: bool = False):
         self.dt = check_positive("Pacer", "dt", dt)
-        self.spin = float(spin)
-        if not self.spin >= 0:
-            raise ValidationError(f"Pacer: spin = {spin!r} s must be a number >= 0.")
-        if late not in LATE_POLICIES:
-            raise ValidationError(f"Pacer: late = {late!r} is not a late policy; expected one of {LATE_POLICIES}.")
-        if not isinstance(max_catch_up, int) or max_catch_up < 0:
-            raise ValidationError(f"Pacer: max_catch_up = {max_catch_up!r} must be an integer >= 0.")
+        self.spin = check_pacing("Pacer", spin, late, max_catch_up)
         self.late = late
         self.max_catch_up = max_catch_up
         self._clock = clock

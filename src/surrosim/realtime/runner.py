@@ -22,7 +22,7 @@ from .._paced import COMPILED_CLOCK, mono_ns, new_state
 from ..errors import ValidationError
 from ..system import Model
 from .guard import GuardedModel
-from .pacing import Pacer
+from .pacing import Pacer, check_pacing
 from .recording import Recorder, Recording
 from .udp import format_address
 
@@ -30,6 +30,9 @@ __all__ = ["InputSource", "ArrayInput", "RunReport", "LiveStatus", "RunResult", 
            "summarize"]
 
 log = logging.getLogger(__name__)
+
+#: Longest stretch (ns) the compiled loop runs before it returns to Python (where Ctrl-C is seen).
+_CHUNK_NS = 100_000_000
 
 
 class InputSource(Protocol):
@@ -274,7 +277,7 @@ def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
         steps = n_dur if steps is None else min(steps, n_dur)
     status_ns = round(check_positive("run_realtime", "status_every", status_every) * 1e9)
     rec = Recorder(model.input_names, model.output_names, dt, u0, steps, keep=record)
-    Pacer(dt, spin=spin, late=late, max_catch_up=max_catch_up)   # checks the pacing options before anything runs
+    check_pacing("run_realtime", spin, late, max_catch_up)
     if not isinstance(warmup, int) or warmup < 0:
         raise ValidationError(f"run_realtime: warmup = {warmup!r} must be an integer >= 0.")
     saved = None if reset or not warmup else model.get_state()
@@ -335,7 +338,7 @@ def _compiled_loop(model: Any, source: Any, publisher: Any, steps: int | None, c
 def _run_compiled(loop: Any, inputs: np.ndarray, rec: Recorder, steps: int, dt: float, late: str, max_catch_up: int,
                   spin: float, record: bool, pace: bool, on_status: Any, status_ns: int, counts: Any,
                   source: Any) -> tuple[int, bool, int, int, tuple[int, int, int]]:
-    """The loop in compiled chunks that return to Python for the status (and Ctrl-C) at least every 0.1 s."""
+    """The loop in compiled chunks that return to Python for the status, and at least every 0.1 s (Ctrl-C)."""
     U = np.ascontiguousarray(inputs[:steps], dtype=np.float64)
     RT, Y = rec.direct(steps)
     Z = np.zeros(Y.shape[1])
@@ -343,25 +346,25 @@ def _run_compiled(loop: Any, inputs: np.ndarray, rec: Recorder, steps: int, dt: 
     loop(U, Y, Z, RT, 0, 0, record, P)   # compiles or loads the loop before the clock starts
     view = _Counters(P)
     k, interrupted = 0, False
-    t_end = t0 = int(mono_ns())
-    P[0] = t0
-    next_status = t0 + status_ns
+    t_end = start = int(mono_ns())
+    next_status = start + status_ns      # t0 itself is read by the loop at its first step (P[0])
     try:
         while k < steps:
             now = int(mono_ns())
-            P[8] = min(next_status, now + 100_000_000)
+            P[8] = now + _CHUNK_NS if on_status is None else min(next_status, now + _CHUNK_NS)
             k = loop(U, Y, Z, RT, k, steps, record, P)
             rec.filled(k, U)
             t_end = int(mono_ns())
             if on_status is not None and t_end >= next_status:
                 next_status = t_end + status_ns
-                on_status(_status(rec, k, dt, t0, t_end, view, counts, source))
+                on_status(_status(rec, k, dt, int(P[0]), t_end, view, counts, source))
     except KeyboardInterrupt:
         interrupted = True
         t_end = int(mono_ns())
         k = int(P[10])   # the steps run, even if Ctrl-C came between the loop's return and `k = ...`
         rec.filled(k, U)
         log.info("run_realtime: interrupted after %d steps", k)
+    t0 = int(P[0]) or t_end
     return k, interrupted, t0, t_end, (int(P[2]), int(P[3]), int(P[1]))
 
 

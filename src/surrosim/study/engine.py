@@ -1389,7 +1389,8 @@ def loop_metrics(loop: dict[str, Any] | None) -> dict[str, Any] | None:
     if not loop:
         return None
     best = loop["paced"][loop["best"]]
-    return {"own_us": {k: v["own_us"]["p50"] for k, v in loop["free"].items()}, "loop": best["loop"],
+    return {"own_us": {k: v["own_us"]["p50"] for k, v in loop["free"].items()},
+            "interval_us": {k: v["interval_us"]["p50"] for k, v in loop["free"].items()}, "loop": best["loop"],
             "compute_p50_us": best["compute_us"]["p50"], "compute_p99_us": best["compute_us"]["p99"],
             "misses": best["misses"], "compute_misses": best["compute_misses"], "miss_fraction": best["miss_fraction"],
             "max_lateness_us": best["lateness_us"]["max"], "compute_over_bench": loop["compute_over_bench"]}
@@ -1418,7 +1419,8 @@ def _metrics(study: Study, root: Path) -> dict[str, Any]:
 def format_loop(lp: dict[str, Any]) -> str:
     """One line on the real-time loop (what :func:`loop_metrics` keeps)."""
     own = ", ".join(f"{v:.2f} us {k}" for k, v in lp["own_us"].items())
-    return (f"real-time loop ({lp['loop']}): its own cost {own} per step; GSBM compute p50 {lp['compute_p50_us']:.1f} us "
+    step = ", ".join(f"{v:.2f} us {k}" for k, v in lp["interval_us"].items())
+    return (f"real-time loop ({lp['loop']}): start to next start {step}, the loop's own part {own}; GSBM compute p50 {lp['compute_p50_us']:.1f} us "
             f"({lp['compute_over_bench']:.2f}x the bench median), p99 {lp['compute_p99_us']:.1f} us; misses "
             f"{lp['misses']} ({lp['miss_fraction']:.2%}; {lp['compute_misses']} by the step itself), "
             f"max lateness {lp['max_lateness_us']:.0f} us")

@@ -67,7 +67,7 @@ def test_cli_bench_of_a_study_build_times_gsbm_and_references_in_one_run(toy_bui
     text = CliRunner().invoke(app, ["bench", str(toy_build.root), "--loop-seconds", "0.5", "--loop-runs", "2"])
     assert text.exit_code == 0 and "ramps (" in text.output and "x" in text.output
     out = " ".join(text.output.split())
-    assert "a new process reaches its first step in" in out and "real-time loop (compiled): its own cost" in out
+    assert "a new process reaches its first step in" in out and "real-time loop (compiled): start to next start" in out
     loop = json.loads((toy_build.root / "bench.json").read_text())["loop"]
     assert [r["steps"] for r in loop["paced"]] == [500, 500]
     bad = CliRunner().invoke(app, ["bench", str(toy_build.root), "--loop-seconds", "0"])

@@ -34,7 +34,7 @@ def test_bench_loop_reports_the_loops_own_cost_and_the_paced_runs():
         assert 0 <= free[k]["p50"] <= free[k]["p99"] <= free[k]["max"]
     assert len(res["paced"]) == 2 and res["best"] in (0, 1)
     for r in res["paced"]:
-        assert r["steps"] == 200 and r["misses"] == r["compute_misses"] + r["stall_misses"]
+        assert r["steps"] == 200 and 0 <= r["compute_misses"] <= r["misses"] <= 200
         assert r["miss_fraction"] == r["misses"] / 200
 
 

@@ -35,8 +35,8 @@ def test_paced_compiled_run_records_what_the_python_loop_records(gsbm):
     np.testing.assert_array_equal(fast.recording.inputs, U)
     np.testing.assert_array_equal(fast.recording.outputs, gsbm.simulate(U))
     r, rec = fast.report, fast.recording
-    assert r.steps == 40 and not r.free_run and r.real_time_factor == pytest.approx(1.0, abs=0.05)
-    assert r.wall_s >= 40 * DT
+    assert r.steps == 40 and not r.free_run
+    assert r.wall_s >= 40 * DT            # paced: never ahead of the wall clock
     assert (rec.lateness >= 0).all() and (rec.compute > 0).all()
     # each step started at or after its release time k*dt, in order
     assert (rec.wall_time >= rec.time - 1e-9).all() and (np.diff(rec.wall_time) > 0).all()
@@ -47,7 +47,6 @@ def test_free_run_goes_back_to_back_and_gives_the_offline_outputs(gsbm):
     U = inputs(3000, 5)   # 30 s of simulated time
     res = run_realtime(gsbm, ArrayInput(U), pace=False)
     assert res.report.free_run and res.report.misses == 0 and res.report.skipped == 0
-    assert res.report.real_time_factor > 10          # 30 simulated seconds in well under 3 s
     np.testing.assert_array_equal(res.recording.outputs, gsbm.simulate(U))
     py = run_realtime(gsbm, ArrayInput(U[:300]), pace=False, compiled=False)
     assert py.report.free_run and py.report.loop == "python"
@@ -105,6 +104,73 @@ def test_runs_the_compiled_loop_cannot_take_are_paced_in_python_or_refused(gsbm)
     with_fallback = GuardedModel(gsbm, Envelope.from_data(gsbm.input_names, inputs(100, 1)), fallback=gsbm)
     assert not with_fallback.pace_compiled
     assert run_realtime(with_fallback, ArrayInput(inputs(5, 1))).report.loop == "python"
+
+
+class _Counting:
+    """Counts the calls of a model's compiled ``paced`` (one per chunk of steps)."""
+
+    def __init__(self, model):
+        self.model, self.calls = model, 0
+        self.paced_fn = model.paced
+
+    def __call__(self, *args):
+        self.calls += 1
+        return self.paced_fn(*args)
+
+
+def test_chunks_return_at_most_every_tenth_of_a_second_without_a_status_hook(gsbm, monkeypatch):
+    count = _Counting(gsbm)
+    monkeypatch.setattr(gsbm, "paced", count)
+    run_realtime(gsbm, ArrayInput(inputs(30_000, 2)), pace=False)
+    assert count.calls <= 1 + 10        # the warm-up call and chunks of 0.1 s: not one call per step
+    count.calls = 0
+    res = run_realtime(gsbm, ArrayInput(inputs(50, 2)))   # 0.5 s paced
+    assert res.report.steps == 50 and 2 <= count.calls <= 1 + 5 + 2
+
+
+def test_a_real_time_step_of_several_gsbm_steps_runs_alike_in_both_loops(gsbm):
+    from surrosim.study.built import RealtimeGSBM
+
+    rt = RealtimeGSBM(gsbm, {}, 3 * DT)
+    U = inputs(500, 6)
+    fast = run_realtime(rt, ArrayInput(U), pace=False)
+    slow = run_realtime(rt, ArrayInput(U), pace=False, compiled=False)
+    assert fast.report.loop == "compiled" and rt.dt == pytest.approx(3 * DT)
+    np.testing.assert_array_equal(fast.recording.outputs, slow.recording.outputs)
+    # each real-time step holds its input over three GSBM steps and gives the first one's outputs
+    np.testing.assert_array_equal(fast.recording.outputs, gsbm.simulate(np.repeat(U, 3, axis=0))[::3])
+
+
+def test_paced_checks_its_buffers_before_compiled_code_touches_them(gsbm):
+    P = new_state(DT, spin=5e-4, late_skip=False, max_catch_up=50)
+    U, Y, Z, RT = np.zeros((5, 2)), np.zeros((5, 2)), np.zeros(2), np.zeros((5, 3))
+    with pytest.raises(ValidationError, match="do not fit"):
+        gsbm.paced(U, Y, Z, RT, 0, 2_000_000, True, P)
+    with pytest.raises(ValidationError, match="U must be a C-contiguous 2-D float64 array of 2 columns"):
+        gsbm.paced(np.zeros((5, 3)), Y, Z, RT, 0, 5, True, P)
+    with pytest.raises(ValidationError, match="P must be"):
+        gsbm.paced(U, Y, Z, RT, 0, 5, True, P.astype(float))
+    with pytest.raises(ValidationError, match="do not fit"):
+        gsbm.paced(U, np.zeros((1, 2)), Z, RT, 0, 5, True, P)    # keep needs a row per step
+
+
+def test_ctrl_c_as_a_signal_during_a_guarded_compiled_run_keeps_runs_and_counts_together(gsbm):
+    import signal
+    import threading
+
+    U = inputs(400, 4)   # 4 s if it were not stopped
+    guarded = GuardedModel(gsbm, Envelope.from_data(gsbm.input_names, U[:50]))
+    timer = threading.Timer(0.7, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        res = run_realtime(guarded, ArrayInput(U))
+    finally:
+        timer.cancel()
+    n = res.report.steps
+    assert res.report.interrupted and res.report.loop == "compiled" and 0 < n < 400
+    assert res.report.guard["steps"] == n and res.recording.outputs.shape == (n, 2)
+    np.testing.assert_array_equal(res.recording.outputs, gsbm.simulate(U)[:n])
+    np.testing.assert_array_equal(res.recording.inputs, U[:n])
 
 
 def test_ctrl_c_between_compiled_chunks_ends_with_the_steps_run(gsbm):

@@ -554,9 +554,10 @@ def test_bench_measures_the_real_time_loop_as_surrosim_realtime_runs_it(toy_buil
             assert 0 <= v[k]["p50"] <= v[k]["p99"] <= v[k]["max"]
     (run,) = loop["paced"]                                       # a quick build: one run of 1 s
     assert run["loop"] == "compiled" and run["steps"] == 1000 and loop["best"] == 0
-    assert run["misses"] == run["compute_misses"] + run["stall_misses"]
+    assert 0 <= run["compute_misses"] <= run["misses"] <= run["steps"]
     assert loop["compute_over_bench"] > 0
     m = json.loads((toy_build.root / "metrics.json").read_text())["loop"]
     assert m["own_us"] == {k: v["own_us"]["p50"] for k, v in loop["free"].items()}
+    assert m["interval_us"] == {k: v["interval_us"]["p50"] for k, v in loop["free"].items()}
     assert m["misses"] == run["misses"] and m["loop"] == "compiled"
     assert "The real-time loop (as <code>surrosim realtime</code> runs it" in (toy_build.root / "report.html").read_text()

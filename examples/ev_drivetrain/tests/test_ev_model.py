@@ -380,7 +380,7 @@ def load(name: str) -> tuple[dict, object]:
 NAMES = ("ramp-accelerate-hold", "hill-climb", "stop-and-go", "regen-descent")
 #: Held-out scenarios added after automatic builds had been looked at (each before the next fit).
 LATER = ("merge-and-exit", "town-errands", "motorway-lift-off", "suburb-commute", "step-and-climb",
-         "kick-and-stop")
+         "kick-and-stop", "creep-and-overtake")
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,8 @@ def test_the_study_file_loads_against_the_model():
     s = Study.from_toml(STUDY)
     assert s.name == "ev-drivetrain" and s.overrides == ()          # automatic configuration only
     assert set(s.input_names) == {"accelerator", "brake", "grade"}
-    assert [p.name for p in s.validation.scenarios] == ["hill-climb.json", "kick-and-stop.json", "merge-and-exit.json",
+    assert [p.name for p in s.validation.scenarios] == ["creep-and-overtake.json", "hill-climb.json", "kick-and-stop.json",
+                                                        "merge-and-exit.json",
                                                         "motorway-lift-off.json", "ramp-accelerate-hold.json",
                                                         "regen-descent.json", "step-and-climb.json", "stop-and-go.json",
                                                         "suburb-commute.json", "town-errands.json"]
@@ -31,7 +32,7 @@ def test_a_quick_build_runs_every_stage(tmp_path):
     res = build_study(Study.from_toml(STUDY), tmp_path / "ev", quick=True, workers=2)
     root = res.root
     val = json.loads((root / "validation.json").read_text())
-    assert set(val["scenarios"]) == {"hill-climb", "kick-and-stop", "merge-and-exit", "motorway-lift-off", "ramp-accelerate-hold",
+    assert set(val["scenarios"]) == {"creep-and-overtake", "hill-climb", "kick-and-stop", "merge-and-exit", "motorway-lift-off", "ramp-accelerate-hold",
                                      "regen-descent", "step-and-climb", "stop-and-go", "suburb-commute",
                                      "town-errands"}
     for sc in val["scenarios"].values():

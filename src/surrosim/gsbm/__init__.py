@@ -5,9 +5,9 @@ reference model's step protocol; its step is one compiled, allocation-free call.
 its training :class:`Envelope` and saves to one safe, hashed file.
 """
 
-from .cascade import GSBM, GSBMState, Stage
+from .cascade import GSBM, GSBMState, Stage, check_paced
 from .envelope import Envelope, Excursion
 from .files import FILE_KIND, FORMAT_VERSION, load_gsbm, model_hash, save_gsbm
 
 __all__ = ["GSBM", "GSBMState", "Stage", "Envelope", "Excursion", "save_gsbm", "load_gsbm", "model_hash",
-           "FILE_KIND", "FORMAT_VERSION"]
+           "FILE_KIND", "FORMAT_VERSION", "check_paced"]

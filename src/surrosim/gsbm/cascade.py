@@ -27,7 +27,7 @@ from ._batch import run_batch
 from ._compiled import CompiledCascade
 from .envelope import Envelope
 
-__all__ = ["Stage", "GSBMState", "GSBM"]
+__all__ = ["Stage", "GSBMState", "GSBM", "check_paced"]
 
 log = logging.getLogger(__name__)
 #: Range of a GSBM's step (s): its runs take ``duration / dt`` steps and its time axis ``k * dt``.
@@ -106,6 +106,25 @@ def _check_stage(who: str, st: Stage, problems: list[str]) -> bool:
         problems.append(f"stage {st.name!r}: phase = {st.phase!r}, expected an integer in [0, {stride - 1}] "
                         f"(the map's stride is {stride}).")
     return True
+
+
+def check_paced(who: str, n_in: int, n_out: int, U: Any, Y: Any, Z: Any, RT: Any, k0: Any, k1: Any, keep: Any,
+                P: Any, n_sub: Any = 1) -> None:
+    """Refuse buffers of a compiled paced run (:meth:`GSBM.paced`) that compiled code would read out of bounds."""
+    arrays = {"U": (U, 2, n_in), "Y": (Y, 2, n_out), "Z": (Z, 1, None), "RT": (RT, 2, 3), "P": (P, 1, None)}
+    for name, (a, ndim, width) in arrays.items():
+        want = np.int64 if name == "P" else np.float64
+        if (type(a) is not np.ndarray or a.dtype != want or a.ndim != ndim or not a.flags.c_contiguous
+                or (width is not None and a.shape[1] != width)):
+            raise ValidationError(f"{who}: {name} must be a C-contiguous {ndim}-D {np.dtype(want).name} array"
+                                  + (f" of {width} columns" if width is not None else "")
+                                  + f", got {getattr(a, 'dtype', type(a).__name__)} of shape {np.shape(a)}.")
+    ints = all(isinstance(v, int) and not isinstance(v, bool) for v in (k0, k1, n_sub))
+    if not (ints and n_sub >= 1 and 0 <= k0 <= k1 <= min(U.shape[0], RT.shape[0]) and (not keep or k1 <= Y.shape[0])
+            and Y.shape[0] >= 1 and Z.shape[0] == n_out and P.shape[0] == P_SIZE):
+        raise ValidationError(f"{who}: steps {k0!r}..{k1!r} (n_sub = {n_sub!r}) do not fit U {U.shape}, Y {Y.shape} "
+                              f"(keep = {keep}), Z {Z.shape}, RT {RT.shape}, P {P.shape}: expected "
+                              f"0 <= k0 <= k1 <= rows of U and RT (and of Y if keep), Z of {n_out}, P of {P_SIZE}.")
 
 
 class GSBM:
@@ -315,21 +334,7 @@ class GSBM:
         checked once per call (not the values: the runner gives finite rows). Returns the next
         step to run (``k1``, or earlier when the status is due).
         """
-        n_in, n_out = len(self.input_names), len(self.output_names)
-        arrays = {"U": (U, 2, n_in), "Y": (Y, 2, n_out), "Z": (Z, 1, None), "RT": (RT, 2, 3), "P": (P, 1, None)}
-        for name, (a, ndim, width) in arrays.items():
-            want = np.int64 if name == "P" else np.float64
-            if (type(a) is not np.ndarray or a.dtype != want or a.ndim != ndim or not a.flags.c_contiguous
-                    or (width is not None and a.shape[1] != width)):
-                raise ValidationError(f"GSBM.paced: {name} must be a C-contiguous {ndim}-D {np.dtype(want).name} array"
-                                      + (f" of {width} columns" if width is not None else "")
-                                      + f", got {getattr(a, 'dtype', type(a).__name__)} of shape {np.shape(a)}.")
-        if not (isinstance(n_sub, int) and n_sub >= 1 and 0 <= k0 <= k1 <= min(U.shape[0], RT.shape[0])
-                and (not keep or k1 <= Y.shape[0]) and Y.shape[0] >= 1 and Z.shape[0] == n_out
-                and P.shape[0] == P_SIZE):
-            raise ValidationError(f"GSBM.paced: steps {k0}..{k1} (n_sub = {n_sub!r}) do not fit U {U.shape}, Y {Y.shape} "
-                                  f"(keep = {keep}), Z {Z.shape}, RT {RT.shape}, P {P.shape}: expected "
-                                  f"0 <= k0 <= k1 <= rows of U and RT (and of Y if keep), Z of {n_out}, P of {P_SIZE}.")
+        check_paced("GSBM.paced", len(self.input_names), len(self.output_names), U, Y, Z, RT, k0, k1, keep, P, n_sub)
         return self._c.paced(U, Y, Z, RT, k0, k1, n_sub, bool(keep), P)
 
     # --------------------------------------------------------------------- runs

@@ -4,7 +4,8 @@
 with what the reference vehicle does around its own subsystems: the road under the wheels
 looked up from the travelled distance (``road_mode="coupled"``), the pose integrated from
 the velocities.  Done in Python that wrapper cost several times the cascade; here it is one
-njit function over one jitclass of buffers, so a step crosses the Python boundary once.
+njit function over one jitclass of buffers, so a step crosses the Python boundary once; the
+real-time runner's compiled loop (:mod:`surrosim._paced`) runs the same step with no Python at all.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 from numba import njit
 from numba.experimental import jitclass
 
+from .._paced import paced_closure
 from ..vehicle.road import _road_kernel
 
 __all__ = ["VehicleStep"]
@@ -48,10 +50,11 @@ def _box_class(box_type: Any, tables_type: Any):
 
 
 @cache
-def _make_step(advance: Any):
+def _make_advance(advance: Any):
     @njit(nogil=True)
-    def step(vb, u):
-        U, y, out, p = vb.u, vb.y, vb.out, vb.pose
+    def vadvance(vb, u, out):
+        """One step with inputs ``u``; the outputs written into ``out`` (n_out)."""
+        U, y, p = vb.u, vb.y, vb.pose
         nd = U.shape[0] - vb.road.shape[0]
         for c in range(nd):
             U[c] = u[c]
@@ -80,9 +83,17 @@ def _make_step(advance: Any):
         out[out.shape[0] - 1] = vb.s[0]
         vb.s[0] += dt * vx
         vb.t[0] += dt
-        res = np.empty((1, out.shape[0]))
-        for c in range(out.shape[0]):
-            res[0, c] = out[c]
+    return vadvance
+
+
+@cache
+def _make_step(vadvance: Any):
+    @njit(nogil=True)
+    def step(vb, u):
+        vadvance(vb, u, vb.out)
+        res = np.empty((1, vb.out.shape[0]))
+        for c in range(vb.out.shape[0]):
+            res[0, c] = vb.out[c]
         return res
     return step
 
@@ -121,8 +132,14 @@ class VehicleStep:
         vb_cls = _box_class(numba.typeof(cascade.box), numba.typeof(tables))
         self.box = vb_cls(cascade.box, tables, cascade.u, cascade.y, self.s, self.t, np.zeros(n_road), self.pose,
                           np.zeros(n_out), np.asarray(idx, dtype=np.int64), int(bool(fed)), float(dt))
-        self._step = _make_step(cascade.advance)
+        self._advance = _make_advance(cascade.advance)
+        self._step = _make_step(self._advance)
 
     def __call__(self, u: np.ndarray) -> np.ndarray:
         """One step with inputs ``u`` (float64, driver then road columns if fed); a new ``(1, n_out)`` array."""
         return self._step(self.box, u)
+
+    def paced(self, U: np.ndarray, Y: np.ndarray, Z: np.ndarray, RT: np.ndarray, k0: int, k1: int, keep: bool,
+              P: np.ndarray) -> int:
+        """The real-time loop over this step, compiled (:func:`surrosim._paced.paced_closure`; buffers unchecked)."""
+        return int(paced_closure(self._advance)(self.box, U, Y, Z, RT, k0, k1, 1, keep, P))

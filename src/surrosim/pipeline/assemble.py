@@ -22,7 +22,7 @@ import numpy as np
 from .._lock import writes_study
 from ..errors import DivergenceError, ModelFileError, NotWritableError, ValidationError
 from ..evaluate import pre_summary
-from ..gsbm import GSBM, Envelope, Excursion, GSBMState, Stage, load_gsbm, save_gsbm
+from ..gsbm import GSBM, Envelope, Excursion, GSBMState, Stage, check_paced, load_gsbm, save_gsbm
 from ..system import System
 from ..vehicle import VehicleModel, build_reference, get_scenario
 from ..vehicle.model import EXTRA_COLUMNS, OUTPUT_COLUMNS, PAPER_OUTPUTS, simulate_scenario
@@ -338,6 +338,15 @@ class VehicleGSBM:
         if type(u) is not np.ndarray or u.dtype != np.float64 or u.shape != self._in_shape:
             u = np.ascontiguousarray(self._vector("VehicleGSBM.step", u))
         return self._vs(u)
+
+    #: ``paced`` runs the whole real-time loop compiled (:func:`surrosim.realtime.run_realtime`).
+    pace_compiled = True
+
+    def paced(self, U: np.ndarray, Y: np.ndarray, Z: np.ndarray, RT: np.ndarray, k0: int, k1: int, keep: bool,
+              P: np.ndarray) -> int:
+        """Steps ``k0``.. of ``U`` paced to the wall clock in one compiled call, as :meth:`surrosim.gsbm.GSBM.paced`."""
+        check_paced("VehicleGSBM.paced", len(self.input_names), len(self.output_names), U, Y, Z, RT, k0, k1, keep, P)
+        return self._vs.paced(U, Y, Z, RT, k0, k1, bool(keep), P)
 
     def get_state(self) -> VehicleGSBMState:
         """A copy of the cascade's state, the travelled distance and the time."""

@@ -76,6 +76,15 @@ class CoupledRoadEnvelope:
         _road_kernel(self._tables, 0, 0.0, self._s, self._road)
         self._e[self._nd:] = self._road
 
+    def fixed(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """On a flat road the vector is the driver inputs and a constant road (for the compiled guard:
+        ``GuardedModel._fixed_envelope``); None on a profiled road, whose columns follow the distance."""
+        if not self._flat:
+            return None
+        cols = np.full(self._e.shape[0], -1, dtype=np.int64)
+        cols[:self._nd] = np.arange(self._nd)
+        return cols, self._e.copy()
+
     def __call__(self, u: np.ndarray, active: Any) -> np.ndarray:
         """Driver inputs ``u`` (3,) and the road at ``active``'s distance, as one (9,) vector (reused buffer)."""
         self._e[:self._nd] = u[:self._nd]

@@ -88,11 +88,14 @@ def _envelope_map(envelope: Envelope, input_names: tuple[str, ...]) -> np.ndarra
 
 
 @njit(cache=True, nogil=True)
-def _count_rows(U, k0, k1, emap, e, lo, hi, flags, counts, mean, scale, prec, radius, z, tally, c, per_input):
-    """The count-only guard over input rows ``k0..k1-1`` (what ``GuardedModel._check`` does per step)."""
+def _count_rows(U, k0, k1, emap, const, e, lo, hi, flags, counts, mean, scale, prec, radius, z, tally, c, per_input):
+    """The count-only guard over input rows ``k0..k1-1`` (what ``GuardedModel._check`` does per step).
+
+    Envelope column ``j`` is input ``emap[j]`` of the row, or ``const[j]`` where ``emap[j] < 0``.
+    """
     for k in range(k0, k1):
         for j in range(emap.shape[0]):
-            e[j] = U[k, emap[j]]
+            e[j] = U[k, emap[j]] if emap[j] >= 0 else const[j]
         before = tally[2]
         if not _envelope_check(e, lo, hi, flags, counts, mean, scale, prec, radius, z, tally):
             for j in range(per_input.shape[0]):
@@ -293,11 +296,33 @@ class GuardedModel:
         self._has_last = True
         return y.reshape(1, -1)
 
+    def _fixed_envelope(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(columns, constants)`` when the envelope vector is some of the step's inputs and constants
+        (column ``j``: input ``columns[j]``, or ``constants[j]`` where ``columns[j] < 0``), else None.
+
+        ``envelope_inputs`` may say so by a ``fixed()`` method returning that pair (or None when
+        its vector depends on the model's state, a road under the wheels say).
+        """
+        if self.envelope_inputs is None:
+            cols = self._emap if self._emap is not None else np.arange(len(self.input_names), dtype=np.int64)
+            return cols, np.zeros(cols.shape[0])
+        fixed = getattr(self.envelope_inputs, "fixed", None)
+        got = fixed() if callable(fixed) else None
+        if got is None:
+            return None
+        cols, const = (np.ascontiguousarray(a) for a in got)
+        n = len(self.envelope.names)
+        if cols.shape != (n,) or const.shape != (n,) or cols.dtype != np.int64 or not (cols < len(self.input_names)).all():
+            raise ValidationError(f"GuardedModel: envelope_inputs.fixed() must give {n} int64 input columns (< "
+                                  f"{len(self.input_names)}; -1 for a constant) and {n} constants.")
+        return cols, const.astype(np.float64)
+
     @property
     def pace_compiled(self) -> bool:
         """The real-time loop runs compiled: the primary's can and the guard only counts (no fallback,
-        the envelope vector a fixed choice of the step's inputs)."""
-        return self.fallback is None and self.envelope_inputs is None and getattr(self.primary, "pace_compiled", False)
+        the envelope vector some of the step's inputs and constants)."""
+        return (self.fallback is None and getattr(self.primary, "pace_compiled", False)
+                and self._fixed_envelope() is not None)
 
     def paced(self, U: np.ndarray, Y: np.ndarray, Z: np.ndarray, RT: np.ndarray, k0: int, k1: int, keep: bool,
               P: np.ndarray) -> int:
@@ -306,18 +331,21 @@ class GuardedModel:
         Without a fallback the guard cannot change what the primary runs, so its check runs
         after the paced chunk (compiled, about 0.05 µs a step), out of the steps' timing.
         """
-        if not self.pace_compiled:
-            raise ValidationError("GuardedModel.paced: needs a primary with a compiled paced step, no fallback and "
-                                  "no envelope_inputs; step it with step().")
+        fixed = self._fixed_envelope() if self.fallback is None and getattr(self.primary, "pace_compiled", False) \
+            else None
+        if fixed is None:
+            raise ValidationError("GuardedModel.paced: needs a primary with a compiled paced step, no fallback and an "
+                                  "envelope vector of the step's inputs and constants; step it with step().")
+        cols, const = fixed
         try:
             return self.primary.paced(U, Y, Z, RT, k0, k1, keep, P)
         finally:   # also when Ctrl-C arrives as the compiled chunk returns: count what it ran (P[10])
             k = max(k0, int(P[10]))
             env = self.envelope
-            emap = self._emap if self._emap is not None else np.arange(len(self.input_names), dtype=np.int64)
             # called on an empty chunk too, so the runner's warm-up call compiles it before the clock starts
-            _count_rows(U, k0, k, emap, np.zeros(emap.shape[0]), env.lo, env.hi, env.flags, env.counts, env.mean,
-                        env.scale, env.precision, env.radius, env._z, env._tally, self._counters, self._per_input)
+            _count_rows(U, k0, k, cols, const, np.zeros(cols.shape[0]), env.lo, env.hi, env.flags, env.counts,
+                        env.mean, env.scale, env.precision, env.radius, env._z, env._tally, self._counters,
+                        self._per_input)
             if k > k0:
                 self._u_last[:] = U[k - 1]
                 self._has_last = True

@@ -95,6 +95,33 @@ def test_without_fallback_the_guard_only_counts(study):
     assert r["outside"] == r["per_input"]["steering_wheel_angle"] == outside[::3].sum()
 
 
+def test_the_count_only_vehicle_guard_runs_the_compiled_loop_on_a_flat_road_alike(study):
+    from surrosim.realtime import ArrayInput, run_realtime
+    from surrosim.vehicle.road import bump
+
+    U = None
+    runs = []
+    for compiled in (None, False):
+        gm = guarded_vehicle(study, fallback=False, initial_speed=10.0)
+        if U is None:
+            U, _ = _drive(gm.dt, gm.envelope.hi[gm.envelope.names.index("steering_wheel_angle")])
+        assert gm.pace_compiled
+        runs.append(run_realtime(gm, ArrayInput(U), pace=False, compiled=compiled))
+    fast, slow = runs
+    assert (fast.report.loop, slow.report.loop) == ("compiled", "python")
+    np.testing.assert_array_equal(fast.recording.outputs, slow.recording.outputs)
+    assert fast.report.guard == slow.report.guard and fast.report.guard["outside"] > 0
+    # on a profiled road the envelope's road columns follow the distance: paced in Python
+    on_bump = guarded_vehicle(study, bump(5.0, 0.5, 0.05), fallback=False, initial_speed=10.0)
+    assert not on_bump.pace_compiled
+    assert run_realtime(on_bump, ArrayInput(U[:50]), pace=False).report.loop == "python"
+    # the bare vehicle GSBM too, bit for bit with its own step
+    vg = VehicleGSBM(study, initial_speed=10.0)
+    bare = run_realtime(vg, ArrayInput(U), pace=False)
+    assert bare.report.loop == "compiled"
+    np.testing.assert_array_equal(bare.recording.outputs, fast.recording.outputs)
+
+
 def test_a_handover_to_the_gsbm_gives_the_reference_outputs_and_back_its_state(study):
     gm = guarded_vehicle(study, fallback=True, initial_speed=15.0)
     g, ref, h = gm.primary, gm.fallback, gm.handover

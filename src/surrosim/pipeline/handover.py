@@ -66,19 +66,32 @@ class CoupledRoadEnvelope:
     """
 
     def __init__(self, road: RoadProfile, wheelbase: float):
-        self._tables = RoadEnvironment(road, wheelbase=wheelbase).params
+        self._wheelbase = wheelbase
         self._nd = len(DRIVER_COLUMNS)
         self._e = np.zeros(self._nd + len(ROAD_COLUMNS))
         self._s = np.zeros(1)
         self._road = np.zeros(len(ROAD_COLUMNS))
+        self._use(road)
+
+    def _use(self, road: RoadProfile) -> None:
+        self._profile = road
+        self._tables = RoadEnvironment(road, wheelbase=self._wheelbase).params
         # a flat road is the same everywhere: looked up once
         self._flat = road.is_flat
+        self._s[0] = 0.0
         _road_kernel(self._tables, 0, 0.0, self._s, self._road)
         self._e[self._nd:] = self._road
 
-    def fixed(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def _follow(self, model: Any) -> None:
+        """Take the model's road if it was given another one (``VehicleGSBM.road = ...``)."""
+        road = getattr(model, "road", None)
+        if isinstance(road, RoadProfile) and road is not self._profile:
+            self._use(road)
+
+    def fixed(self, model: Any = None) -> tuple[np.ndarray, np.ndarray] | None:
         """On a flat road the vector is the driver inputs and a constant road (for the compiled guard:
         ``GuardedModel._fixed_envelope``); None on a profiled road, whose columns follow the distance."""
+        self._follow(model)
         if not self._flat:
             return None
         cols = np.full(self._e.shape[0], -1, dtype=np.int64)
@@ -87,6 +100,7 @@ class CoupledRoadEnvelope:
 
     def __call__(self, u: np.ndarray, active: Any) -> np.ndarray:
         """Driver inputs ``u`` (3,) and the road at ``active``'s distance, as one (9,) vector (reused buffer)."""
+        self._follow(active)
         self._e[:self._nd] = u[:self._nd]
         if self._flat:
             return self._e

@@ -136,6 +136,9 @@ class GuardedModel:
         e.g. driver inputs plus the road under the active model.  None: ``u`` itself, or its
         columns reordered by name; the envelope must then cover every input (a read by no
         map included, say a road friction the training never varied), else the guard refuses.
+        It may have ``fixed(primary) -> (columns, constants) or None``: its vector is the step's inputs
+        ``columns`` and ``constants`` where a column is -1 (the count-only guard then counts in
+        the compiled real-time loop); None when the vector depends on the model's state.
 
     Attributes
     ----------
@@ -300,22 +303,28 @@ class GuardedModel:
         """``(columns, constants)`` when the envelope vector is some of the step's inputs and constants
         (column ``j``: input ``columns[j]``, or ``constants[j]`` where ``columns[j] < 0``), else None.
 
-        ``envelope_inputs`` may say so by a ``fixed()`` method returning that pair (or None when
+        ``envelope_inputs`` may say so by a ``fixed(primary)`` method returning that pair (or None when
         its vector depends on the model's state, a road under the wheels say).
         """
         if self.envelope_inputs is None:
             cols = self._emap if self._emap is not None else np.arange(len(self.input_names), dtype=np.int64)
             return cols, np.zeros(cols.shape[0])
         fixed = getattr(self.envelope_inputs, "fixed", None)
-        got = fixed() if callable(fixed) else None
+        got = fixed(self.primary) if callable(fixed) else None
         if got is None:
             return None
-        cols, const = (np.ascontiguousarray(a) for a in got)
         n = len(self.envelope.names)
-        if cols.shape != (n,) or const.shape != (n,) or cols.dtype != np.int64 or not (cols < len(self.input_names)).all():
-            raise ValidationError(f"GuardedModel: envelope_inputs.fixed() must give {n} int64 input columns (< "
-                                  f"{len(self.input_names)}; -1 for a constant) and {n} constants.")
-        return cols, const.astype(np.float64)
+        try:
+            cols, const = (np.ascontiguousarray(a) for a in got)
+            const = const.astype(np.float64)
+            ok = (cols.shape == (n,) and const.shape == (n,) and cols.dtype == np.int64
+                  and bool((cols < len(self.input_names)).all()))
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ValidationError(f"GuardedModel: envelope_inputs.fixed(primary) must give None or a pair: {n} int64 input "
+                                  f"columns (< {len(self.input_names)}; -1 for a constant) and {n} constants.")
+        return cols, const
 
     @property
     def pace_compiled(self) -> bool:
@@ -336,19 +345,25 @@ class GuardedModel:
         if fixed is None:
             raise ValidationError("GuardedModel.paced: needs a primary with a compiled paced step, no fallback and an "
                                   "envelope vector of the step's inputs and constants; step it with step().")
-        cols, const = fixed
         try:
-            return self.primary.paced(U, Y, Z, RT, k0, k1, keep, P)
-        finally:   # also when Ctrl-C arrives as the compiled chunk returns: count what it ran (P[10])
-            k = max(k0, int(P[10]))
-            env = self.envelope
-            # called on an empty chunk too, so the runner's warm-up call compiles it before the clock starts
-            _count_rows(U, k0, k, cols, const, np.zeros(cols.shape[0]), env.lo, env.hi, env.flags, env.counts,
-                        env.mean, env.scale, env.precision, env.radius, env._z, env._tally, self._counters,
-                        self._per_input)
-            if k > k0:
-                self._u_last[:] = U[k - 1]
-                self._has_last = True
+            k = self.primary.paced(U, Y, Z, RT, k0, k1, keep, P)
+        except ValidationError:   # buffers refused before any step: nothing to count
+            raise
+        except BaseException:     # Ctrl-C as the compiled chunk returns: count what it ran (P[10])
+            self._count(U, k0, int(P[10]), *fixed)
+            raise
+        self._count(U, k0, k, *fixed)   # on an empty chunk too: the runner's warm-up call compiles it
+        return k
+
+    def _count(self, U: np.ndarray, k0: int, k: int, cols: np.ndarray, const: np.ndarray) -> None:
+        k = min(max(k0, k), U.shape[0])
+        env = self.envelope
+        _count_rows(U, k0, k, cols, const, np.zeros(cols.shape[0]), env.lo, env.hi, env.flags, env.counts,
+                    env.mean, env.scale, env.precision, env.radius, env._z, env._tally, self._counters,
+                    self._per_input)
+        if k > k0:
+            self._u_last[:] = U[k - 1]
+            self._has_last = True
 
     def get_state(self) -> GuardedState:
         """Copies of both models' states, the policy's state and the counters."""

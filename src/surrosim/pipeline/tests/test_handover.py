@@ -122,6 +122,20 @@ def test_the_count_only_vehicle_guard_runs_the_compiled_loop_on_a_flat_road_alik
     np.testing.assert_array_equal(bare.recording.outputs, fast.recording.outputs)
 
 
+def test_the_road_envelope_follows_a_road_given_to_the_model_later():
+    from surrosim.pipeline.handover import CoupledRoadEnvelope
+    from surrosim.vehicle.road import bump
+
+    class Car:
+        road = RoadProfile.flat()
+
+    env = CoupledRoadEnvelope(RoadProfile.flat(), 2.7)
+    cols, const = env.fixed(Car())
+    assert cols.tolist() == [0, 1, 2, -1, -1, -1, -1, -1, -1] and const[3:].tolist() == env(np.zeros(3), Car())[3:].tolist()
+    Car.road = bump(5.0, 0.5, 0.05)      # as VehicleGSBM.road = ... between runs
+    assert env.fixed(Car()) is None      # a profiled road: the guard's vector follows the distance
+
+
 def test_a_handover_to_the_gsbm_gives_the_reference_outputs_and_back_its_state(study):
     gm = guarded_vehicle(study, fallback=True, initial_speed=15.0)
     g, ref, h = gm.primary, gm.fallback, gm.handover

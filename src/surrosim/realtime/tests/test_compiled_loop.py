@@ -213,3 +213,22 @@ def test_a_second_process_loads_the_compiled_loop(gsbm, tmp_path):
     assert runs[0]["use"]["compiled"] >= 1 and runs[1]["use"]["compiled"] == 0 and runs[1]["use"]["loaded"] >= 1
     assert runs[0]["Y"] == runs[1]["Y"]
     np.testing.assert_array_equal(np.array(runs[1]["Y"]), gsbm.simulate(U))
+
+
+def test_a_bad_fixed_envelope_hook_and_refused_buffers_are_clear_errors(gsbm):
+    env = Envelope.from_data(gsbm.input_names, inputs(100, 1))
+
+    class Hook:
+        def __call__(self, u, active):
+            return u
+
+        def fixed(self, primary):
+            return "nonsense"
+
+    with pytest.raises(ValidationError, match=r"fixed\(primary\) must give None or a pair"):
+        assert GuardedModel(gsbm, env, envelope_inputs=Hook()).pace_compiled
+    guarded = GuardedModel(gsbm, env)
+    P = new_state(DT, spin=5e-4, late_skip=False, max_catch_up=50)
+    with pytest.raises(ValidationError, match="do not fit"):
+        guarded.paced(np.zeros((5, 2)), np.zeros((5, 2)), np.zeros(2), np.zeros((5, 3)), 0, 2_000_000, True, P)
+    assert guarded.guard_report()["steps"] == 0

@@ -160,12 +160,16 @@ def test_ctrl_c_as_a_signal_during_a_guarded_compiled_run_keeps_runs_and_counts_
 
     U = inputs(400, 4)   # 4 s if it were not stopped
     guarded = GuardedModel(gsbm, Envelope.from_data(gsbm.input_names, U[:50]))
+    run_realtime(guarded, ArrayInput(U[:2]))   # compiled before the signal is armed (not hit mid-compile)
+    # Python's own Ctrl-C handler (an earlier test's library, Dask say, may have left another one)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(0.7, lambda: os.kill(os.getpid(), signal.SIGINT))
     timer.start()
     try:
         res = run_realtime(guarded, ArrayInput(U))
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, before)
     n = res.report.steps
     assert res.report.interrupted and res.report.loop == "compiled" and 0 < n < 400
     assert res.report.guard["steps"] == n and res.recording.outputs.shape == (n, 2)

@@ -12,7 +12,7 @@ import numpy as np
 from .._checks import check_positive
 from ..errors import ValidationError
 from ..system import Model
-from .runner import ArrayInput, RunReport, RunResult, run_realtime
+from .runner import ArrayInput, RunReport, RunResult, _pct, run_realtime
 
 __all__ = ["bench_pacing", "bench_loop"]
 
@@ -49,19 +49,13 @@ def bench_pacing(model: Model, seconds: float, *, inputs: Any = None, late: Lite
                         record=False).report
 
 
-def _stats(a: np.ndarray) -> dict[str, float]:
-    if a.size == 0:
-        return {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
-    return {"p50": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
-
-
 def _own(res: RunResult) -> dict[str, Any]:
     """Per step of a free run: start to next start (the whole loop), the model's compute, and the rest (µs)."""
     rec = res.recording
     interval = np.diff(rec.wall_time) * 1e6
     compute = rec.compute[:-1] * 1e6
-    return {"loop": res.report.loop, "steps": res.report.steps, "interval_us": _stats(interval),
-            "compute_us": _stats(compute), "own_us": _stats(interval - compute)}
+    return {"loop": res.report.loop, "steps": res.report.steps, "interval_us": _pct(interval),
+            "compute_us": _pct(compute), "own_us": _pct(interval - compute)}
 
 
 def bench_loop(model: Model, inputs: Any, *, seconds: float = 10.0, runs: int = 3, free_steps: int = 20_000,

@@ -13,10 +13,12 @@ its index files there, so whoever can write to it can run code as the user (the 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import sys
 import types
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +27,7 @@ import numba
 from ._cache import cache_dir
 from ._safeio import atomic_write_text
 
-__all__ = ["importable", "generated_module"]
+__all__ = ["importable", "generated_module", "composite_kernel", "inline_kernels"]
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +42,77 @@ def importable(fn: Any) -> tuple[str, str] | None:
     if mod is None or "." in qual or "<" in qual or getattr(mod, qual, None) is not fn:
         return None
     return modname, qual
+
+
+#: Composite kernels by ``id``: ``(kernel, template, members, arity)`` (the kernel kept alive).
+_COMPOSITES: dict[int, tuple[Any, str, tuple[Any, ...], tuple[int, ...]]] = {}
+
+
+def _composite_source(template: str, name: str, members: Sequence[str], arity: Sequence[int]) -> str:
+    fields: dict[str, str] = {"name": name}
+    for i, (m, n) in enumerate(zip(members, arity, strict=True)):
+        fields[f"m{i}"] = m
+        fields[f"a{i}"] = "".join(f"m{i}_{j}, " for j in range(n))
+    return template.format(**fields)
+
+
+@functools.cache
+def composite_kernel(template: str, members: tuple[Any, ...], arity: tuple[int, ...]) -> Any:
+    """A kernel written as source over member kernels, compiled in memory (memoised).
+
+    Parameters
+    ----------
+    template : str
+        One ``@njit(cache=CACHE, nogil=True)`` function ``{name}({a0}{a1}..., own arrays, x, out)``
+        that calls member ``i`` as ``{mi}({ai}..., x, out)``: ``{ai}`` expands to the member's
+        arrays (``"m0_0, m0_1, "``), so the composite takes its members' arrays flat, in
+        order, then its own.
+    members : tuple of Numba dispatchers
+        Module-level kernels or composites themselves.
+    arity : tuple of int
+        Arrays each member takes before ``x`` and ``out``.
+
+    Returns
+    -------
+    Numba dispatcher
+        The composite, compiled in this process; :func:`inline_kernels` writes the same
+        source into a generated module instead, where it is cached on disk like the rest.
+    """
+    ns: dict[str, Any] = {"njit": numba.njit, "CACHE": False, **{f"_m{i}": m for i, m in enumerate(members)}}
+    src = _composite_source(template, "kernel", [f"_m{i}" for i in range(len(members))], arity)
+    exec(compile(src, "<surrosim composite kernel>", "exec"), ns)   # our own template, never from a file
+    fn = ns["kernel"]
+    _COMPOSITES[id(fn)] = (fn, template, tuple(members), tuple(arity))
+    return fn
+
+
+def inline_kernels(kernels: dict[str, Any]) -> tuple[str, dict[str, Any]] | None:
+    """Source defining the composites among ``kernels`` under their names, and the importable leaves.
+
+    Returns ``(source, leaves)`` where ``source`` defines each composite (and its composite
+    members, named ``<name>_<i>``) and ``leaves`` maps the remaining names to module-level
+    dispatchers, for :func:`generated_module`; None if some kernel is neither (a closure).
+    """
+    parts: list[str] = []
+    leaves: dict[str, Any] = {}
+
+    def put(name: str, fn: Any) -> bool:
+        if importable(fn) is not None:
+            leaves[name] = fn
+            return True
+        spec = _COMPOSITES.get(id(fn))
+        if spec is None or spec[0] is not fn:
+            return False
+        _, template, members, arity = spec
+        names = [f"{name}_{i}" for i in range(len(members))]
+        if not all(put(nm, m) for nm, m in zip(names, members, strict=True)):
+            return False
+        parts.append(_composite_source(template, name, names, arity))
+        return True
+
+    if not all(put(k, f) for k, f in kernels.items()):
+        return None
+    return "\n\n".join(parts) + ("\n\n" if parts else ""), leaves
 
 
 def generated_module(kind: str, what: str, body: str, kernels: dict[str, Any]) -> dict[str, Any]:

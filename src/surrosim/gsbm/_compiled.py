@@ -7,7 +7,8 @@ and scatters the new outputs back.  The closures are chained in cascade order in
 njit step, so one call advances every stage.
 
 Where every stage's kernel is a module-level Numba function over plain arrays (the five
-families and the tree), the step is instead generated as source over a few flat buffers
+families and the tree) or a composite of them written as source (``Residual``, ``Symmetric``:
+:func:`surrosim._codegen.composite_kernel`, inlined into the module), the step is instead generated as source over a few flat buffers
 (every float64 array in one, every int64 and int8 array in one each) and compiled through a
 file in the cache folder (:mod:`surrosim._codegen`), so a later process loads it from Numba's
 disk cache instead of compiling it again (closures cannot be cached). Both paths run the same
@@ -26,7 +27,7 @@ import numpy as np
 from numba import njit
 from numba.experimental import jitclass
 
-from .._codegen import generated_module, importable
+from .._codegen import generated_module, inline_kernels
 from .._paced import PACED_KERNELS, paced_closure, paced_source
 
 __all__ = ["CompiledCascade"]
@@ -242,13 +243,16 @@ class _Flat:
 _MAIN = {np.dtype(np.float64).str: "F", np.dtype(np.int64).str: "I", np.dtype(np.int8).str: "B"}
 
 
-def _flat_kernels(specs) -> list[str] | None:
-    """Names of the stages' kernels if every one is a module-level dispatcher over plain arrays."""
+def _flat_kernels(specs) -> tuple[str, dict[str, Any]] | None:
+    """The stages' kernels as ``_k<j>`` for a generated module: ``(source of the composites, leaves)``.
+
+    None unless every kernel is a module-level dispatcher or a composite of them
+    (:func:`surrosim._codegen.composite_kernel`: Residual, Symmetric) over plain arrays.
+    """
     for sp in specs:
-        fn, arrays = sp[0], sp[1]
-        if importable(fn) is None or not all(isinstance(x, np.ndarray) and x.ndim >= 1 for x in arrays):
+        if not all(isinstance(x, np.ndarray) and x.ndim >= 1 for x in sp[1]):
             return None
-    return [f"_k{j}" for j in range(len(specs))]
+    return inline_kernels({f"_k{j}": sp[0] for j, sp in enumerate(specs)})
 
 
 class CompiledCascade:
@@ -286,10 +290,10 @@ class CompiledCascade:
 
     def __init__(self, specs, n_inputs: int, n_signals: int, output_idx: np.ndarray):
         self._specs = list(specs)
-        names = _flat_kernels(self._specs)
+        inlined = _flat_kernels(self._specs)
         flat = _Flat()
         n_out = int(np.asarray(output_idx).shape[0])
-        self.cached = names is not None
+        self.cached = inlined is not None
         # the state every path shares, first in the float buffer
         widths = [len(sp[4]) for sp in specs]
         loc: dict[str, Any] = {"V": flat.put(np.zeros(n_signals)), "VP": flat.put(np.zeros(n_signals)),
@@ -339,13 +343,16 @@ class CompiledCascade:
                                   for st in stages], **{k: view(loc[k]) for k in ("S", "P", "due", "xs", "xst", "xr")}}
         if self.cached:
             args = (self._F, self._I, self._B, self._X)
+            composites, leaves = inlined
             ns = generated_module("gsbm", f"a GSBM cascade of {len(specs)} stages",
-                                  _source(loc, stages, offsets, extra, n_inputs, n_signals, n_out)
+                                  "import numpy as np\n\n\n" + composites
+                                  + _source(loc, stages, offsets, extra, n_inputs, n_signals, n_out)
                                   + paced_source("F, I, B, X", "advance"),
                                   {"_gather": _gather, "_assemble": _assemble, "_emit": _emit, **PACED_KERNELS,
-                                   **{nm: sp[0] for nm, sp in zip(names, self._specs, strict=True)}})
+                                   **leaves})
             gstep, grun, gcall, gpaced = ns["step"], ns["run"], ns["call"], ns["paced"]
             self._generated = (gstep, grun, gcall, gpaced)
+            self._composable = (args, ns["advance"])
             self.source = ns["__source__"]
             u, y = self.u, self.y
             self._step = lambda: gstep(*args, u, y)
@@ -380,6 +387,18 @@ class CompiledCascade:
             self._closures()
             return self.__dict__[name]
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def composable(self) -> tuple[tuple[Any, ...], Any]:
+        """``(state, advance)`` for composing the step into other njit code as ``advance(*state, u, y)``.
+
+        On a cached cascade ``state`` is the flat buffers and ``advance`` the generated module's
+        (importable, so code that calls it can be generated and cached too:
+        :func:`surrosim._codegen.generated_module`); otherwise ``((box,), advance)`` of the
+        closure chain. Both advance the same state buffers.
+        """
+        if self.cached:
+            return self._composable
+        return (self.box,), self.advance
 
     def cache_use(self) -> dict[str, int]:
         """Compilations of the generated step so far: ``{"loaded": n, "compiled": n}``.
@@ -466,4 +485,4 @@ def _source(loc, stages, offsets, extra, n_inputs: int, n_signals: int, n_out: i
           "@njit(cache=CACHE, nogil=True)", f"def call({sig}, u, y):", f"    advance({sig}, u, y)",
           f"    res = np.empty((1, {n_out}))", f"    for c in range({n_out}):", "        res[0, c] = y[c]",
           "    return res", ""]
-    return "import numpy as np\n\n\n" + "\n".join(L)
+    return "\n".join(L)

@@ -235,6 +235,12 @@ class GSBM:
 
     # ------------------------------------------------------------------ protocol
     @property
+    def compiled_step(self) -> Any:
+        """The compiled step: ``cached`` (loaded from the disk-cached generated module by a later
+        process) and ``cache_use()`` (its entry points loaded or compiled in this process)."""
+        return self._c
+
+    @property
     def state_names(self) -> tuple[str, ...]:
         """Columns ``initial`` may set: every stage output, in cascade order."""
         return self.signal_names[len(self.input_names):]

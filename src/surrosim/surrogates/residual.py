@@ -9,32 +9,30 @@ sample, so the correction learns to stay near zero elsewhere).
 
 from __future__ import annotations
 
-from functools import cache
 from numbers import Integral
 from typing import Any
 
 import numpy as np
-from numba import njit
 from sklearn.base import BaseEstimator, RegressorMixin, clone
 from sklearn.utils.validation import check_is_fitted
 
 from .._checks import as_2d
+from .._codegen import composite_kernel
 from ..errors import ModelFileError, ValidationError
 from ._fast import FastEvaluator
 
 __all__ = ["Residual"]
 
 
-@cache
-def _kernel(base: Any, corr: Any):
-    """Compiled ``base(x) + correction(x)`` over the two members' kernels (memoised per pair)."""
-    @njit(nogil=True)
-    def eval_residual(base_args, corr_args, tmp, x, out):
-        base(*base_args, x, out)
-        corr(*corr_args, x, tmp)
-        for k in range(out.shape[0]):
-            out[k] += tmp[k]
-    return eval_residual
+#: ``base(x) + correction(x)`` over the members' kernels (see :func:`surrosim._codegen.composite_kernel`).
+_TEMPLATE = """\
+@njit(cache=CACHE, nogil=True)
+def {name}({a0}{a1}tmp, x, out):
+    {m0}({a0}x, out)
+    {m1}({a1}x, tmp)
+    for k in range(out.shape[0]):
+        out[k] += tmp[k]
+"""
 
 
 class Residual(RegressorMixin, BaseEstimator):
@@ -164,7 +162,7 @@ class Residual(RegressorMixin, BaseEstimator):
         check_is_fitted(self, "correction_")
         fb, ab = self.base_.fast_spec()
         fc, ac = self.correction_.fast_spec()
-        return _kernel(fb, fc), (tuple(ab), tuple(ac), np.zeros(self.n_outputs_))
+        return composite_kernel(_TEMPLATE, (fb, fc), (len(ab), len(ac))), (*ab, *ac, np.zeros(self.n_outputs_))
 
     def fast_evaluator(self) -> FastEvaluator:
         """A single-sample evaluator ``ev(x) -> (n_outputs,)`` with a preallocated buffer."""

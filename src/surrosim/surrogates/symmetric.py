@@ -12,15 +12,14 @@ single-sample path that calls the inner kernel twice.
 
 from __future__ import annotations
 
-from functools import cache
 from typing import Any
 
 import numpy as np
-from numba import njit
 from sklearn.base import BaseEstimator, RegressorMixin, clone
 from sklearn.utils.validation import check_is_fitted
 
 from .._checks import as_2d
+from .._codegen import composite_kernel
 from ..errors import ModelFileError, ValidationError
 from ._base import Surrogate
 from ._fast import FastEvaluator
@@ -46,18 +45,17 @@ def check_signed_permutation(who: str, field: str, perm: Any, sign: Any) -> tupl
     return np.ascontiguousarray(p), np.ascontiguousarray(s)
 
 
-@cache
-def _kernel(inner: Any):
-    """Compiled ``(f(x) + M_y f(M_x x)) / 2`` over one inner family kernel (memoised per kernel)."""
-    @njit(nogil=True)
-    def eval_symmetric(inner_args, x_perm, x_sign, y_perm, y_sign, xm, tmp, x, out):
-        inner(*inner_args, x, out)
-        for j in range(x.shape[0]):
-            xm[j] = x_sign[j] * x[x_perm[j]]
-        inner(*inner_args, xm, tmp)
-        for k in range(out.shape[0]):
-            out[k] = 0.5 * (out[k] + y_sign[k] * tmp[y_perm[k]])
-    return eval_symmetric
+#: ``(f(x) + M_y f(M_x x)) / 2`` over the inner kernel (see :func:`surrosim._codegen.composite_kernel`).
+_TEMPLATE = """\
+@njit(cache=CACHE, nogil=True)
+def {name}({a0}x_perm, x_sign, y_perm, y_sign, xm, tmp, x, out):
+    {m0}({a0}x, out)
+    for j in range(x.shape[0]):
+        xm[j] = x_sign[j] * x[x_perm[j]]
+    {m0}({a0}xm, tmp)
+    for k in range(out.shape[0]):
+        out[k] = 0.5 * (out[k] + y_sign[k] * tmp[y_perm[k]])
+"""
 
 
 class Symmetric(RegressorMixin, BaseEstimator):
@@ -172,8 +170,9 @@ class Symmetric(RegressorMixin, BaseEstimator):
         """Compiled kernel ``fn(*arrays, x, out)``; arrays own fresh scratch buffers."""
         check_is_fitted(self, "estimator_")
         fn, inner_arrays = self.estimator_.fast_spec()
-        return _kernel(fn), (tuple(inner_arrays), self._xp, self._xs, self._yp, self._ys,
-                             np.zeros(self.n_features_in_), np.zeros(self.n_outputs_))
+        return composite_kernel(_TEMPLATE, (fn,), (len(inner_arrays),)), (
+            *inner_arrays, self._xp, self._xs, self._yp, self._ys, np.zeros(self.n_features_in_),
+            np.zeros(self.n_outputs_))
 
     def fast_evaluator(self) -> FastEvaluator:
         """A single-sample evaluator ``ev(x) -> (n_outputs,)`` with a preallocated buffer."""

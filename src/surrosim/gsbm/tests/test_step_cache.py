@@ -39,7 +39,8 @@ def _run(model: Path, U: Path, cache: Path) -> dict:
 
 @pytest.mark.slow
 def test_a_second_process_loads_the_step_instead_of_compiling_it(tmp_path):
-    g = GSBM(fit_stages(torn=True), dt=DT, input_names=("u1", "u2"), output_names=("y2", "y1"))
+    # a composite family (the vehicle's suspension's: a linear map plus a tree of its residual)
+    g = GSBM(fit_stages(torn=True, family=Residual(Polynomial(degree=1), Tree(max_leaf_nodes=4))), dt=DT, input_names=("u1", "u2"), output_names=("y2", "y1"))
     model = tmp_path / "g.npz"
     save_gsbm(g, model)
     U = inputs(300, 11)
@@ -58,7 +59,10 @@ def _stages(family) -> list[Stage]:
     return fit_stages(torn=True, family=family)
 
 
-@pytest.mark.parametrize("family", [MARS(max_degree=1, max_terms=8), Tree(max_leaf_nodes=8)], ids=["MARS", "Tree"])
+@pytest.mark.parametrize("family", [MARS(max_degree=1, max_terms=8), Tree(max_leaf_nodes=8),
+                                    Residual(Polynomial(degree=1), Tree(max_leaf_nodes=4)),
+                                    Residual(Residual(Polynomial(degree=1), Tree(max_leaf_nodes=4)), MARS(max_terms=6))],
+                         ids=["MARS", "Tree", "Residual", "nested Residual"])
 def test_the_generated_step_equals_the_closure_chain_bit_for_bit(family):
     g = GSBM(_stages(family), dt=DT, input_names=("u1", "u2"), output_names=("y2", "y1"))
     c = g._c
@@ -80,11 +84,22 @@ def test_the_generated_step_equals_the_closure_chain_bit_for_bit(family):
     np.testing.assert_array_equal(np.array(got), want)
 
 
-def test_a_composite_kernel_keeps_the_closure_chain():
-    fam = Residual(Polynomial(degree=1), Tree(max_leaf_nodes=4))
-    g = GSBM(_stages(fam), dt=DT, input_names=("u1", "u2"), output_names=("y2", "y1"))
+def test_a_closure_kernel_keeps_the_closure_chain():
+    from numba import njit
+
+    @njit
+    def own(coef, x, out):   # a user's kernel that is not importable: compiled per process
+        for k in range(out.shape[0]):
+            out[k] = coef[k] * x[0]
+
+    class Own(Polynomial):
+        def fast_spec(self):
+            return own, (np.full(self.n_outputs_, 0.5),)
+
+    g = GSBM(_stages(Own(degree=1)), dt=DT, input_names=("u1", "u2"), output_names=("y2", "y1"))
     assert not g._c.cached and g._c.cache_use() == {"loaded": 0, "compiled": 0}
     U = inputs(100, 2)
     Y = g.simulate(U)
     g.reset()
     np.testing.assert_array_equal(np.vstack([g.step(u) for u in U]), Y)
+    assert np.all(np.isfinite(Y)) and np.ptp(Y) > 0

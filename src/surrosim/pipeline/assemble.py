@@ -264,7 +264,12 @@ class VehicleGSBM:
         self._road_profile = road
         self._tables = RoadEnvironment(road, wheelbase=self.wheelbase).params
         if hasattr(self, "_vs"):
-            self._vs.box.tables = self._tables   # the compiled step's copy of the lookup tables
+            self._vs.tables = self._tables   # what the compiled step looks the road up in
+
+    @property
+    def compiled_step(self) -> VehicleStep:
+        """The compiled step (road, cascade, pose): ``cached`` and ``cache_use()``, as :attr:`surrosim.gsbm.GSBM.compiled_step`."""
+        return self._vs
 
     @property
     def t(self) -> float:
@@ -370,7 +375,9 @@ class VehicleGSBM:
             raise ValidationError(f"VehicleGSBM.simulate: inputs have shape {U.shape}, expected (T, "
                                   f"{len(self.input_names)}) with columns {list(self.input_names)}.")
         self.reset(U[0])
-        return np.vstack([self.step(u) for u in U])
+        Y = np.empty((U.shape[0], len(self.output_names)))
+        self._vs.run(np.ascontiguousarray(U), Y)
+        return Y
 
 
 # ---------------------------------------------------------------------------- scenarios

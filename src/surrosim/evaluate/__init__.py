@@ -8,10 +8,11 @@ from .bench import (
            latency,
            sample_steps,
            startup,
+           startups,
            time_calls,
 )
 from .metrics import DEFAULT_FLOORS, PreSummary, pre_series, pre_summary
 from .resting import REST_TOLERANCE, RestingCheck, format_resting, perturbed_starts, resting_check
 
-__all__ = ["pre_series", "pre_summary", "PreSummary", "DEFAULT_FLOORS", "bench_steps", "bench_batch", "startup", "StepTiming",
+__all__ = ["pre_series", "pre_summary", "PreSummary", "DEFAULT_FLOORS", "bench_steps", "bench_batch", "startup", "startups", "StepTiming",
            "sample_steps", "time_calls", "Latency", "latency", "REST_TOLERANCE", "RestingCheck", "resting_check", "perturbed_starts", "format_resting"]

@@ -12,6 +12,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -22,7 +23,8 @@ import numpy as np
 from .._timing import Latency, latency, time_calls
 from ..errors import ValidationError
 
-__all__ = ["StepTiming", "bench_steps", "bench_batch", "sample_steps", "startup", "time_calls", "Latency", "latency"]
+__all__ = ["StepTiming", "bench_steps", "bench_batch", "sample_steps", "startup", "startups", "time_calls", "Latency",
+           "latency"]
 
 
 @dataclass(frozen=True)
@@ -122,35 +124,41 @@ def bench_batch(make_batch_model: Callable[[int], Any], inputs: np.ndarray, n: i
 
 
 _FIRST_STEP = """
-import json, sys, time
-from surrosim.gsbm import load_gsbm
+import importlib, json, sys, time
+mod, _, name = sys.argv[2].partition(":")
+opener = getattr(importlib.import_module(mod), name)
 t_import = time.time()
-g = load_gsbm(sys.argv[1])
+g = opener(sys.argv[1])
 t_load = time.time()
 import numpy as np
 g.step(np.zeros(len(g.input_names)))
 t_step = time.time()
-print(json.dumps({"import": t_import, "load": t_load, "step": t_step, "cache": g._c.cache_use(),
-                  "cached": bool(g._c.cached)}))
+print(json.dumps({"import": t_import, "load": t_load, "step": t_step, "cache": g.compiled_step.cache_use(),
+                  "cached": bool(g.compiled_step.cached)}))
 """
 
 
-def startup(model: str | os.PathLike, *, cache: str | os.PathLike | None = None, timeout: float = 600.0) -> dict:
+def startup(model: str | os.PathLike, *, cache: str | os.PathLike | None = None, timeout: float = 600.0,
+            opener: str = "surrosim.gsbm:load_gsbm") -> dict:
     """Seconds from launching a fresh Python process to the end of its first step of a saved GSBM.
 
-    The process imports ``surrosim.gsbm``, loads ``model`` with ``load_gsbm`` and takes one
-    step from rest: what every command that runs a saved GSBM pays before its first step.
+    The process imports ``opener``'s module, opens ``model`` with it and takes one step from
+    rest: what every command that runs a saved GSBM pays before its first step.
 
     Parameters
     ----------
     model : path
-        A ``gsbm.npz`` file.
+        A ``gsbm.npz`` file (or what ``opener`` takes).
     cache : path or None, default=None
         ``$SURROSIM_CACHE`` of the process (an empty folder measures a cold start: the step is
         compiled; the family kernels' own Numba caches, beside surrosim's modules, stay as they
         are); None: this process's (a warm start once the step has run once with it).
     timeout : float, default=600.0
         Seconds before the process is stopped and a ValidationError raised.
+    opener : str, default="surrosim.gsbm:load_gsbm"
+        ``"module:function"`` that takes ``model`` and returns a model with ``step``,
+        ``input_names`` and ``compiled_step`` (``cached``, ``cache_use()``), such as
+        ``surrosim.pipeline.assemble:VehicleGSBM`` for a vehicle study directory.
 
     Returns
     -------
@@ -158,14 +166,14 @@ def startup(model: str | os.PathLike, *, cache: str | os.PathLike | None = None,
         ``first_step_s`` (launch to first step, the sum of the three below), ``import_s``
         (interpreter and imports), ``load_s`` (reading the file and building the cascade),
         ``step_s`` (the first step: compiling or loading the compiled step), ``cache``
-        (``CompiledCascade.cache_use``) and ``cached`` (the step is the cacheable one).
+        (``compiled_step.cache_use()``) and ``cached`` (the step is the cacheable one).
     """
     env = dict(os.environ)
     if cache is not None:
         env["SURROSIM_CACHE"] = str(cache)
     t0 = time.time()
     try:
-        out = subprocess.run([sys.executable, "-c", _FIRST_STEP, str(model)], env=env, capture_output=True, text=True,
+        out = subprocess.run([sys.executable, "-c", _FIRST_STEP, str(model), opener], env=env, capture_output=True, text=True,
                              timeout=timeout)
     except subprocess.TimeoutExpired as exc:
         raise ValidationError(f"startup: the process did not reach its first step of {str(model)!r} within "
@@ -182,3 +190,20 @@ def startup(model: str | os.PathLike, *, cache: str | os.PathLike | None = None,
         raise ValidationError(f"startup: the process running {str(model)!r} printed no timing: {out.stdout[-500:]!r}.")
     return {"first_step_s": t["step"] - t0, "import_s": t["import"] - t0, "load_s": t["load"] - t["import"],
             "step_s": t["step"] - t["load"], "cache": t["cache"], "cached": t["cached"]}
+
+
+def startups(model: str | os.PathLike, *, opener: str = "surrosim.gsbm:load_gsbm", timeout: float = 600.0) -> dict:
+    """:func:`startup` cold (a fresh cache folder: the step is compiled) then warm (the same folder: it is loaded).
+
+    Returns ``{"cold": ..., "warm": ...}``, each :func:`startup`'s dict or ``{"failed": reason}``
+    (a measurement that cannot run is a result, not a crash). The family kernels' own Numba
+    caches, beside surrosim's modules, stay as they are in both.
+    """
+    out: dict[str, dict] = {}
+    with tempfile.TemporaryDirectory(prefix="surrosim-startup-") as cache:
+        for kind in ("cold", "warm"):
+            try:
+                out[kind] = startup(model, cache=cache, opener=opener, timeout=timeout)
+            except ValidationError as exc:
+                out[kind] = {"failed": str(exc)}
+    return out

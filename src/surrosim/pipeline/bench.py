@@ -26,7 +26,7 @@ import numpy as np
 from .._lock import writes_study
 from .._safeio import atomic_write
 from ..errors import SurrosimError, ValidationError
-from ..evaluate import StepTiming, bench_batch, bench_steps
+from ..evaluate import StepTiming, bench_batch, bench_steps, startups
 from ..gsbm import GSBM
 from ..system import System
 from ..vehicle import VehicleModel, build_reference, get_scenario, list_scenarios
@@ -176,7 +176,7 @@ class _GSBMBatch:
 def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_SCENARIOS, samples: int | None = 1000,
                 runs: int = 4, coarse_dts: Sequence[float] = (2e-3, 5e-3, 1e-2),
                 loose_tolerances: Sequence[tuple[float, float]] = LOOSE_TOLERANCES, batch: int = 32,
-                out_dir: str | Path | None = None, figure: bool = True,
+                out_dir: str | Path | None = None, figure: bool = True, startup: bool = True,
                 progress: Progress | None = None) -> dict[str, Any]:
     """Time the reference and the study's GSBM per scenario, against the 1 ms budget and a coarsened reference.
 
@@ -199,6 +199,9 @@ def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_
     out_dir : path-like or None, default=None
         Where ``figures/timing.png`` and the ``bench`` section of ``metrics.json`` go (default: the study).
     figure : bool, default=True
+    startup : bool, default=True
+        Time whole processes from launch to the first step of the study's vehicle GSBM, with
+        an empty cache folder (``cold``: the step compiles) then with it (``warm``: it loads).
 
     Returns
     -------
@@ -209,7 +212,8 @@ def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_
         ``real_time``: p99 of one step under 1 ms), ``gsbm_core`` (the bare cascade), ``gsbm_accuracy`` (worst max/mean |PRE|,
         coupled road), ``speedup``, ``speedup_p99``, ``speedup_per_step``, ``coarse`` (each
         reference configuration: timing, PRE against the 1 ms reference or ``failed``),
-        ``competitor`` and ``speedup_vs_competitor``, ``beats_competitor``; ``batch``.
+        ``competitor`` and ``speedup_vs_competitor``, ``beats_competitor``; ``batch``;
+        ``startup`` (:func:`surrosim.evaluate.startups`).
 
     Notes
     -----
@@ -282,6 +286,10 @@ def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_
         if progress:
             progress(len(names), total, f"batch of {batch}")
         out["batch"] = _batch(study, names[0], ref_sys, batch)
+    if startup:
+        if progress:
+            progress(total, total + 1, "start-up, whole processes")
+        out["startup"] = startups(study, opener="surrosim.pipeline.assemble:VehicleGSBM")
     if figure:
         out["figure"] = str(plot_timing(out, folder / TIMING_FIGURE))
     write_metrics_section(folder, "bench", out)
@@ -364,6 +372,11 @@ def format_bench(result: dict[str, Any]) -> str:
     if b:
         lines.append(f"batch of {b['instances']} on {b['scenario']}: reference {b['reference']['sim_ms_per_second']:.3g}, "
                      f"GSBM {b['gsbm']['sim_ms_per_second']:.3g} simulated vehicle-ms/s (x{b['speedup']:.3g})")
+    up = result.get("startup") or {}
+    if up:
+        lines.append("a new process reaches its first step in " + ", ".join(
+            f"{v['first_step_s']:.1f} s {k} (import {v['import_s']:.1f}, load {v['load_s']:.1f}, first step "
+            f"{v['step_s']:.1f})" if "first_step_s" in v else f"{k}: {v['failed']}" for k, v in up.items()))
     if any(not math.isfinite(r["speedup"]) for r in result["scenarios"]):
         lines.append("warning: a speed-up is not finite (a zero timing).")
     return "\n".join(lines)

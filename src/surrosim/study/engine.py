@@ -28,7 +28,6 @@ import json
 import logging
 import math
 import shutil
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -44,7 +43,7 @@ from .._safeio import atomic_write_text, load_arrays, save_arrays
 from ..decompose import decompose, tear_candidates
 from ..decompose.dsm import DSM
 from ..errors import ModelFileError, StudyError, ValidationError
-from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary, startup
+from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary, startups
 from ..gsbm import GSBM, Envelope, Stage, load_gsbm, save_gsbm
 from ..sampling import Scenario, sample_runs
 from ..sampling.signals import bursts, campaign_signals, rate_limited
@@ -1226,14 +1225,7 @@ def bench(study: Study, root: Path, quick: bool = False, *, loop_seconds: float 
     doc["loop"] = loop
     # whole processes, launch to first step: with an empty cache folder (the step compiles),
     # then again with it (the step is loaded)
-    # (the kernels' own Numba caches, beside surrosim's modules, stay warm in both)
-    doc["startup"] = {}
-    with tempfile.TemporaryDirectory(prefix="surrosim-startup-") as cache:
-        for kind in ("cold", "warm"):
-            try:
-                doc["startup"][kind] = startup(root / "gsbm.npz", cache=cache)
-            except ValidationError as exc:   # a measurement that cannot run is a result, not a crash
-                doc["startup"][kind] = {"failed": str(exc)}
+    doc["startup"] = startups(root / "gsbm.npz")
     ok = [c for c in coarse if "failed" not in c and c["accepted"]]
     fastest = min(ok, key=lambda c: c["median_us_per_ms"]) if ok else None
     doc["fastest_accurate_coarse"] = fastest

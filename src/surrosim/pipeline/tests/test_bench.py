@@ -66,6 +66,17 @@ def test_the_competitor_is_at_least_as_accurate_as_the_gsbm(bench):
     assert "weave" in format_bench(bench[1])
 
 
+def test_start_up_is_timed_in_whole_processes_cold_then_loaded_from_the_cache(bench):
+    up = bench[1]["startup"]
+    cold, warm = up["cold"], up["warm"]
+    assert cold["cached"] and warm["cached"]
+    assert cold["cache"]["compiled"] >= 1 and cold["cache"]["loaded"] == 0   # an empty cache folder: compiled
+    assert warm["cache"] == {"loaded": 1, "compiled": 0}                      # the same folder: loaded
+    for v in (cold, warm):
+        assert v["first_step_s"] == pytest.approx(v["import_s"] + v["load_s"] + v["step_s"])
+    assert "reaches its first step in" in format_bench(bench[1])
+
+
 def test_the_timing_figure_is_a_png(bench):
     out, r = bench
     assert r["figure"] == str(out / TIMING_FIGURE)

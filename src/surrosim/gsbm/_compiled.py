@@ -19,6 +19,7 @@ process. Assumes single-instance float64 buffers owned by one :class:`CompiledCa
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from functools import cache
 from typing import Any
 
@@ -425,6 +426,53 @@ class CompiledCascade:
     def run(self, U: np.ndarray, Y: np.ndarray) -> None:
         """``T`` steps with inputs ``U`` (T, n_in) C-contiguous, outputs written into ``Y`` (T, n_out)."""
         self._run(U, Y)
+
+    def run_many(self, U: np.ndarray, Y: np.ndarray, workers: int = 1) -> None:
+        """``S`` runs, each from the current state: ``U`` (S, T, n_in), outputs into ``Y`` (S, T, n_out).
+
+        The state is left as it is. On a ``cached`` cascade the runs go to ``workers`` threads,
+        each on its own copy of the mutable buffers (float64 state and scratch, the step count,
+        the schedule flags; the other dtypes hold constants), so the compiled runs, which
+        release the GIL, use that many cores; each run is bit-identical to ``run`` from the same
+        state, whatever ``workers`` is. Otherwise (the closure chain shares one state) the runs
+        go one after another in this thread, restoring the state before each.
+        """
+        S = U.shape[0]
+        if not self.cached:
+            saved = [a.copy() for a in self._state_arrays()]
+            try:
+                for s in range(S):
+                    for a, b in zip(self._state_arrays(), saved, strict=True):
+                        a[...] = b
+                    self._run(U[s], Y[s])
+            finally:
+                for a, b in zip(self._state_arrays(), saved, strict=True):
+                    a[...] = b
+            return
+        grun = self._generated[1]
+        start = (self._F.copy(), self._I.copy(), self._B.copy())
+        X = self._X
+
+        def runs(chunk: range) -> None:
+            F, I, B = (a.copy() for a in start)
+            for s in chunk:
+                F[:], I[:], B[:] = start
+                grun(F, I, B, X, U[s], Y[s])
+
+        w = max(1, min(int(workers), S))
+        chunks = [range(S * j // w, S * (j + 1) // w) for j in range(w)]
+        if w == 1:
+            runs(chunks[0])
+            return
+        grun(*(a.copy() for a in start), X, U[0, :0], Y[0, :0])   # compile or load once, before the threads
+        with ThreadPoolExecutor(max_workers=w, thread_name_prefix="surrosim-batch") as pool:
+            for f in [pool.submit(runs, c) for c in chunks]:
+                f.result()
+
+    def _state_arrays(self) -> list[np.ndarray]:
+        """Every mutable array of the closure chain's state (the buffers it advances in place)."""
+        v = self._views
+        return [self.V, self.VP, self._YX, self.K, v["due"], *self.HU, *self.HY]
 
     def paced(self, U: np.ndarray, Y: np.ndarray, Z: np.ndarray, RT: np.ndarray, k0: int, k1: int, n_sub: int,
               keep: bool, P: np.ndarray) -> int:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from .._checks import check_name, check_positive, did_you_mean
+from .._cpus import default_workers
 from .._paced import P_SIZE
 from ..errors import NotFittedError, ValidationError, WiringError
 from ..surrogates.step_map import StepMap
@@ -344,7 +345,8 @@ class GSBM:
         return self._c.paced(U, Y, Z, RT, k0, k1, n_sub, bool(keep), P)
 
     # --------------------------------------------------------------------- runs
-    def simulate(self, inputs: Any, initial: Mapping[str, float] | None = None, *, method: str = "compiled") -> np.ndarray:
+    def simulate(self, inputs: Any, initial: Mapping[str, float] | None = None, *, method: str = "compiled",
+                 workers: int | None = None) -> np.ndarray:
         """Free run from a fresh start, equal to ``reset(initial=initial)`` and ``T`` calls of ``step``.
 
         Parameters
@@ -358,6 +360,12 @@ class GSBM:
             bit-identical to ``step``); ``"numpy"``: the scenarios in lockstep through the
             NumPy batch path (one matrix prediction per stage and step for all of them; the
             independent implementation the compiled one is tested against).
+        workers : int or None, default=None
+            Threads for the compiled path over several scenarios (None: the CPUs this process
+            may use, at most one per scenario). The compiled runs release the GIL, so the
+            scenarios spread over that many cores when the step is the generated, cached one
+            (``compiled_step.cached``); the closure chain runs them in turn. The results do
+            not depend on it: each scenario equals its own run from a fresh start, bit for bit.
 
         Returns
         -------
@@ -378,16 +386,18 @@ class GSBM:
             raise ValidationError("GSBM.simulate: inputs hold non-finite values.")
         if method not in ("compiled", "numpy"):
             raise ValidationError(f"GSBM.simulate: method = {method!r}, expected 'compiled' or 'numpy'.")
+        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
+                                    or workers < 1):
+            raise ValidationError(f"GSBM.simulate: workers = {workers!r}, expected a whole number >= 1 or None.")
         V0 = self._initial_signals(initial)
         if E.ndim == 3 and method == "numpy":
             return run_batch(self._plan, V0, self._oi, np.ascontiguousarray(E))
-        runs = E if E.ndim == 3 else E[None]
+        runs = np.ascontiguousarray(E if E.ndim == 3 else E[None])
         saved = self.get_state()
         Y = np.empty((*runs.shape[:2], len(self.output_names)))
         try:
-            for s in range(runs.shape[0]):
-                self.reset(initial=initial)
-                self._c.run(np.ascontiguousarray(runs[s]), Y[s])
+            self.reset(initial=initial)
+            self._c.run_many(runs, Y, default_workers() if workers is None else int(workers))
         finally:
             self.set_state(saved)
         return Y if E.ndim == 3 else Y[0]

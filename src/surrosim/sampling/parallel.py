@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
-import os
 import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
+from .._cpus import default_workers
 from ..errors import ValidationError
 
 __all__ = ["run_tasks", "batch", "default_workers", "dask_client", "check_scheduler_address"]
@@ -24,14 +24,6 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 R = TypeVar("R")
 Progress = Callable[[int, int], None]
-
-
-def default_workers() -> int:
-    """Number of CPUs this process may use (affinity-aware), at least 1."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def batch(items: Sequence[T], n_batches: int) -> list[list[T]]:

@@ -12,9 +12,11 @@ import numpy as np
 import pytest
 
 from surrosim.gsbm import GSBM, Stage, save_gsbm
-from surrosim.gsbm.tests.test_cascade import DT, fit_stages, inputs
+from surrosim.errors import ValidationError
+from surrosim.gsbm.tests.test_cascade import DT, fit_stages, inputs, system
 from surrosim.surrogates import MARS, Polynomial
 from surrosim.surrogates.residual import Residual
+from surrosim.surrogates.step_map import StepMap
 from surrosim.surrogates.tree import Tree
 
 _SCRIPT = """
@@ -84,22 +86,59 @@ def test_the_generated_step_equals_the_closure_chain_bit_for_bit(family):
     np.testing.assert_array_equal(np.array(got), want)
 
 
+class _Own(Polynomial):
+    """A family whose kernel is a user's closure (not importable): its cascade keeps the closure chain."""
+
+    def fast_spec(self):
+        from numba import njit
+
+        @njit
+        def own(coef, x, out):
+            for k in range(out.shape[0]):
+                out[k] = coef[k] * x[0]
+
+        return own, (np.full(self.n_outputs_, 0.5),)
+
+
 def test_a_closure_kernel_keeps_the_closure_chain():
-    from numba import njit
-
-    @njit
-    def own(coef, x, out):   # a user's kernel that is not importable: compiled per process
-        for k in range(out.shape[0]):
-            out[k] = coef[k] * x[0]
-
-    class Own(Polynomial):
-        def fast_spec(self):
-            return own, (np.full(self.n_outputs_, 0.5),)
-
-    g = GSBM(_stages(Own(degree=1)), dt=DT, input_names=("u1", "u2"), output_names=("y2", "y1"))
+    g = GSBM(_stages(_Own(degree=1)), dt=DT, input_names=("u1", "u2"), output_names=("y2", "y1"))
     assert not g._c.cached and g._c.cache_use() == {"loaded": 0, "compiled": 0}
     U = inputs(100, 2)
     Y = g.simulate(U)
     g.reset()
     np.testing.assert_array_equal(np.vstack([g.step(u) for u in U]), Y)
     assert np.all(np.isfinite(Y)) and np.ptp(Y) > 0
+
+
+def _strided(family) -> list[Stage]:
+    """The torn two-stage cascade with its second map at stride 3, phase 1 (extrapolated in between)."""
+    s1, s2 = fit_stages(torn=True, family=family)
+    runs = [inputs(600, s) for s in range(3)]
+    outs = [system(U, torn=True) for U in runs]
+    sm2 = StepMap(family, stride=3).fit([np.c_[Y[:, :1], U[:, 1:]] for U, Y in zip(runs, outs, strict=True)],
+                                        [Y[:, 1:] for Y in outs])
+    return [s1, Stage(s2.name, sm2, s2.inputs, s2.outputs, phase=1)]
+
+
+@pytest.mark.parametrize("family", [Residual(Polynomial(degree=1), Tree(max_leaf_nodes=4)), _Own(degree=1)],
+                         ids=["generated (threads)", "closure chain (in turn)"])
+def test_a_batch_over_threads_equals_each_scenario_run_alone_bit_for_bit(family):
+    g = GSBM(_strided(family), dt=DT, input_names=("u1", "u2"), output_names=("y2", "y1"))
+    assert g.compiled_step.cached == (not isinstance(family, _Own))
+    init = {"y1": 0.1, "y2": -0.2}
+    E = np.stack([inputs(157, s) for s in range(7)])           # 7 scenarios over 1, 2, 3 threads: uneven shares
+    alone = np.stack([g.simulate(U, initial=init) for U in E])
+    g.reset(initial={"y1": 0.5})
+    for u in E[0, :10]:                                           # a run in progress: the batch leaves it alone
+        g.step(u)
+    before = g.get_state()
+    for w in (1, 2, 3, None):
+        np.testing.assert_array_equal(g.simulate(E, initial=init, workers=w), alone)
+    after = g.get_state()
+    np.testing.assert_array_equal(after.v, before.v)
+    assert after.k == before.k
+    if g.compiled_step.cached:   # (the closure family's kernel is not its predict: the NumPy path differs)
+        np.testing.assert_allclose(g.simulate(E, initial=init, method="numpy"), alone, rtol=1e-12, atol=1e-12)
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValidationError, match=r"workers = .*expected a whole number >= 1 or None"):
+            g.simulate(E, workers=bad)

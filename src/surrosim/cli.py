@@ -330,7 +330,7 @@ def bench(
         if as_json:
             console.print_json(to_json_text(res))
         else:
-            from .study.engine import format_loop, loop_metrics
+            from .study.engine import format_batch, format_loop, loop_metrics
 
             _say(f"{res['scenario']} ({res['steps']} steps): GSBM {res['gsbm']['median_us']:.2f} us median, "
                  f"{res['gsbm']['p99_us']:.2f} us p99; reference {res['reference']['median_us']:.2f} / "
@@ -343,6 +343,8 @@ def bench(
                      ", ".join(f"{v['first_step_s']:.1f} s {k}" for k, v in up.items()))
             if res.get("loop"):
                 _say(format_loop(loop_metrics(res["loop"])))
+            if (res.get("batch") or {}).get("scaling"):
+                _say(format_batch({str(r["instances"]): r["instance_steps_per_second"] for r in res["batch"]["scaling"]}))
         return
     try:
         if loop_seconds is not None or loop_runs is not None:

@@ -14,7 +14,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -23,7 +23,7 @@ import numpy as np
 from .._timing import Latency, latency, time_calls
 from ..errors import ValidationError
 
-__all__ = ["StepTiming", "bench_steps", "bench_batch", "sample_steps", "startup", "startups", "time_calls", "Latency",
+__all__ = ["StepTiming", "bench_steps", "bench_batch", "batch_scaling", "BATCH_SIZES", "sample_steps", "startup", "startups", "time_calls", "Latency",
            "latency"]
 
 
@@ -121,6 +121,44 @@ def bench_batch(make_batch_model: Callable[[int], Any], inputs: np.ndarray, n: i
     steps = n * U.shape[0]
     return {"instances": n, "steps_per_instance": int(U.shape[0]), "seconds": best,
             "instance_steps_per_second": steps / best}
+
+
+#: Instances per batch in :func:`batch_scaling` (a desk Monte-Carlo to a fleet).
+BATCH_SIZES = (1, 32, 256, 1024)
+
+
+def batch_scaling(simulate: Callable[[np.ndarray], Any], inputs: np.ndarray, sizes: Sequence[int] = BATCH_SIZES, *,
+                  steps: int = 1_000_000, repeat: int = 3) -> list[dict]:
+    """Throughput of a batch path over batch sizes: ``simulate(U)`` on ``U`` of shape (n, T, n_in).
+
+    Every instance runs ``inputs`` (T, n_in) cut to ``max(200, steps // n)`` steps, so each size
+    times about ``steps`` instance-steps (never more than ``inputs`` holds). A short call compiles
+    first; the best of ``repeat`` is reported.
+
+    Returns
+    -------
+    list of dict
+        Per size: ``instances``, ``steps_per_instance``, ``seconds``, ``instance_steps_per_second``.
+    """
+    E = np.asarray(inputs, dtype=np.float64)
+    if E.ndim != 2 or E.shape[0] < 1:
+        raise ValidationError(f"batch_scaling: inputs have shape {E.shape}, expected (T, n_in) with T >= 1.")
+    bad = [n for n in sizes if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1]
+    if bad or not sizes:
+        raise ValidationError(f"batch_scaling: sizes = {list(sizes)!r}, expected whole numbers >= 1.")
+    out = []
+    for n in sizes:
+        T = min(E.shape[0], max(200, int(steps) // int(n)))
+        U = np.ascontiguousarray(np.broadcast_to(E[:T], (int(n), T, E.shape[1])))
+        simulate(U[:, : min(T, 20)])
+        best = np.inf
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            simulate(U)
+            best = min(best, time.perf_counter() - t0)
+        out.append({"instances": int(n), "steps_per_instance": T, "seconds": best,
+                    "instance_steps_per_second": n * T / best})
+    return out
 
 
 _FIRST_STEP = """

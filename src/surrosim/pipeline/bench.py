@@ -23,10 +23,11 @@ from typing import Any
 
 import numpy as np
 
+from .._cpus import default_workers
 from .._lock import writes_study
 from .._safeio import atomic_write
 from ..errors import SurrosimError, ValidationError
-from ..evaluate import StepTiming, bench_batch, bench_steps, startups
+from ..evaluate import BATCH_SIZES, StepTiming, batch_scaling, bench_batch, bench_steps, startups
 from ..gsbm import GSBM
 from ..system import System
 from ..vehicle import VehicleModel, build_reference, get_scenario, list_scenarios
@@ -176,6 +177,7 @@ class _GSBMBatch:
 def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_SCENARIOS, samples: int | None = 1000,
                 runs: int = 4, coarse_dts: Sequence[float] = (2e-3, 5e-3, 1e-2),
                 loose_tolerances: Sequence[tuple[float, float]] = LOOSE_TOLERANCES, batch: int = 32,
+                batch_sizes: Sequence[int] = BATCH_SIZES,
                 out_dir: str | Path | None = None, figure: bool = True, startup: bool = True,
                 progress: Progress | None = None) -> dict[str, Any]:
     """Time the reference and the study's GSBM per scenario, against the 1 ms budget and a coarsened reference.
@@ -199,6 +201,9 @@ def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_
     out_dir : path-like or None, default=None
         Where ``figures/timing.png`` and the ``bench`` section of ``metrics.json`` go (default: the study).
     figure : bool, default=True
+    batch_sizes : sequence of int, default=(1, 32, 256, 1024)
+        Vehicles per batch of the GSBM's batch-throughput scaling (:func:`surrosim.evaluate.batch_scaling`;
+        empty: skip); with ``batch``: 0 skips it too.
     startup : bool, default=True
         Time whole processes from launch to the first step of the study's vehicle GSBM, with
         an empty cache folder (``cold``: the step compiles) then with it (``warm``: it loads).
@@ -226,6 +231,9 @@ def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_
     if runs < 1 or (samples is not None and samples < 1) or batch < 0:
         raise ValidationError(f"bench_study: runs = {runs}, samples = {samples}, batch = {batch}; expected runs >= 1, "
                               f"samples >= 1 or None, batch >= 0.")
+    if any(isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1 for k in batch_sizes):
+        raise ValidationError(f"bench_study: batch_sizes = {list(batch_sizes)!r}, expected whole numbers >= 1 "
+                              f"(vehicles per batch; empty: no scaling run).")
     names = list(scenarios)
     if not names:
         raise ValidationError("bench_study: scenarios is empty; give at least one bundled name or scenario file.")
@@ -285,7 +293,7 @@ def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_
     if batch:
         if progress:
             progress(len(names), total, f"batch of {batch}")
-        out["batch"] = _batch(study, names[0], ref_sys, batch)
+        out["batch"] = _batch(study, names[0], ref_sys, batch, batch_sizes)
     if startup:
         if progress:
             progress(total, total + 1, "start-up, whole processes")
@@ -298,20 +306,25 @@ def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_
     return out
 
 
-def _batch(study: Path, name: str, ref_sys: System, n: int) -> dict[str, Any]:
+def _batch(study: Path, name: str, ref_sys: System, n: int, sizes: Sequence[int]) -> dict[str, Any]:
     sc = get_scenario(name, system=ref_sys)
     dt_ref = float(ref_sys.dt)
     r = _reference_batch(sc, ref_sys, n)
     g = VehicleGSBM(study, road_mode="fed", initial_speed=sc.initial_speed)
     road = simulate_scenario(sc, system=ref_sys, columns=ROAD_COLUMNS)[list(ROAD_COLUMNS)].to_numpy()
     E = _fed_inputs(sc.driver_inputs(g.dt), road[::grid_stride(g.dt, dt_ref)])
-    gb = bench_batch(lambda k: _GSBMBatch(g.gsbm, k, g.reference_initial(E[0])), E, n=n)
-    for d, dt in ((r, dt_ref), (gb, g.dt)):
+    init = g.reference_initial(E[0])
+    gb = bench_batch(lambda k: _GSBMBatch(g.gsbm, k, init), E, n=n)
+    scaling = batch_scaling(lambda U: g.gsbm.simulate(U, initial=init), E, sizes) if sizes else []
+    for d, dt in ((r, dt_ref), (gb, g.dt), *((row, g.dt) for row in scaling)):
         d["dt"] = dt
         d["sim_ms_per_second"] = d["instance_steps_per_second"] * dt / 1e-3
     return {"scenario": sc.name, "instances": n, "reference": r, "gsbm": gb,
-            "speedup": gb["sim_ms_per_second"] / r["sim_ms_per_second"],
-            "note": "simulated vehicle-milliseconds per wall second; GSBM through its compiled batch path (one compiled run per vehicle), road fed"}
+            "speedup": gb["sim_ms_per_second"] / r["sim_ms_per_second"], "scaling": scaling,
+            "workers": default_workers(),
+            "note": "simulated vehicle-milliseconds per wall second; GSBM through its compiled batch path (one "
+                    "compiled run per vehicle, the vehicles shared over one thread per CPU), road fed; scaling: the "
+                    "GSBM alone over batch sizes, each run cut to about 1e6 vehicle-steps per size"}
 
 
 def plot_timing(result: dict[str, Any], path: str | Path) -> Path:
@@ -372,6 +385,10 @@ def format_bench(result: dict[str, Any]) -> str:
     if b:
         lines.append(f"batch of {b['instances']} on {b['scenario']}: reference {b['reference']['sim_ms_per_second']:.3g}, "
                      f"GSBM {b['gsbm']['sim_ms_per_second']:.3g} simulated vehicle-ms/s (x{b['speedup']:.3g})")
+        if b.get("scaling"):
+            lines.append(f"GSBM batch over {b.get('workers', '?')} CPU(s): " + ", ".join(
+                f"{row['instances']} vehicles {row['instance_steps_per_second'] / 1e6:.3g} M" for row in b["scaling"])
+                + " vehicle-steps/s")
     up = result.get("startup") or {}
     if up:
         lines.append("a new process reaches its first step in " + ", ".join(

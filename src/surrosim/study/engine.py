@@ -37,13 +37,21 @@ from typing import Any
 import numpy as np
 
 from .._checks import did_you_mean, is_finite_number
+from .._cpus import default_workers
 from .._jsonio import read_json, to_json_data, write_json
 from .._lock import study_lock
 from .._safeio import atomic_write_text, load_arrays, save_arrays
 from ..decompose import decompose, tear_candidates
 from ..decompose.dsm import DSM
 from ..errors import ModelFileError, StudyError, ValidationError
-from ..evaluate import REST_TOLERANCE, bench_steps, pre_summary, startups
+from ..evaluate import (
+    BATCH_SIZES,
+    REST_TOLERANCE,
+    batch_scaling,
+    bench_steps,
+    pre_summary,
+    startups,
+)
 from ..gsbm import GSBM, Envelope, Stage, load_gsbm, save_gsbm
 from ..sampling import Scenario, sample_runs
 from ..sampling.signals import bursts, campaign_signals, rate_limited
@@ -1168,6 +1176,8 @@ def validate(study: Study, root: Path) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- 6. bench
 #: The paced runs of the real-time loop in a build's bench: (seconds, runs), full and quick.
 LOOP_BENCH = {False: (20.0, 3), True: (1.0, 1)}
+#: A quick build's batch scaling: (instances per batch, instance-steps per size).
+BATCH_QUICK = ((1, 32), 100_000)
 
 
 def bench(study: Study, root: Path, quick: bool = False, *, loop_seconds: float | None = None,
@@ -1223,6 +1233,12 @@ def bench(study: Study, root: Path, quick: bool = False, *, loop_seconds: float 
     # one real-time step holds its input over realtime.dt / system.dt GSBM steps
     loop["compute_over_bench"] = best["compute_us"]["p50"] / (round(study.realtime.dt / study.system.dt) * t_gs.median_us)
     doc["loop"] = loop
+    # many instances at once: the GSBM's batch path (threads over the CPUs) against batch size
+    sizes, steps = BATCH_QUICK if quick else (BATCH_SIZES, 1_000_000)
+    doc["batch"] = {"workers": default_workers(), "scaling": batch_scaling(gsbm.simulate, U, sizes, steps=steps),
+                    "reference_steps_per_second": 1e6 / t_ref.median_us,
+                    "note": "GSBM.simulate over (n, T, n_in), one compiled run per instance over one thread per CPU; "
+                            "the reference: one instance stepping (its bench median)"}
     # whole processes, launch to first step: with an empty cache folder (the step compiles),
     # then again with it (the step is loaded)
     doc["startup"] = startups(root / "gsbm.npz")
@@ -1399,6 +1415,8 @@ def _metrics(study: Study, root: Path) -> dict[str, Any]:
            "gsbm_median_us": ben["gsbm"]["median_us"], "gsbm_p99_us": ben["gsbm"]["p99_us"],
            "startup_s": {k: v["first_step_s"] for k, v in (ben.get("startup") or {}).items() if "first_step_s" in v},
            "loop": loop_metrics(ben.get("loop")),
+           "batch_steps_per_second": {str(r["instances"]): r["instance_steps_per_second"]
+                                      for r in (ben.get("batch") or {}).get("scaling", [])},
            "reference_median_us": ben["reference"]["median_us"],
            "overrides": {k: s["override"] for k, s in fitr["submodels"].items() if s.get("override")},
            "maps": {f"{k}+{i}": {"kind": m["kind"], "family": m["chosen"].get("family"), "stride": m["stride"],
@@ -1416,6 +1434,11 @@ def format_loop(lp: dict[str, Any]) -> str:
             f"({lp['compute_over_bench']:.2f}x the bench median), p99 {lp['compute_p99_us']:.1f} us; misses "
             f"{lp['misses']} ({lp['miss_fraction']:.2%}; {lp['compute_misses']} by the step itself), "
             f"max lateness {lp['max_lateness_us']:.0f} us")
+
+
+def format_batch(rates: dict[str, float]) -> str:
+    """One line on the batch path: instance-steps per second per batch size."""
+    return "batch: " + ", ".join(f"{n} at once {v / 1e6:.3g} M" for n, v in rates.items()) + " instance-steps/s"
 
 
 def format_metrics(res: BuildResult) -> str:
@@ -1437,6 +1460,8 @@ def format_metrics(res: BuildResult) -> str:
                          " (cold: the step compiles; warm: loaded from the cache)")
         if m.get("loop"):
             lines.append(format_loop(m["loop"]))
+        if m.get("batch_steps_per_second"):
+            lines.append(format_batch(m["batch_steps_per_second"]))
         if m.get("overrides"):
             lines.append(f"overrides: {m['overrides']}")
     samp = res.root / "sample.json"

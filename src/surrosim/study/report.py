@@ -208,6 +208,15 @@ def write_report(root: str | Path) -> Path:
                                   _num(v["first_step_s"]), _num(v["import_s"]), _num(v["load_s"]), _num(v["step_s"])]
                                  if "failed" not in v else [k, "failed", _e(v["failed"])[:80], "", ""]
                                  for k, v in up.items()]))
+        scaling = (bench.get("batch") or {}).get("scaling")
+        if scaling:
+            ref = bench["batch"].get("reference_steps_per_second")
+            parts.append(f"<p>Many instances at once (<code>GSBM.simulate</code> over a batch, "
+                         f"{_e(bench['batch'].get('workers'))} CPU thread(s)); the reference: one instance stepping, "
+                         f"{_num(ref)} steps/s.</p>")
+            parts.append(_table(["instances", "steps each", "instance-steps per second", "over one reference"],
+                                [[str(r["instances"]), str(r["steps_per_instance"]), _num(r["instance_steps_per_second"]),
+                                  _num(r["instance_steps_per_second"] / ref) if ref else ""] for r in scaling]))
         loop = bench.get("loop")
         if loop:
             rows = [[f"free run, {k} loop", _num(v["interval_us"]["p50"]), _num(v["compute_us"]["p50"]),

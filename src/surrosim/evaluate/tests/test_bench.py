@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from surrosim.errors import ValidationError
-from surrosim.evaluate import bench_steps, sample_steps
+from surrosim.evaluate import batch_scaling, bench_steps, sample_steps
 
 
 def test_samples_cover_every_phase_of_a_ten_step_cycle():
@@ -70,3 +70,27 @@ def test_startup_reports_a_process_that_cannot_load_the_model(tmp_path):
     bad.write_bytes(b"not a model")
     with pytest.raises(ValidationError, match="exited with status 1"):
         startup(bad, cache=tmp_path / "c")
+
+
+def test_batch_scaling_runs_each_size_on_the_inputs_cut_to_its_share_and_refuses_bad_sizes():
+    seen = []
+
+    def simulate(U):
+        seen.append(U.shape)
+        np.testing.assert_array_equal(U[-1], np.arange(U.shape[1])[:, None] * np.ones(2))  # every instance: the inputs
+        return U
+
+    E = np.arange(5000)[:, None] * np.ones(2)
+    rows = batch_scaling(simulate, E, (1, 4, 100), steps=2000, repeat=2)
+    assert [(r["instances"], r["steps_per_instance"]) for r in rows] == [(1, 2000), (4, 500), (100, 200)]
+    # per size: a short compiling call, then the timed ones
+    assert seen == [(1, 20, 2), (1, 2000, 2), (1, 2000, 2), (4, 20, 2), (4, 500, 2), (4, 500, 2),
+                    (100, 20, 2), (100, 200, 2), (100, 200, 2)]
+    for r in rows:
+        assert r["instance_steps_per_second"] == pytest.approx(r["instances"] * r["steps_per_instance"] / r["seconds"])
+    assert batch_scaling(simulate, E[:50], (2,), repeat=1)[0]["steps_per_instance"] == 50   # never past the inputs
+    for bad in ((0,), (), (2.5,), (True,)):
+        with pytest.raises(ValidationError, match="sizes"):
+            batch_scaling(simulate, E, bad)
+    with pytest.raises(ValidationError, match=r"expected \(T, n_in\)"):
+        batch_scaling(simulate, np.zeros(5), (1,))

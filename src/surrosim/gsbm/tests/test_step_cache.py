@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from surrosim.gsbm import GSBM, Stage, save_gsbm
 from surrosim.errors import ValidationError
+from surrosim.gsbm import GSBM, Stage, save_gsbm
 from surrosim.gsbm.tests.test_cascade import DT, fit_stages, inputs, system
 from surrosim.surrogates import MARS, Polynomial
 from surrosim.surrogates.residual import Residual

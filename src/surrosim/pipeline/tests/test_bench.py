@@ -30,7 +30,7 @@ def bench(quick_study, tmp_path_factory):
                   road=RoadProfile.flat(), initial_speed=15.0)
     path = save_scenario(sc, out / "weave.json")
     return out, bench_study(quick_study, scenarios=(str(path),), samples=100, runs=1, coarse_dts=(2e-3, 1e-2),
-                            loose_tolerances=((1e-3, 1e-2),), batch=2, out_dir=out)
+                            loose_tolerances=((1e-3, 1e-2),), batch=2, batch_sizes=(1, 3), out_dir=out)
 
 
 def test_every_scenario_has_a_finite_speedup_and_per_ms_times(bench):
@@ -86,6 +86,20 @@ def test_the_timing_figure_is_a_png(bench):
 def test_bad_settings_are_refused(quick_study, tmp_path):
     with pytest.raises(ValidationError, match="runs"):
         bench_study(quick_study, runs=0, out_dir=tmp_path)
+    for bad in ((0,), (2, -1), (1.5,)):
+        with pytest.raises(ValidationError, match=r"batch_sizes = .*expected whole numbers >= 1"):
+            bench_study(quick_study, batch_sizes=bad, out_dir=tmp_path)
+    assert not (tmp_path / "metrics.json").exists()   # refused before anything ran or was written
+
+
+def test_the_gsbm_batch_scales_over_batch_sizes_in_simulated_vehicle_time(bench):
+    b = bench[1]["batch"]
+    rows = b["scaling"]
+    assert [r["instances"] for r in rows] == [1, 3] and b["workers"] >= 1
+    for r in rows:
+        assert r["instance_steps_per_second"] == pytest.approx(r["instances"] * r["steps_per_instance"] / r["seconds"])
+        assert r["sim_ms_per_second"] == pytest.approx(r["instance_steps_per_second"] * r["dt"] / 1e-3)
+    assert "GSBM batch over" in format_bench(bench[1]) and "3 vehicles" in format_bench(bench[1])
 
 
 def test_the_reference_alone_is_timed_per_scenario_with_its_batch_throughput(tmp_path):

@@ -10,7 +10,7 @@ import pytest
 
 from surrosim.errors import StudyError, ValidationError
 from surrosim.gsbm import load_gsbm
-from surrosim.study import Study, build_study
+from surrosim.study import Study, build_study, engine
 from surrosim.study.engine import (
     STAGES,
     choose_stride,
@@ -542,6 +542,19 @@ def test_bench_times_a_new_process_to_its_first_step_cold_then_warm(toy_build):
     m = json.loads((toy_build.root / "metrics.json").read_text())
     assert m["startup_s"] == {k: v["first_step_s"] for k, v in up.items()}
     assert "launch to first step" in (toy_build.root / "report.html").read_text()
+
+
+@pytest.mark.slow
+def test_bench_measures_the_batch_path_over_batch_sizes(toy_build):
+    b = json.loads((toy_build.root / "bench.json").read_text())["batch"]
+    assert [r["instances"] for r in b["scaling"]] == list(engine.BATCH_QUICK[0]) and b["workers"] >= 1
+    for r in b["scaling"]:
+        assert r["instance_steps_per_second"] == pytest.approx(r["instances"] * r["steps_per_instance"] / r["seconds"])
+    assert b["reference_steps_per_second"] > 0
+    m = json.loads((toy_build.root / "metrics.json").read_text())
+    assert m["batch_steps_per_second"] == {str(r["instances"]): r["instance_steps_per_second"] for r in b["scaling"]}
+    assert "Many instances at once" in (toy_build.root / "report.html").read_text()
+    assert "instance-steps/s" in engine.format_metrics(engine.BuildResult(toy_build.root, (), (), m))
 
 
 @pytest.mark.slow

@@ -9,6 +9,7 @@ timed span.  The public face is :mod:`surrosim.evaluate.bench` (``time_calls``,
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -18,7 +19,7 @@ import numpy as np
 
 from .errors import ValidationError
 
-__all__ = ["time_calls", "Latency", "latency"]
+__all__ = ["time_calls", "Latency", "latency", "since_launch_s"]
 
 
 def time_calls(call: Callable[..., Any], rows: Sequence[Any] | np.ndarray | None = None, *, n: int | None = None,
@@ -91,3 +92,20 @@ def latency(us: np.ndarray) -> Latency:
     if t.size == 0:
         raise ValidationError("latency: no timed calls; expected at least one time.")
     return Latency(median_us=float(np.median(t)), p99_us=float(np.percentile(t, 99)), max_us=float(t.max()))
+
+
+def since_launch_s() -> float | None:
+    """Seconds since this process was launched, to the kernel's clock tick (10 ms); None off Linux.
+
+    The process's start time in ``/proc/self/stat`` (clock ticks since boot) against
+    ``CLOCK_BOOTTIME`` now: what a user waits from typing a command, interpreter start-up and
+    imports included, which a timer started inside the program cannot see.
+    """
+    try:
+        with open("/proc/self/stat", "rb") as fh:
+            stat = fh.read()
+        fields = stat[stat.rindex(b")") + 2:].split()   # after the command name, which may hold spaces
+        started = int(fields[19]) / os.sysconf("SC_CLK_TCK")   # field 22: starttime
+        return max(time.clock_gettime(time.CLOCK_BOOTTIME) - started, 0.0)
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None

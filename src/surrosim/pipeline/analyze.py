@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from .._cache import cache_dir as _cache_dir
+from .._cache import source_digest
 from .._checks import is_version
 from .._jsonio import read_json, to_json_data, write_json
 from ..decompose import (
@@ -54,17 +55,6 @@ VEHICLE_THRESHOLD = 2.5
 _CACHE_FORMAT = "surrosim.vehicle-strengths"
 _CACHE_VERSION = 1
 Progress = Callable[[int, int, str], None]
-
-
-def _source_digest() -> str:
-    # the built scenarios (closed-loop speed driver) and every run depend on this code
-    h = hashlib.sha256()
-    root = Path(__file__).resolve().parents[1]
-    for pkg in ("system", "vehicle", "decompose"):
-        for f in sorted((root / pkg).glob("*.py")):
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()
 
 
 def _scenario_key(s: str | Scenario, dt: float) -> Any:
@@ -359,7 +349,7 @@ def analyze_vehicle(*, tear: str | float = "declared", threshold: float | None =
     couplings = tear_candidates(DSM.from_system(system), 0.0)  # every state-carried coupling in a circuit
     cols = tuple(LAG_OUTPUTS)
     params_text = Path(params).read_bytes() if params is not None else b"bundled"
-    key_doc = {"params": hashlib.sha256(params_text).hexdigest(), "source": _source_digest(), "dt": system.dt,
+    key_doc = {"params": hashlib.sha256(params_text).hexdigest(), "source": source_digest("system", "vehicle", "decompose"), "dt": system.dt,
                "scenarios": [_scenario_key(s, system.dt) for s in scen], "seconds": seconds, "outputs": cols,
                "floors": [DEFAULT_FLOORS.get(c) for c in cols], "couplings": couplings}
     key = hashlib.sha256(json.dumps(key_doc, sort_keys=True).encode()).hexdigest()

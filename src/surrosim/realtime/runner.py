@@ -19,6 +19,7 @@ import numpy as np
 from .._checks import as_2d, check_finite, check_positive
 from .._jsonio import write_json
 from .._paced import COMPILED_CLOCK, mono_ns, new_state
+from .._timing import since_launch_s
 from ..errors import ValidationError
 from ..system import Model
 from .guard import GuardedModel
@@ -142,6 +143,9 @@ class RunReport:
     compute_misses : int
         Misses whose step alone took longer than ``dt`` (the model's own fault); the other
         ``misses - compute_misses`` started late, after the machine stalled the loop.
+    first_step_after_launch_s : float or None
+        Seconds from the launch of this process to the first paced step (interpreter,
+        imports, loading and compiling or loading the step included; to 10 ms); None off Linux.
     """
 
     steps: int
@@ -165,6 +169,7 @@ class RunReport:
     loop: str = "python"
     free_run: bool = False
     compute_misses: int = 0
+    first_step_after_launch_s: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict of every field."""
@@ -178,7 +183,8 @@ class RunReport:
                 "initial_inputs": dict(self.initial_inputs),
                 "guard": dict(self.guard) if self.guard is not None else None,
                 "non_finite": dict(self.non_finite) if self.non_finite is not None else None,
-                "loop": self.loop, "free_run": self.free_run, "compute_misses": self.compute_misses}
+                "loop": self.loop, "free_run": self.free_run, "compute_misses": self.compute_misses,
+                "first_step_after_launch_s": self.first_step_after_launch_s}
 
 
 @dataclass(frozen=True)
@@ -300,6 +306,8 @@ def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
         k, interrupted, t0, t_end, pacer = _run_python(model, source, publisher, rec, steps, dt, n_out, late,
                                                        max_catch_up, spin, pace, on_status, status_ns, counts)
         misses, skipped, index = pacer.misses, pacer.skipped, pacer.index
+    launched = since_launch_s()
+    first_after_launch = None if launched is None else launched - (time.perf_counter_ns() - t0) * 1e-9
     recording = rec.finish()
     # the run holds the wall clock until the release time of the step after its last one
     dt_ns = round(dt * 1e9)
@@ -316,7 +324,8 @@ def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
                        guard=model.guard_report() if isinstance(model, GuardedModel) else None,
                        non_finite=_non_finite(recording) if record else None,
                        loop="compiled" if loop is not None else "python", free_run=not pace,
-                       compute_misses=0 if not pace else int(np.count_nonzero(recording.compute > dt)))
+                       compute_misses=0 if not pace else int(np.count_nonzero(recording.compute > dt)),
+                       first_step_after_launch_s=first_after_launch)
     return RunResult(report, recording)
 
 

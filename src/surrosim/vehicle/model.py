@@ -7,6 +7,8 @@ Environment, implementing the step protocol every surrosim model shares.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import os
 from collections.abc import Sequence
@@ -213,11 +215,70 @@ def get_scenario(name_or_path: str | Path, *, system: System | None = None) -> S
             log.warning("scenario %r: using the bundled scenario, not the file of that name in the working "
                         "directory; write ./%s for the file.", s, s)
         ref = system if system is not None else build_reference()
-        return build_scenario(s, lambda: VehicleModel(False, system=ref))
+        return _bundled(s, ref, lambda: build_scenario(s, lambda: VehicleModel(False, system=ref)))
     if bare and Path(s).suffix != ".json" and not os.path.lexists(s):
         raise ValidationError(f"scenario {s!r} is neither a file nor a bundled scenario "
                               f"{names}{did_you_mean(s, names)}.")
     return load_scenario(s)
+
+
+#: Version of the bundled-scenario cache entries (part of their key).
+_SCENARIO_CACHE_VERSION = 1
+
+
+def _system_digest(system: System) -> str | None:
+    """SHA-256 of what a run of ``system`` depends on besides the code: every subsystem's class,
+    name and parameters in schedule order, the step, the loop settings and the torn couplings;
+    None when a parameter set is not plain data (:func:`surrosim._cache.value_digest`) (such a system's scenarios are not cached)."""
+    from .._cache import value_digest
+
+    try:
+        return value_digest([[f"{type(sub).__module__}.{type(sub).__qualname__}", sub.name,
+                              getattr(sub, "params", None)] for sub in system.subsystems]
+                            + [float(system.dt), system.solver, sorted(system.torn)])
+    except TypeError:   # parameters that are not plain data: not cached
+        return None
+
+
+def _bundled(name: str, system: System, build: Any) -> Scenario:
+    """A bundled scenario built on ``system``, from the cache folder when it was built before.
+
+    Building runs the reference closed loop (a speed driver: seconds for a 20 s recipe); the
+    result is a scenario file (``$SURROSIM_CACHE/scenarios/<name>-<key>.json``, written
+    atomically) keyed by the recipe name, the code of the vehicle and the co-simulation core
+    (:func:`surrosim._cache.source_digest`), the reference's parameters (:func:`_system_digest`)
+    and NumPy's and Numba's versions. It is read back through :func:`load_scenario`, which
+    validates it and executes nothing, and equals the built scenario bit for bit (the file
+    format round-trips exactly). An unreadable entry is built again and replaced; a cache folder
+    that cannot be written only costs the time.
+    """
+    import numba
+
+    from .._cache import cache_dir, source_digest
+    from ..errors import SurrosimError
+    from .scenario import load_scenario, save_scenario
+
+    sysd = _system_digest(system)
+    if sysd is None:
+        return build()
+    key = hashlib.sha256(json.dumps([_SCENARIO_CACHE_VERSION, name, source_digest("system", "vehicle"), sysd,
+                                     np.__version__, numba.__version__]).encode()).hexdigest()
+    path = cache_dir("scenarios") / f"{name}-{key[:24]}.json"
+    if path.is_file():
+        try:
+            sc = load_scenario(path)
+            if sc.name == name:
+                return sc
+            log.warning("scenario cache %s holds %r, not %r: building it again", path, sc.name, name)
+        except (SurrosimError, OSError) as exc:
+            log.warning("scenario cache %s is unreadable (%s): building it again", path, exc)
+    sc = build()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_scenario(sc, path)
+    except (OSError, SurrosimError) as exc:
+        log.info("scenario %r not cached (%s)", name, exc)
+    return sc
 
 
 def simulate_scenario(scenario: Scenario, *, system: System | None = None, columns: Sequence[str] | None = None,

@@ -196,3 +196,29 @@ def test_a_run_whose_outputs_go_non_finite_says_so_in_its_report():
     assert bad.non_finite["steps"] == 50 - bad.non_finite["first_step"]
     assert run_realtime(Diverging(), ArrayInput(U), record=False).report.non_finite is None
     assert bad.to_dict()["non_finite"] == bad.non_finite          # in report.json too
+
+
+_LAUNCH = """
+import json, sys, time
+time.sleep(float(sys.argv[1]))   # what a slow start-up would take, before the run
+import numpy as np
+from surrosim._timing import since_launch_s
+from surrosim.realtime import ArrayInput, run_realtime
+from surrosim.realtime.tests.standins import KinematicCar
+r = run_realtime(KinematicCar(), ArrayInput(np.zeros((300, 3)))).report
+print(json.dumps({"first": r.first_step_after_launch_s, "end": since_launch_s(), "wall": r.wall_s,
+                  "dict": r.to_dict()["first_step_after_launch_s"]}))
+"""
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="the launch time is read from /proc")
+def test_the_report_says_how_long_after_launch_the_first_step_came():
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _LAUNCH, "0.6"], capture_output=True, text=True, timeout=300, check=True)
+    d = json.loads(out.stdout.strip().splitlines()[-1])
+    assert d["dict"] == d["first"]
+    assert d["first"] >= 0.6 - 0.02                     # the sleep came before it (clock ticks of 10 ms)
+    assert d["first"] + d["wall"] <= d["end"] + 0.02    # and the run after it, before the process ended

@@ -173,9 +173,11 @@ _MINE = {"format": "surrosim-scenario", "version": 1, "name": "mine", "duration"
 @pytest.fixture()
 def bundled_stub(monkeypatch, tmp_path):
     """Working directory tmp_path; bundled recipes replaced by a cheap stand-in named like them."""
+    import surrosim.vehicle.model as vm
     import surrosim.vehicle.scenarios as recipes
 
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(vm, "_bundled", lambda name, system, build: build())   # no cached real recipe
     monkeypatch.setattr(recipes, "build_scenario", lambda name, factory: Scenario(
         name=f"bundled {name}", duration=1.0, time=[0.0], throttle=[0.0], brake_torque=[0.0],
         steering_wheel_angle_deg=[0.0]))
@@ -205,3 +207,88 @@ def test_an_unknown_bare_name_suggests_the_bundled_one(bundled_stub, system):
 
     with pytest.raises(ValidationError, match="neither a file nor a bundled scenario.*did you mean 'bump'"):
         get_scenario("bumpp", system=system)
+
+
+@pytest.fixture()
+def scenario_cache(monkeypatch, tmp_path):
+    """The bundled-scenario cache in tmp_path/cache/scenarios (the other caches stay where they are)."""
+    import surrosim._cache as cache
+
+    real = cache.cache_dir
+    monkeypatch.setattr(cache, "cache_dir", lambda name: tmp_path / "cache" / name if name == "scenarios" else real(name))
+    return tmp_path / "cache" / "scenarios"
+
+
+def _fields(sc):
+    r = sc.road
+    return (sc.name, sc.duration, sc.initial_speed, sc.description, sc.time.tobytes(), sc.throttle.tobytes(),
+            sc.brake_torque.tobytes(), sc.steering_wheel_angle_deg.tobytes(), r.distance.tobytes(),
+            r.grade.tobytes(), r.height_left.tobytes(), r.height_right.tobytes(), r.friction.tobytes())
+
+
+def test_a_bundled_scenario_is_built_once_then_read_from_the_cache_bit_for_bit(scenario_cache, system, monkeypatch):
+    import surrosim.vehicle.scenarios as recipes
+    from surrosim.vehicle.model import get_scenario
+
+    built = get_scenario("bump", system=system)
+    (entry,) = scenario_cache.glob("bump-*.json")
+    fresh = build_scenario("bump", lambda: VehicleModel(False, system=system))
+    assert _fields(built) == _fields(fresh)
+
+    def no_build(name, factory):
+        raise AssertionError("built again although cached")
+
+    monkeypatch.setattr(recipes, "build_scenario", no_build)
+    cached = get_scenario("bump", system=system)
+    assert _fields(cached) == _fields(fresh)                     # the same inputs, road and start, exactly
+    # a run on it is the run on the built one
+    a = simulate_scenario(cached, system=system)
+    b = simulate_scenario(fresh, system=system)
+    assert a.equals(b)
+    assert list(scenario_cache.glob("*.json")) == [entry]
+
+
+def test_the_cache_key_follows_the_parameters_and_the_code(system):
+    from surrosim._cache import source_digest
+    from surrosim.vehicle import build_reference
+    from surrosim.vehicle._params import load_param_file
+    from surrosim.vehicle.model import _system_digest
+
+    raw = load_param_file(None)
+    assert _system_digest(build_reference(raw)) == _system_digest(system)
+    heavier = __import__("copy").deepcopy(raw)
+    _bump_mass(heavier)
+    assert _system_digest(build_reference(heavier)) != _system_digest(system)
+    assert _system_digest(build_reference(dt=2e-3)) != _system_digest(system)
+    assert source_digest("vehicle") != source_digest("system") and len(source_digest("vehicle")) == 64
+
+
+def _bump_mass(doc):
+    """Raise the first ``mass`` found in a parameter document by 1 %."""
+    stack = [doc]
+    while stack:
+        d = stack.pop()
+        if isinstance(d, dict):
+            for k, v in d.items():
+                if k == "mass" and isinstance(v, (int, float)):
+                    d[k] = v * 1.01
+                    return
+                stack.append(v)
+    raise AssertionError("no mass in the parameter file")
+
+
+def test_an_unreadable_entry_is_built_again_and_a_read_only_cache_only_costs_time(scenario_cache, system, caplog):
+    from surrosim.vehicle.model import get_scenario
+
+    want = _fields(get_scenario("bump", system=system))
+    (entry,) = scenario_cache.glob("bump-*.json")
+    entry.write_text('{"format": "surrosim-scenario", "version": 1, "name": "bump"')   # cut short
+    with caplog.at_level("WARNING", logger="surrosim.vehicle.model"):
+        assert _fields(get_scenario("bump", system=system)) == want
+    assert "unreadable" in caplog.text and "building it again" in caplog.text
+    assert _fields(get_scenario("bump", system=system)) == want   # replaced by a good entry
+    entry.unlink()
+    scenario_cache.rmdir()
+    scenario_cache.write_text("not a folder")   # nothing can be written there (whatever the user's rights)
+    assert _fields(get_scenario("bump", system=system)) == want
+    assert scenario_cache.read_text() == "not a folder"

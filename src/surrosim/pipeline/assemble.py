@@ -250,6 +250,7 @@ class VehicleGSBM:
         self._in_shape = (len(self.input_names),)
         self._u = np.zeros(len(_EXTERNAL))
         self._road = np.zeros(len(ROAD_COLUMNS))
+        self._initials: dict[tuple[float, bytes], dict[str, float]] = {}
         self.reset()
 
     @property
@@ -308,16 +309,23 @@ class VehicleGSBM:
 
         The reference is reset (``VehicleModel.reset(initial_speed=v)``) and stepped once with
         ``u0`` (zeros if None; the road at ``s = 0`` in coupled mode); its signals and states
-        (``state.<subsystem>.<state>``) at t0 give every column the stages feed back.
+        (``state.<subsystem>.<state>``) at t0 give every column the stages feed back. The
+        reference's step is deterministic, so its result is kept per speed and inputs (the
+        last few): a reset with the same start costs no reference step.
         """
         v = self.initial_speed if initial_speed is None else float(initial_speed)
         u = np.zeros(len(self.input_names)) if u0 is None else self._vector("VehicleGSBM.reset", u0)
         self._s[0] = 0.0
         full = self._external(u).copy()
-        ref = VehicleModel(False, system=_reference_system(), initial_speed=v)
-        order = [list(_EXTERNAL).index(c) for c in ref.input_names]
-        frame = ref.simulate(full[order][None, :]).to_frame(states=True)
-        return gsbm_initial(self.gsbm, frame.iloc[0])
+        key = (v, full.tobytes())
+        if key not in self._initials:
+            ref = VehicleModel(False, system=_reference_system(), initial_speed=v)
+            order = [list(_EXTERNAL).index(c) for c in ref.input_names]
+            frame = ref.simulate(full[order][None, :]).to_frame(states=True)
+            if len(self._initials) >= 8:
+                self._initials.pop(next(iter(self._initials)))
+            self._initials[key] = gsbm_initial(self.gsbm, frame.iloc[0])
+        return dict(self._initials[key])
 
     def reset(self, u0: Any = None, *, initial_speed: float | None = None) -> None:
         """Back to ``t = 0`` cruising at ``initial_speed`` (m/s; default the constructor's), distance 0.

@@ -7,6 +7,9 @@ a Numba single-sample evaluator and safe JSON + NumPy files built from those arr
 The families are listed once, in :data:`REGISTRY` (:mod:`.registry`).
 """
 
+import importlib
+from typing import Any
+
 from ._base import Surrogate
 from ._fast import (
     FastEvaluator,
@@ -26,15 +29,6 @@ from .polynomial import Polynomial
 from .rbf import RBF
 from .registry import DEFAULT_FAMILIES, FAMILIES, FAMILY_NAMES, QUICK_FAMILIES, REGISTRY, Family
 from .residual import Residual
-from .selection import (
-    Candidate,
-    SelectionReport,
-    grouped_folds,
-    measure_latency,
-    percentage_relative_error,
-    select,
-    select_step_map,
-)
 from .step_map import (
     StepMap,
     StepMapEvaluator,
@@ -43,9 +37,23 @@ from .step_map import (
     load_step_map,
     save_step_map,
 )
-from .studies import STORAGE_FORMS, TrialSeededSampler, check_storage_url, open_storage
 from .symmetric import Symmetric
 from .tree import Tree
+
+#: Imported on first use: the model selection pulls in Optuna and the cross-validation, which
+#: loading and running a fitted model (every real-time start) never needs.
+_LAZY = {**dict.fromkeys(("Candidate", "SelectionReport", "grouped_folds", "measure_latency",
+                          "percentage_relative_error", "select", "select_step_map"), ".selection"),
+         **dict.fromkeys(("STORAGE_FORMS", "TrialSeededSampler", "check_storage_url", "open_storage"), ".studies")}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "Surrogate", "Polynomial", "Kriging", "RBF", "MARS", "ANN", "FAMILIES",

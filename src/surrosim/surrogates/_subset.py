@@ -7,7 +7,6 @@ training points, so an interpolating model still passes through the points it ke
 from __future__ import annotations
 
 import numpy as np
-from sklearn.cluster import MiniBatchKMeans
 
 from ..errors import ValidationError
 
@@ -48,6 +47,10 @@ def select_subset(Xs: np.ndarray, m: int, method: str, seed: int) -> np.ndarray:
             np.minimum(d2, np.sum((Xs - Xs[idx[k]]) ** 2, axis=1), out=d2)
         return np.sort(idx)
     if method == "kmeans":
+        from sklearn.cluster import (
+            MiniBatchKMeans,  # at fit time only: loading a model never clusters
+        )
+
         km = MiniBatchKMeans(n_clusters=m, random_state=seed, n_init=1,
                              batch_size=max(1024, 4 * m)).fit(Xs)
         c = km.cluster_centers_

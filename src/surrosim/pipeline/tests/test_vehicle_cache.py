@@ -69,3 +69,24 @@ def test_the_compiled_run_equals_step_by_step_and_a_later_road_is_used(quick_stu
     bumped = v.simulate(U)
     ride = [v.output_names.index(c) for c in ("bounce", "pitch")]
     assert ride and not np.array_equal(bumped[:, ride], flat[:, ride])
+
+
+def test_a_reset_with_the_same_start_reuses_the_reference_step(quick_study, monkeypatch):
+    import surrosim.pipeline.assemble as assemble
+
+    v = VehicleGSBM(quick_study, initial_speed=10.0)
+    U = _inputs(50)
+    first = v.reference_initial(U[0])
+    built = []
+    real = assemble.VehicleModel
+    monkeypatch.setattr(assemble, "VehicleModel", lambda *a, **k: built.append(1) or real(*a, **k))
+    again = v.reference_initial(U[0])
+    assert again == first and not built                      # the same start: no reference step
+    again[next(iter(again))] = 99.0
+    assert v.reference_initial(U[0]) == first                # a copy each time
+    faster = v.reference_initial(U[0], initial_speed=12.0)
+    assert len(built) == 1 and faster != first               # another speed: stepped
+    v.reset(U[0])
+    Y1 = v.simulate(U)
+    v.reset(U[0])
+    np.testing.assert_array_equal(v.simulate(U), Y1)

@@ -3,7 +3,8 @@
 Each user takes a subfolder (``systems``: a System's generated step modules and their Numba
 caches; ``gsbm``: a GSBM cascade's, see :mod:`surrosim._codegen`; ``analyze``: the vehicle's
 measured coupling strengths; ``scenarios``: the bundled vehicle scenarios, built closed loop on
-the reference). Deleting the folder loses nothing but time. What is cached from a computation
+the reference; ``vehicles``: the vehicle GSBM's generated step). Deleting the folder loses
+nothing but time. What is cached from a computation
 is keyed by what it depends on, the code among it (:func:`source_digest`).
 """
 
@@ -40,8 +41,9 @@ def cache_dir(name: str) -> Path:
 def source_digest(*packages: str) -> str:
     """SHA-256 of the Python sources of surrosim's ``packages`` (e.g. ``"system"``, ``"vehicle"``) and its version.
 
-    A result computed by that code is stale once any of its files changes: keys of cached
-    results include this digest.
+    ``"."`` names the modules at the package's top (the shared helpers: ``_tables``,
+    ``_checks``, ``_codegen``, ...). A result computed by that code is stale once any of its
+    files changes: keys of cached results include this digest.
     """
     from . import __version__
 

@@ -143,9 +143,16 @@ def batch_scaling(simulate: Callable[[np.ndarray], Any], inputs: np.ndarray, siz
     E = np.asarray(inputs, dtype=np.float64)
     if E.ndim != 2 or E.shape[0] < 1:
         raise ValidationError(f"batch_scaling: inputs have shape {E.shape}, expected (T, n_in) with T >= 1.")
-    bad = [n for n in sizes if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1]
-    if bad or not sizes:
+    sizes = tuple(sizes)
+
+    def whole(n: Any) -> bool:
+        return not isinstance(n, bool) and isinstance(n, (int, np.integer)) and n >= 1
+
+    if not sizes or not all(whole(n) for n in sizes):
         raise ValidationError(f"batch_scaling: sizes = {list(sizes)!r}, expected whole numbers >= 1.")
+    for name, v in (("steps", steps), ("repeat", repeat)):
+        if not whole(v):
+            raise ValidationError(f"batch_scaling: {name} = {v!r}, expected a whole number >= 1.")
     out = []
     for n in sizes:
         T = min(E.shape[0], max(200, int(steps) // int(n)))

@@ -366,6 +366,7 @@ class GSBM:
             scenarios spread over that many cores when the step is the generated, cached one
             (``compiled_step.cached``); the closure chain runs them in turn. The results do
             not depend on it: each scenario equals its own run from a fresh start, bit for bit.
+            The NumPy path runs in this thread whatever it is.
 
         Returns
         -------

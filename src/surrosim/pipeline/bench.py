@@ -231,6 +231,7 @@ def bench_study(study_dir: str | Path, *, scenarios: Sequence[str] = VALIDATION_
     if runs < 1 or (samples is not None and samples < 1) or batch < 0:
         raise ValidationError(f"bench_study: runs = {runs}, samples = {samples}, batch = {batch}; expected runs >= 1, "
                               f"samples >= 1 or None, batch >= 0.")
+    batch_sizes = tuple(batch_sizes)
     if any(isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1 for k in batch_sizes):
         raise ValidationError(f"bench_study: batch_sizes = {list(batch_sizes)!r}, expected whole numbers >= 1 "
                               f"(vehicles per batch; empty: no scaling run).")
@@ -321,9 +322,9 @@ def _batch(study: Path, name: str, ref_sys: System, n: int, sizes: Sequence[int]
         d["sim_ms_per_second"] = d["instance_steps_per_second"] * dt / 1e-3
     return {"scenario": sc.name, "instances": n, "reference": r, "gsbm": gb,
             "speedup": gb["sim_ms_per_second"] / r["sim_ms_per_second"], "scaling": scaling,
-            "workers": default_workers(),
+            "workers": default_workers() if g.gsbm.compiled_step.cached else 1,
             "note": "simulated vehicle-milliseconds per wall second; GSBM through its compiled batch path (one "
-                    "compiled run per vehicle, the vehicles shared over one thread per CPU), road fed; scaling: the "
+                    "compiled run per vehicle, the vehicles shared over `workers` threads), road fed; scaling: the "
                     "GSBM alone over batch sizes, each run cut to about 1e6 vehicle-steps per size"}
 
 

@@ -28,9 +28,7 @@ from ..errors import ModelFileError, ValidationError
 from ..surrogates.polynomial import Polynomial
 from ..surrogates.registry import DEFAULT_FAMILIES, FAMILIES, QUICK_FAMILIES, REGISTRY
 from ..surrogates.residual import Residual
-from ..surrogates.selection import measure_latency, select_step_map
 from ..surrogates.step_map import StepMap, load_step_map
-from ..surrogates.studies import check_storage_url
 from ..surrogates.symmetric import Symmetric
 from ..surrogates.tree import Tree
 from ..vehicle import VehicleModel, build_reference, get_scenario
@@ -403,6 +401,9 @@ def fit_vehicle(study_dir: str | Path, *, families: Sequence[Any] | None = None,
     A submodel whose model file exists with the same configuration hash (training data,
     configuration, families, budget, seed) is skipped; the report keeps its earlier entry.
     """
+    # the model selection (Optuna) is imported to fit only: loading and running a model never needs it
+    from ..surrogates.studies import check_storage_url
+
     root = Path(study_dir)
     check_storage_url(optuna_storage, "fit_vehicle: optuna_storage")
     files = sorted((root / "training").glob("*.parquet"))
@@ -541,6 +542,8 @@ def _fit_submodel(data: SubmodelData, config: dict[str, Any], sha: str, paths: l
             trajs = trajectories(runs, inputs, outputs, decimate=max(stride, 10) if static else stride)
         t0 = time.perf_counter()
         n_trials = trials if forced or not spec.get("n_trials") else int(spec["n_trials"])
+        from ..surrogates.selection import select_step_map
+
         rep = select_step_map(trajs, groups, step_map=template, families=cands, cv=folds, n_trials=n_trials,
                               timeout=timeout, latency_budget_us=budget, seed=seed, scheduler=scheduler,
                               storage=optuna_storage, study_name=f"vehicle/{data.name}+{k}")
@@ -627,6 +630,8 @@ def bench_fit_latency(study_dir: str | Path, *, repeats: int = 2000) -> list[dic
     files = [f for t in sorted((root / "training").glob("*.parquet")) for f in submodel_maps(root, t.stem)]
     if not files:
         raise ValidationError(f"bench_fit_latency: no models in {str(root / 'models')!r}; run fit_vehicle first.")
+    from ..surrogates.selection import measure_latency
+
     rows = []
     for f in files:
         model, fit = load_fitted(f)

@@ -145,7 +145,8 @@ class RunReport:
         ``misses - compute_misses`` started late, after the machine stalled the loop.
     first_step_after_launch_s : float or None
         Seconds from the launch of this process to the first paced step (interpreter,
-        imports, loading and compiling or loading the step included; to 10 ms); None off Linux.
+        imports, loading and compiling or loading the step included; to 10 ms); None off Linux
+        or when no step ran.
     """
 
     steps: int
@@ -307,7 +308,7 @@ def run_realtime(model: Model, source: InputSource, *, publisher: Any = None,
                                                        max_catch_up, spin, pace, on_status, status_ns, counts)
         misses, skipped, index = pacer.misses, pacer.skipped, pacer.index
     launched = since_launch_s()
-    first_after_launch = None if launched is None else launched - (time.perf_counter_ns() - t0) * 1e-9
+    first_after_launch = None if launched is None or k == 0 else launched - (time.perf_counter_ns() - t0) * 1e-9
     recording = rec.finish()
     # the run holds the wall clock until the release time of the step after its last one
     dt_ns = round(dt * 1e9)

@@ -55,7 +55,7 @@ from ..evaluate import (
 from ..gsbm import GSBM, Envelope, Stage, load_gsbm, save_gsbm
 from ..sampling import Scenario, sample_runs
 from ..sampling.signals import bursts, campaign_signals, rate_limited
-from ..surrogates import Kriging, Polynomial, check_storage_url, select_step_map
+from ..surrogates import Kriging, Polynomial
 from ..surrogates.registry import FAMILIES, QUICK_FAMILIES, REGISTRY
 from ..surrogates.step_map import StepMap, load_step_map
 from ..system import System, SystemModel
@@ -806,6 +806,9 @@ def _fit_map(root: Path, name: str, k: int, m: MapSpec, runs: dict[str, dict[str
     # 35 N*m error 352 % on the EV's folds)
     floors = study.floors
     floor = [max(floors.get(c, 1e-9), max(float(np.max(np.abs(r[c]))) for r in runs.values())) for c in m.outputs]
+    # fitting only: loading a build never needs Optuna
+    from ..surrogates.selection import select_step_map
+
     tried: dict[int, Any] = {}
     for stride in (m.stride, *(() if static else m.other_strides)):
         cands = [_family(f, quick) for f in m.families]
@@ -1235,9 +1238,9 @@ def bench(study: Study, root: Path, quick: bool = False, *, loop_seconds: float 
     doc["loop"] = loop
     # many instances at once: the GSBM's batch path (threads over the CPUs) against batch size
     sizes, steps = BATCH_QUICK if quick else (BATCH_SIZES, 1_000_000)
-    doc["batch"] = {"workers": default_workers(), "scaling": batch_scaling(gsbm.simulate, U, sizes, steps=steps),
+    doc["batch"] = {"workers": default_workers() if gsbm.compiled_step.cached else 1, "scaling": batch_scaling(gsbm.simulate, U, sizes, steps=steps),
                     "reference_steps_per_second": 1e6 / t_ref.median_us,
-                    "note": "GSBM.simulate over (n, T, n_in), one compiled run per instance over one thread per CPU; "
+                    "note": "GSBM.simulate over (n, T, n_in), one compiled run per instance over `workers` threads; "
                             "the reference: one instance stepping (its bench median)"}
     # whole processes, launch to first step: with an empty cache folder (the step compiles),
     # then again with it (the step is loaded)
@@ -1305,6 +1308,8 @@ def build_study(study: Study, root: str | Path | None = None, *, quick: bool = F
     for s in wanted:
         if s not in STAGES:
             raise ValidationError(f"build: stage {s!r} is not one of {', '.join(STAGES)}.")
+    from ..surrogates.studies import check_storage_url
+
     check_storage_url(optuna_storage, "build: optuna_storage")
     if not study.validation.scenarios and any(st in wanted for st in ("validate", "bench", "report")):
         raise StudyError(str(study.path), ["validation.scenarios: no validation scenario; write held-out scenario files "

@@ -55,6 +55,10 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
+
 __all__ = [
     "Surrogate", "Polynomial", "Kriging", "RBF", "MARS", "ANN", "FAMILIES",
     "FastEvaluator", "eval_polynomial", "eval_kriging", "eval_rbf", "eval_mars", "eval_ann",

@@ -232,8 +232,11 @@ def _system_digest(system: System) -> str | None:
     None when a parameter set is not plain data (:func:`surrosim._cache.value_digest`) (such a system's scenarios are not cached)."""
     from .._cache import value_digest
 
+    if not all(type(sub).__module__.rpartition(".")[0] == __package__ for sub in system.subsystems):
+        return None   # a class outside the vehicle's own modules (whose sources are in the key): a user's, an FMU
     try:
         return value_digest([[f"{type(sub).__module__}.{type(sub).__qualname__}", sub.name,
+                              [(p.name, p.unit, p.size) for p in (*sub.inputs, *sub.outputs)],
                               getattr(sub, "params", None)] for sub in system.subsystems]
                             + [float(system.dt), system.solver, sorted(system.torn)])
     except TypeError:   # parameters that are not plain data: not cached
@@ -247,12 +250,13 @@ def _bundled(name: str, system: System, build: Any) -> Scenario:
     result is a scenario file (``$SURROSIM_CACHE/scenarios/<name>-<key>.json``, written
     atomically) keyed by the recipe name, the code of the vehicle and the co-simulation core
     (:func:`surrosim._cache.source_digest`), the reference's parameters (:func:`_system_digest`)
-    and NumPy's and Numba's versions. It is read back through :func:`load_scenario`, which
+    and NumPy's, SciPy's and Numba's versions. It is read back through :func:`load_scenario`, which
     validates it and executes nothing, and equals the built scenario bit for bit (the file
     format round-trips exactly). An unreadable entry is built again and replaced; a cache folder
     that cannot be written only costs the time.
     """
     import numba
+    import scipy
 
     from .._cache import cache_dir, source_digest
     from ..errors import SurrosimError
@@ -261,8 +265,8 @@ def _bundled(name: str, system: System, build: Any) -> Scenario:
     sysd = _system_digest(system)
     if sysd is None:
         return build()
-    key = hashlib.sha256(json.dumps([_SCENARIO_CACHE_VERSION, name, source_digest("system", "vehicle"), sysd,
-                                     np.__version__, numba.__version__]).encode()).hexdigest()
+    key = hashlib.sha256(json.dumps([_SCENARIO_CACHE_VERSION, name, source_digest(".", "system", "vehicle"), sysd,
+                                     np.__version__, scipy.__version__, numba.__version__]).encode()).hexdigest()
     path = cache_dir("scenarios") / f"{name}-{key[:24]}.json"
     if path.is_file():
         try:

@@ -94,3 +94,7 @@ def test_batch_scaling_runs_each_size_on_the_inputs_cut_to_its_share_and_refuses
             batch_scaling(simulate, E, bad)
     with pytest.raises(ValidationError, match=r"expected \(T, n_in\)"):
         batch_scaling(simulate, np.zeros(5), (1,))
+    for kw in ({"repeat": 0}, {"steps": 0}, {"repeat": 1.5}):
+        with pytest.raises(ValidationError, match=f"{next(iter(kw))} = .*expected a whole number >= 1"):
+            batch_scaling(simulate, E, (1,), **kw)
+    assert [r["instances"] for r in batch_scaling(simulate, E, (n for n in (1, 2)), repeat=1)] == [1, 2]

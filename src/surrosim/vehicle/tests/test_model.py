@@ -261,6 +261,21 @@ def test_the_cache_key_follows_the_parameters_and_the_code(system):
     assert _system_digest(build_reference(heavier)) != _system_digest(system)
     assert _system_digest(build_reference(dt=2e-3)) != _system_digest(system)
     assert source_digest("vehicle") != source_digest("system") and len(source_digest("vehicle")) == 64
+    assert source_digest(".") != source_digest("vehicle")      # the shared helpers (_tables, ...) too
+
+
+def test_a_reference_with_a_subsystem_from_elsewhere_is_not_cached(system):
+    from surrosim.system import System
+    from surrosim.vehicle.model import _system_digest
+
+    class MyEngine(type(system.subsystem("engine"))):   # a user's subclass: its code is in no key
+        pass
+
+    mine = MyEngine.from_params(__import__("surrosim.vehicle._params", fromlist=["x"]).load_param_file(None))
+    subs = [mine if s.name == "engine" else s for s in system.subsystems]
+    other = System(subs, solver=system.solver, dt=system.dt, name="vehicle")
+    assert any(type(s) is MyEngine for s in other.subsystems)
+    assert _system_digest(other) is None
 
 
 def _bump_mass(doc):

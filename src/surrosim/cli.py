@@ -185,27 +185,32 @@ def scenarios(
 
 @app.command()
 def simulate(
-    scenario: Annotated[str, typer.Argument(help="Bundled scenario name, or a scenario file (.json); a file named like a bundled scenario needs a path, e.g. ./bump. For a study: its version-2 scenario file.")],
-    out: Annotated[Path, typer.Option("--out", help="Time series to write: .csv or .parquet.")],
+    scenarios: Annotated[list[str], typer.Argument(help="Bundled scenario name, or a scenario file (.json); several run in one process (the model loaded once). A file named like a bundled scenario needs a path, e.g. ./bump. For a study: its version-2 scenario files.")],
+    out: Annotated[Path, typer.Option("--out", help="One scenario: the time series to write (.csv or .parquet). Several: a folder, one file per scenario named after it (see --format).")],
     model: Annotated[str, typer.Option("--model", help="'reference', a study directory holding a GSBM, or a build of a study file (surrosim build STUDY.toml --out DIR): its GSBM from its recorded initial state.")] = "reference",
     study: Annotated[Path | None, typer.Option("--study", help="With --model reference: run this study's reference (a study file, or a build folder of one) on a version-2 scenario; same columns as the GSBM of its build.")] = None,
-    plot: Annotated[Path | None, typer.Option("--plot", help="Also draw the main outputs to this PNG (the bundled vehicle).")] = None,
+    plot: Annotated[Path | None, typer.Option("--plot", help="Also draw the main outputs to this PNG (the bundled vehicle, one scenario).")] = None,
     params: Annotated[Path | None, typer.Option("--params", help="Parameter file for the reference: the vehicle's (bundled params.json format), or with --study STUDY.toml the study model's.")] = None,
+    fmt: Annotated[str | None, typer.Option("--format", help="With several scenarios: the files' format, csv (default) or parquet.")] = None,
 ) -> None:
-    """Run a model over a scenario and write its time series (SI units, radians).
+    """Run a model over one or more scenarios and write their time series (SI units, radians).
 
     On a study: `--model BUILD` (the GSBM) or `--model reference --study STUDY.toml|BUILD` write the same columns: time, the study's inputs, its judged outputs.
     """
+    try:
+        targets = _simulate_targets(scenarios, out, plot, fmt)
+    except SurrosimError as exc:
+        _fail(exc)
     if study is not None or _is_build(model):
-        _simulate_study(scenario, out, model, study, plot, params)
+        _simulate_study(targets, model, study, plot, params)
         return
     from ._lock import file_lock
     from .vehicle import get_scenario, simulate_scenario
 
+    done: list[Path] = []
     try:
-        if out.suffix not in (".csv", ".parquet"):
-            raise SurrosimError(f"--out {str(out)!r}: expected a .csv or .parquet file name.")
-        _refuse_study_scenario(scenario, model)
+        for scenario, _ in targets:
+            _refuse_study_scenario(scenario, model)
         if model != "reference" and not Path(model).is_dir():
             raise SurrosimError(f"--model {model!r}: expected 'reference' or a study directory (from surrosim fit).")
         if params is not None and model != "reference":
@@ -216,31 +221,79 @@ def simulate(
             from .vehicle import build_reference
 
             system = build_reference(params)   # checked before anything is written
-        _check_out("--out", out)
         _check_out("--plot", plot)
-        with file_lock(out, "simulate"), _progress("simulate") as progress:
-            progress(0, 2, f"building {scenario}")
-            sc = get_scenario(scenario, system=system)   # a bundled recipe closes its loops on this vehicle
-            progress(1, 2, f"running {sc.name} ({sc.duration:g} s)")
-            if model == "reference":
-                df = simulate_scenario(sc, system=system)
-                _check_finished(df, f"the reference on scenario {sc.name!r}")
-            else:
-                from .pipeline.assemble import simulate_gsbm
+        with _progress("simulate") as progress:
+            n = len(targets)
+            progress(0, 2 * n, "building " + (targets[0][0] if n == 1 else f"{n} scenarios"))
+            built = [get_scenario(scenario, system=system) for scenario, _ in targets]   # every file checked first
+            gsbm = None
+            for k, ((scenario, path), sc) in enumerate(zip(targets, built, strict=True)):
+                progress(n + k, 2 * n, f"running {sc.name} ({sc.duration:g} s)")
+                with file_lock(path, "simulate"):
+                    if model == "reference":
+                        df = simulate_scenario(sc, system=system)
+                        _check_finished(df, f"the reference on scenario {sc.name!r}")
+                    else:
+                        from .pipeline.assemble import VehicleGSBM, simulate_gsbm
 
-                df = simulate_gsbm(Path(model), sc)  # free run, road located from the GSBM's own distance
-            progress(2, 2, "done")
-            _write_table(df, out)
+                        try:
+                            if gsbm is None:   # loaded once: the later scenarios reuse its compiled step
+                                gsbm = VehicleGSBM(Path(model), road=sc.road, initial_speed=sc.initial_speed)
+                            df = simulate_gsbm(gsbm, sc)   # free run, road located from the GSBM's own distance
+                        except SurrosimError as exc:
+                            raise _scenario_failed(scenario, exc, done) from exc
+                    _write_table(df, path)
+                done.append(path)
+                for e in df.attrs.get("outside_envelope", []):
+                    err.print(f"[yellow]warning:[/] {escape(scenario)}: "
+                              f"{escape(e.describe(float(df['time'].iloc[1]) if len(df) > 1 else None, len(df)))}",
+                              soft_wrap=True, highlight=False)
+                _say(f"wrote {path} ({len(df)} rows, {len(df.columns)} columns)")
+            progress(2 * n, 2 * n, "done")
         if plot is not None:
             from .vehicle.plot import plot_outputs
 
-            plot_outputs(df, plot, title=f"{sc.name}: {model}", label="reference" if model == "reference" else "GSBM")
-        for e in df.attrs.get("outside_envelope", []):
-            err.print(f"[yellow]warning:[/] {escape(e.describe(float(df['time'].iloc[1]) if len(df) > 1 else None, len(df)))}",
-                      soft_wrap=True, highlight=False)
-        _say(f"wrote {out} ({len(df)} rows, {len(df.columns)} columns)")
+            plot_outputs(df, plot, title=f"{built[0].name}: {model}", label="reference" if model == "reference" else "GSBM")
     except SurrosimError as exc:
         _fail(exc)
+
+
+def _simulate_targets(scenarios: list[str], out: Path, plot: Path | None, fmt: str | None) -> list[tuple[str, Path]]:
+    """(scenario, output file) per scenario: ``out`` itself for one, ``out/<name>.<format>`` for several (checked now)."""
+    if not scenarios:
+        raise SurrosimError("simulate: give at least one scenario.")
+    if len(scenarios) == 1:
+        if fmt is not None:
+            raise SurrosimError(f"--format {fmt!r} applies to several scenarios; with one, the --out file's suffix "
+                                "(.csv or .parquet) says the format.")
+        if out.suffix not in (".csv", ".parquet"):
+            raise SurrosimError(f"--out {str(out)!r}: expected a .csv or .parquet file name.")
+        _check_out("--out", out)
+        return [(scenarios[0], out)]
+    if fmt not in (None, "csv", "parquet"):
+        raise SurrosimError(f"--format {fmt!r}: expected 'csv' or 'parquet'.")
+    if plot is not None:
+        raise SurrosimError(f"--plot {str(plot)!r} draws one scenario; run that one alone to plot it.")
+    if out.suffix in (".csv", ".parquet"):
+        raise SurrosimError(f"--out {str(out)!r}: with {len(scenarios)} scenarios --out is a folder (one file per "
+                            "scenario), not a file name.")
+    ext = fmt or "csv"
+    names = [Path(s).stem for s in scenarios]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise SurrosimError(f"simulate: several scenarios would write {', '.join(repr(f'{n}.{ext}') for n in twice)} "
+                            f"in {str(out)!r}; give each scenario once, or run them into different folders.")
+    _check_out_dir("--out", out)
+    targets = [(s, out / f"{n}.{ext}") for s, n in zip(scenarios, names, strict=True)]
+    for _, path in targets:
+        _check_out("--out", path)
+    return targets
+
+
+def _scenario_failed(scenario: str, exc: SurrosimError, done: list[Path]) -> SurrosimError:
+    """The error of one scenario of several, saying what was written before it."""
+    return SurrosimError(f"scenario {scenario!r}: {exc}" + (f" (written before it: {', '.join(str(p) for p in done)})"
+                                                            if done else ""))
 
 
 def _write_table(df, out: Path) -> None:
@@ -274,29 +327,33 @@ def _warn(text: str) -> None:
     err.print(f"[yellow]warning:[/] {escape(text)}", soft_wrap=True, highlight=False)
 
 
-def _simulate_study(scenario: str, out: Path, model: str, study: Path | None, plot: Path | None,
+def _simulate_study(targets: list[tuple[str, Path]], model: str, study: Path | None, plot: Path | None,
                     params: Path | None) -> None:
     from ._lock import file_lock
     from .study import run_scenario
 
+    done: list[Path] = []
     try:
-        if out.suffix not in (".csv", ".parquet"):
-            raise SurrosimError(f"--out {str(out)!r}: expected a .csv or .parquet file name.")
         if plot is not None:
             raise SurrosimError(f"--plot {str(plot)!r}: draws the bundled vehicle's outputs; on a study, compare the "
                                 "written columns, or see the build's validation/*.png.")
-        _check_out("--out", out)
-        with file_lock(out, "simulate"), _progress("simulate") as progress:
-            progress(0, 1, f"running {scenario}")
-            df = run_scenario(scenario, model=model, study=study, params=params)
-            progress(1, 1, "done")
-            _write_table(df, out)
-        dt = float(df["time"].iloc[1]) if len(df) > 1 else None
-        for e in df.attrs.get("outside_envelope", []):
-            _warn(e.describe(dt, len(df)))
-        for note in df.attrs.get("notes", []):
-            _warn(note)
-        _say(f"wrote {out} ({len(df)} rows, {len(df.columns)} columns)")
+        with _progress("simulate") as progress:
+            for k, (scenario, out) in enumerate(targets):
+                progress(k, len(targets), f"running {scenario}")
+                with file_lock(out, "simulate"):
+                    try:
+                        df = run_scenario(scenario, model=model, study=study, params=params)
+                    except SurrosimError as exc:
+                        raise _scenario_failed(scenario, exc, done) if len(targets) > 1 else exc from exc
+                    _write_table(df, out)
+                done.append(out)
+                dt = float(df["time"].iloc[1]) if len(df) > 1 else None
+                for e in df.attrs.get("outside_envelope", []):
+                    _warn(e.describe(dt, len(df)))
+                for note in df.attrs.get("notes", []):
+                    _warn(note)
+                _say(f"wrote {out} ({len(df)} rows, {len(df.columns)} columns)")
+            progress(len(targets), len(targets), "done")
     except SurrosimError as exc:
         _fail(exc)
 

@@ -1,6 +1,7 @@
 """The surrosim command as a user meets it: help, checks, simulate output columns."""
 
 import json
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -230,3 +231,48 @@ def test_simulate_takes_a_vehicle_parameter_file(tmp_path):
     study = runner.invoke(app, ["simulate", str(scen), "--out", str(tmp_path / "d.csv"), "--params", str(heavy),
                                 "--model", str(tmp_path)])
     assert study.exit_code == 2 and "--params applies to --model reference" in " ".join(study.output.split())
+
+
+def _ramp(tmp_path, name: str, throttle: float) -> Path:
+    path = tmp_path / f"{name}.json"
+    path.write_text(json.dumps({**SCEN, "name": name, "driver": {"time": [0.0, 0.05], "throttle": [throttle, throttle]}}))
+    return path
+
+
+def test_simulate_runs_several_scenarios_into_a_folder_each_as_it_runs_alone(tmp_path):
+    a, b = _ramp(tmp_path, "gentle", 10.0), _ramp(tmp_path, "hard", 60.0)
+    r = runner.invoke(app, ["simulate", str(a), str(b), "--out", str(tmp_path / "runs")])
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["gentle.csv", "hard.csv"]
+    for f in (a, b):
+        alone = tmp_path / f"{f.stem}-alone.csv"
+        assert runner.invoke(app, ["simulate", str(f), "--out", str(alone)]).exit_code == 0
+        pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "runs" / f"{f.stem}.csv"), pd.read_csv(alone))
+    assert not pd.read_csv(tmp_path / "runs" / "gentle.csv").equals(pd.read_csv(tmp_path / "runs" / "hard.csv"))
+    r = runner.invoke(app, ["simulate", str(a), str(b), "--out", str(tmp_path / "pq"), "--format", "parquet"])
+    assert r.exit_code == 0, r.output
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "pq" / "hard.parquet"),
+                                  pd.read_csv(tmp_path / "runs" / "hard.csv"), check_dtype=False)
+
+
+def test_simulate_refuses_several_scenarios_it_cannot_write_apart_before_running(tmp_path):
+    a, b = _ramp(tmp_path, "gentle", 10.0), _ramp(tmp_path, "hard", 60.0)
+    (tmp_path / "again").mkdir()
+    twin = _ramp(tmp_path / "again", "gentle", 30.0)
+    cases = [
+        ([str(a), str(twin), "--out", str(tmp_path / "o")], ("'gentle.csv'", "give each scenario once")),
+        ([str(a), str(b), "--out", str(tmp_path / "o.csv")], ("with 2 scenarios --out is a folder",)),
+        ([str(a), str(b), "--out", str(tmp_path / "o"), "--format", "xlsx"], ("--format 'xlsx'", "'csv' or 'parquet'")),
+        ([str(a), "--out", str(tmp_path / "o.csv"), "--format", "csv"], ("--format 'csv' applies to several",)),
+        ([str(a), str(b), "--out", str(tmp_path / "o"), "--plot", str(tmp_path / "p.png")], ("draws one scenario",)),
+    ]
+    for args, needles in cases:
+        r = runner.invoke(app, ["simulate", *args])
+        _one_error(r, *needles)
+        assert "running" not in r.output
+    assert not (tmp_path / "o").exists() and not (tmp_path / "o.csv").exists()
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "hard.csv").mkdir()           # a folder where a scenario's file goes
+    _one_error(runner.invoke(app, ["simulate", str(a), str(b), "--out", str(tmp_path / "taken")]), "hard.csv",
+               "is a directory")
+    assert not (tmp_path / "taken" / "gentle.csv").exists()   # refused before the first ran

@@ -200,3 +200,19 @@ def test_export_fmu_refuses_the_vehicles_flags_and_a_build_without_its_gsbm(buil
     _one_error(runner.invoke(app, ["export-fmu", str(old), "--out", str(tmp_path / "x.fmu")]),
                "has no initial.json", "--stage assemble")
     assert not (tmp_path / "x.fmu").exists()
+
+
+def test_simulate_runs_several_study_scenarios_into_a_folder_and_says_which_failed(built, tmp_path):
+    up, down = _scenario(tmp_path, "up", [0.0, 40.0]), _scenario(tmp_path, "down", [40.0, 0.0])
+    res = runner.invoke(app, ["simulate", str(up), str(down), "--model", str(built), "--out", str(tmp_path / "runs")])
+    assert res.exit_code == 0, res.output
+    for f in (up, down):
+        alone = tmp_path / f"{f.stem}-alone.csv"
+        assert runner.invoke(app, ["simulate", str(f), "--model", str(built), "--out", str(alone)]).exit_code == 0
+        pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "runs" / f"{f.stem}.csv"), pd.read_csv(alone))
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": "surrosim-scenario", "version": 2, "name": "bad", "duration": 0.5,
+                               "inputs": {"time": [0.0, 0.5], "forse": [0.0, 1.0]}}))
+    text = _one_error(runner.invoke(app, ["simulate", str(up), str(bad), "--model", str(built),
+                                          "--out", str(tmp_path / "mixed")]), "scenario", "bad.json", "written before it")
+    assert "up.csv" in text and (tmp_path / "mixed" / "up.csv").is_file() and not (tmp_path / "mixed" / "bad.csv").exists()

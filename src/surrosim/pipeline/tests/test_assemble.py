@@ -180,3 +180,28 @@ def test_a_run_outside_the_training_friction_is_reported_not_passed_off(study, a
         found = simulate_gsbm(m, sc, road_mode=mode, road_inputs=road).attrs["outside_envelope"]
         assert [e.name for e in found] == ["road_friction"], (mode, found)
         assert found[0].low == found[0].high == 0.5 and found[0].first == 0
+
+
+def test_simulate_several_scenarios_on_one_loaded_gsbm_equals_each_run_alone(quick_study, tmp_path):
+    import pandas as pd
+    from typer.testing import CliRunner
+
+    from surrosim.cli import app
+    from surrosim.vehicle import RoadProfile, Scenario, save_scenario
+
+    runner = CliRunner()
+    weave = save_scenario(Scenario(name="weave", duration=1.0, time=np.array([0.0, 0.5, 1.0]), throttle=np.full(3, 20.0),
+                                   brake_torque=np.zeros(3), steering_wheel_angle_deg=np.array([0.0, 20.0, 0.0]),
+                                   road=RoadProfile.flat(), initial_speed=12.0), tmp_path / "weave.json")
+    runs = {}
+    for order in (["bump", str(weave)], [str(weave), "bump"]):   # the second reuses the first's model: no carry-over
+        out = tmp_path / f"runs-{len(runs)}"
+        r = runner.invoke(app, ["simulate", *order, "--model", str(quick_study), "--out", str(out)])
+        assert r.exit_code == 0, r.output
+        runs[tuple(order)] = {p.stem: pd.read_csv(p) for p in out.iterdir()}
+    for name, arg in (("bump", "bump"), ("weave", str(weave))):
+        r = runner.invoke(app, ["simulate", arg, "--model", str(quick_study), "--out", str(tmp_path / f"{name}.csv")])
+        assert r.exit_code == 0, r.output
+        alone = pd.read_csv(tmp_path / f"{name}.csv")
+        for got in runs.values():
+            pd.testing.assert_frame_equal(got[name], alone)

@@ -7,7 +7,7 @@ import math
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -185,7 +185,7 @@ def scenarios(
 
 @app.command()
 def simulate(
-    scenarios: Annotated[list[str], typer.Argument(help="Bundled scenario name, or a scenario file (.json); several run in one process (the model loaded once). A file named like a bundled scenario needs a path, e.g. ./bump. For a study: its version-2 scenario files.")],
+    scenarios: Annotated[list[str], typer.Argument(help="Bundled scenario name, or a scenario file (.json); several run in one process, the model loaded once. A file named like a bundled scenario needs a path, e.g. ./bump. For a study: its version-2 scenario files.")],
     out: Annotated[Path, typer.Option("--out", help="One scenario: the time series to write (.csv or .parquet). Several: a folder, one file per scenario named after it (see --format).")],
     model: Annotated[str, typer.Option("--model", help="'reference', a study directory holding a GSBM, or a build of a study file (surrosim build STUDY.toml --out DIR): its GSBM from its recorded initial state.")] = "reference",
     study: Annotated[Path | None, typer.Option("--study", help="With --model reference: run this study's reference (a study file, or a build folder of one) on a version-2 scenario; same columns as the GSBM of its build.")] = None,
@@ -202,12 +202,10 @@ def simulate(
     except SurrosimError as exc:
         _fail(exc)
     if study is not None or _is_build(model):
-        _simulate_study(targets, model, study, plot, params)
+        _simulate_study(targets, out, model, study, plot, params)
         return
-    from ._lock import file_lock
     from .vehicle import get_scenario, simulate_scenario
 
-    done: list[Path] = []
     try:
         for scenario, _ in targets:
             _refuse_study_scenario(scenario, model)
@@ -221,34 +219,30 @@ def simulate(
             from .vehicle import build_reference
 
             system = build_reference(params)   # checked before anything is written
+        _probe_targets(targets, out)
         _check_out("--plot", plot)
         with _progress("simulate") as progress:
             n = len(targets)
             progress(0, 2 * n, "building " + (targets[0][0] if n == 1 else f"{n} scenarios"))
             built = [get_scenario(scenario, system=system) for scenario, _ in targets]   # every file checked first
-            gsbm = None
-            for k, ((scenario, path), sc) in enumerate(zip(targets, built, strict=True)):
-                progress(n + k, 2 * n, f"running {sc.name} ({sc.duration:g} s)")
-                with file_lock(path, "simulate"):
-                    if model == "reference":
-                        df = simulate_scenario(sc, system=system)
-                        _check_finished(df, f"the reference on scenario {sc.name!r}")
-                    else:
-                        from .pipeline.assemble import VehicleGSBM, simulate_gsbm
+            if model == "reference":
+                def run(sc):
+                    df = simulate_scenario(sc, system=system)
+                    _check_finished(df, f"the reference on scenario {sc.name!r}")
+                    return df
+            else:
+                from .pipeline.assemble import VehicleGSBM, simulate_gsbm
 
-                        try:
-                            if gsbm is None:   # loaded once: the later scenarios reuse its compiled step
-                                gsbm = VehicleGSBM(Path(model), road=sc.road, initial_speed=sc.initial_speed)
-                            df = simulate_gsbm(gsbm, sc)   # free run, road located from the GSBM's own distance
-                        except SurrosimError as exc:
-                            raise _scenario_failed(scenario, exc, done) from exc
-                    _write_table(df, path)
-                done.append(path)
-                for e in df.attrs.get("outside_envelope", []):
-                    err.print(f"[yellow]warning:[/] {escape(scenario)}: "
-                              f"{escape(e.describe(float(df['time'].iloc[1]) if len(df) > 1 else None, len(df)))}",
-                              soft_wrap=True, highlight=False)
-                _say(f"wrote {path} ({len(df)} rows, {len(df.columns)} columns)")
+                gsbm = VehicleGSBM(Path(model), road=built[0].road, initial_speed=built[0].initial_speed)
+
+                def run(sc):   # free run, road located from the GSBM's own distance; the model loaded once
+                    return simulate_gsbm(gsbm, sc)
+
+            def each(k: int, sc):
+                progress(n + k, 2 * n, f"running {sc.name} ({sc.duration:g} s)")
+                return run(sc)
+
+            df = _run_targets(targets, (each(k, sc) for k, sc in enumerate(built)))
             progress(2 * n, 2 * n, "done")
         if plot is not None:
             from .vehicle.plot import plot_outputs
@@ -259,16 +253,17 @@ def simulate(
 
 
 def _simulate_targets(scenarios: list[str], out: Path, plot: Path | None, fmt: str | None) -> list[tuple[str, Path]]:
-    """(scenario, output file) per scenario: ``out`` itself for one, ``out/<name>.<format>`` for several (checked now)."""
-    if not scenarios:
-        raise SurrosimError("simulate: give at least one scenario.")
+    """(scenario, output file) per scenario: ``out`` itself for one, ``out/<name>.<format>`` for several.
+
+    Only names and flags are checked here; the folders are probed (:func:`_probe_targets`) after
+    the model's own checks, so a refused command creates nothing.
+    """
     if len(scenarios) == 1:
         if fmt is not None:
             raise SurrosimError(f"--format {fmt!r} applies to several scenarios; with one, the --out file's suffix "
                                 "(.csv or .parquet) says the format.")
         if out.suffix not in (".csv", ".parquet"):
             raise SurrosimError(f"--out {str(out)!r}: expected a .csv or .parquet file name.")
-        _check_out("--out", out)
         return [(scenarios[0], out)]
     if fmt not in (None, "csv", "parquet"):
         raise SurrosimError(f"--format {fmt!r}: expected 'csv' or 'parquet'.")
@@ -279,21 +274,51 @@ def _simulate_targets(scenarios: list[str], out: Path, plot: Path | None, fmt: s
                             "scenario), not a file name.")
     ext = fmt or "csv"
     names = [Path(s).stem for s in scenarios]
-    twice = sorted({n for n in names if names.count(n) > 1})
+    folded = [n.casefold() for n in names]   # one file on a case-insensitive file system
+    twice = sorted({n for n, f in zip(names, folded, strict=True) if folded.count(f) > 1})
     if twice:
         raise SurrosimError(f"simulate: several scenarios would write {', '.join(repr(f'{n}.{ext}') for n in twice)} "
                             f"in {str(out)!r}; give each scenario once, or run them into different folders.")
-    _check_out_dir("--out", out)
-    targets = [(s, out / f"{n}.{ext}") for s, n in zip(scenarios, names, strict=True)]
+    return [(s, out / f"{n}.{ext}") for s, n in zip(scenarios, names, strict=True)]
+
+
+def _probe_targets(targets: list[tuple[str, Path]], out: Path) -> None:
+    """Refuse output files that cannot be written (the folder of several is created now)."""
+    if len(targets) > 1:
+        _check_out_dir("--out", out)
     for _, path in targets:
         _check_out("--out", path)
-    return targets
 
 
-def _scenario_failed(scenario: str, exc: SurrosimError, done: list[Path]) -> SurrosimError:
-    """The error of one scenario of several, saying what was written before it."""
-    return SurrosimError(f"scenario {scenario!r}: {exc}" + (f" (written before it: {', '.join(str(p) for p in done)})"
-                                                            if done else ""))
+def _run_targets(targets: list[tuple[str, Path]], frames: Any) -> Any:
+    """Write each scenario's table (``frames``: one per target, run on demand) under its file's lock.
+
+    With several scenarios, a failure names the scenario and the files written before it, and
+    warnings name their scenario. Returns the last table.
+    """
+    from ._lock import file_lock
+
+    several, done, df = len(targets) > 1, [], None
+    it = iter(frames)
+    for scenario, path in targets:
+        try:
+            with file_lock(path, "simulate"):
+                df = next(it)
+                _write_table(df, path)
+        except SurrosimError as exc:
+            if not several:
+                raise
+            raise SurrosimError(f"scenario {scenario!r}: {exc}"
+                                + (f" (written before it: {', '.join(str(p) for p in done)})" if done else
+                                   " (nothing written)")) from exc
+        done.append(path)
+        dt = float(df["time"].iloc[1]) if len(df) > 1 else None
+        for e in df.attrs.get("outside_envelope", []):
+            _warn((f"{scenario}: " if several else "") + e.describe(dt, len(df)))
+        for note in df.attrs.get("notes", []):
+            _warn((f"{scenario}: " if several else "") + note)
+        _say(f"wrote {path} ({len(df)} rows, {len(df.columns)} columns)")
+    return df
 
 
 def _write_table(df, out: Path) -> None:
@@ -327,33 +352,27 @@ def _warn(text: str) -> None:
     err.print(f"[yellow]warning:[/] {escape(text)}", soft_wrap=True, highlight=False)
 
 
-def _simulate_study(targets: list[tuple[str, Path]], model: str, study: Path | None, plot: Path | None,
+def _simulate_study(targets: list[tuple[str, Path]], out: Path, model: str, study: Path | None, plot: Path | None,
                     params: Path | None) -> None:
-    from ._lock import file_lock
-    from .study import run_scenario
+    from .study import run_scenarios
 
-    done: list[Path] = []
     try:
         if plot is not None:
             raise SurrosimError(f"--plot {str(plot)!r}: draws the bundled vehicle's outputs; on a study, compare the "
                                 "written columns, or see the build's validation/*.png.")
+        _probe_targets(targets, out)
         with _progress("simulate") as progress:
-            for k, (scenario, out) in enumerate(targets):
-                progress(k, len(targets), f"running {scenario}")
-                with file_lock(out, "simulate"):
-                    try:
-                        df = run_scenario(scenario, model=model, study=study, params=params)
-                    except SurrosimError as exc:
-                        raise _scenario_failed(scenario, exc, done) if len(targets) > 1 else exc from exc
-                    _write_table(df, out)
-                done.append(out)
-                dt = float(df["time"].iloc[1]) if len(df) > 1 else None
-                for e in df.attrs.get("outside_envelope", []):
-                    _warn(e.describe(dt, len(df)))
-                for note in df.attrs.get("notes", []):
-                    _warn(note)
-                _say(f"wrote {out} ({len(df)} rows, {len(df.columns)} columns)")
-            progress(len(targets), len(targets), "done")
+            n = len(targets)
+            progress(0, n, "checking " + (targets[0][0] if n == 1 else f"{n} scenarios"))
+            frames = run_scenarios([s for s, _ in targets], model=model, study=study, params=params)
+
+            def each():
+                for k, ((scenario, _), df) in enumerate(zip(targets, frames, strict=True)):
+                    progress(k, n, f"running {scenario}")
+                    yield df
+
+            _run_targets(targets, each())
+            progress(n, n, "done")
     except SurrosimError as exc:
         _fail(exc)
 

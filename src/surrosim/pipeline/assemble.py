@@ -212,6 +212,8 @@ class VehicleGSBM:
             raise ValidationError(f"VehicleGSBM: road_mode = {road_mode!r}, expected one of {list(ROAD_MODES)}.")
         if road_mode == "fed" and road is not None:
             raise ValidationError("VehicleGSBM: road is given with road_mode='fed'; the road columns are inputs then.")
+        #: Where the GSBM came from, for messages (None: given as an object).
+        self.source: str | None = None if isinstance(source, GSBM) else str(source)
         if isinstance(source, GSBM):
             self.gsbm = source
         else:
@@ -442,7 +444,7 @@ def simulate_gsbm(source: Any, scenario: Scenario | str, *, road_mode: str = "co
     bad = np.argwhere(~np.isfinite(Y)) if check_finite else ()
     if len(bad):
         k, j = (int(i) for i in bad[0])
-        model = "the GSBM" if isinstance(source, GSBM | VehicleGSBM) else f"the GSBM of {str(source)!r}"
+        model = f"the GSBM of {m.source!r}" if m.source is not None else "the GSBM"
         raise DivergenceError(f"simulate_gsbm: {model} went non-finite on scenario {sc.name!r}: "
                               f"{m.output_names[j]!r} = {float(Y[k, j])!r} at t = {k * m.dt:g} s (step {k} of {len(Y)}); "
                               "the model diverged or its file was edited.")

@@ -16,6 +16,7 @@ from .built import (
     is_build,
     realtime_setup,
     run_scenario,
+    run_scenarios,
     simulate_built,
     simulate_reference,
 )
@@ -52,6 +53,6 @@ __all__ = ["Study", "SystemSpec", "StartSpec", "InputSpec", "OutputSpec", "Campa
            "ValidationSpec", "RealtimeSpec", "MapOverride", "build_study", "format_metrics", "init_study", "init_fmu_study",
            "BuildResult", "STAGES", "default_out",
            "load_built_study", "validate_built", "bench_built", "format_validation", "InputScenario", "load_input_scenario", "save_input_scenario",
-           "INITIAL_FILE", "initial_state", "simulate_built", "simulate_reference", "run_scenario", "is_build",
+           "INITIAL_FILE", "initial_state", "simulate_built", "simulate_reference", "run_scenario", "run_scenarios", "is_build",
            "RealtimeGSBM", "RealtimeSetup", "realtime_setup", "export_built_fmu",
            "fmu_variables", "held_out_scenarios", "write_held_out"]

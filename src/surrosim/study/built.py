@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -226,7 +226,11 @@ def simulate_built(root: str | Path, scenario: str | Path) -> Any:
         If an output goes non-finite.
     """
     root, study, gsbm = _built(root)
-    sc = load_input_scenario(scenario, study.inputs, starts=study.starts)
+    return _run_built(root, study, gsbm, load_input_scenario(scenario, study.inputs, starts=study.starts))
+
+
+def _run_built(root: Path, study: Study, gsbm: GSBM, sc: Any) -> Any:
+    """:func:`simulate_built` on a loaded build and a loaded scenario."""
     dt = study.system.dt
     U = sc.inputs(study.inputs, dt)
     init, notes = _scenario_initial(root, study, gsbm, sc, U)
@@ -254,7 +258,11 @@ def _scenario_initial(root: Path, study: Study, gsbm: GSBM, sc: Any, U: np.ndarr
 def simulate_reference(study: Study, scenario: str | Path) -> Any:
     """The study's reference over a version-2 scenario file, from its reset state; the columns of
     :func:`simulate_built` (``attrs["outside_envelope"]`` empty: the reference does not extrapolate)."""
-    sc = load_input_scenario(scenario, study.inputs, starts=study.starts)
+    return _run_reference(study, load_input_scenario(scenario, study.inputs, starts=study.starts))
+
+
+def _run_reference(study: Study, sc: Any) -> Any:
+    """:func:`simulate_reference` on a loaded scenario."""
     dt = study.system.dt
     U = sc.inputs(study.inputs, dt)
     ref = reference_model(study)
@@ -304,6 +312,16 @@ def run_scenario(scenario: str | Path, *, model: str, study: str | Path | None =
     pandas.DataFrame
         As :func:`simulate_built`; the same columns for both models.
     """
+    return next(run_scenarios([scenario], model=model, study=study, params=params))
+
+
+def run_scenarios(scenarios: Sequence[str | Path], *, model: str, study: str | Path | None = None,
+                  params: str | Path | None = None) -> Iterator[Any]:
+    """:func:`run_scenario` over several scenario files, the build or the study loaded once.
+
+    Every file is read and checked against the study before the first one runs (a bad file
+    raises its ScenarioError before anything ran); the tables then come one at a time, in order.
+    """
     if model == "reference":
         if study is None:
             raise ValidationError("--model reference on a version-2 scenario needs --study STUDY.toml (or a build "
@@ -312,18 +330,23 @@ def run_scenario(scenario: str | Path, *, model: str, study: str | Path | None =
             if params is not None:
                 raise ValidationError(f"--params {str(params)!r}: the build {str(study)!r} records its parameter file; "
                                       f"give --params with --study STUDY.toml.")
-            return simulate_reference(load_built_study(study), scenario)
-        if Path(study).is_dir():
+            spec = load_built_study(study)
+        elif Path(study).is_dir():
             raise ValidationError(f"--study {str(study)!r} is a folder but not a build of a study file (no study.json "
                                   f"in it); give a study file (.toml) or a folder written by `surrosim build`.")
-        return simulate_reference(Study.from_toml(study, params=params), scenario)
+        else:
+            spec = Study.from_toml(study, params=params)
+        loaded = [load_input_scenario(sc, spec.inputs, starts=spec.starts) for sc in scenarios]
+        return (_run_reference(spec, sc) for sc in loaded)
     if study is not None:
         raise ValidationError(f"--study {str(study)!r}: the build {model!r} records the study it was built from; "
                               f"give --study only with --model reference.")
     if params is not None:
         raise ValidationError(f"--params {str(params)!r}: a GSBM carries the parameters it was built with; --params "
                               f"applies to --model reference.")
-    return simulate_built(model, scenario)
+    root, spec, gsbm = _built(model)
+    loaded = [load_input_scenario(sc, spec.inputs, starts=spec.starts) for sc in scenarios]
+    return (_run_built(root, spec, gsbm, sc) for sc in loaded)
 
 
 # ----------------------------------------------------------------------------- real time

@@ -213,6 +213,37 @@ def test_simulate_runs_several_study_scenarios_into_a_folder_and_says_which_fail
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"format": "surrosim-scenario", "version": 2, "name": "bad", "duration": 0.5,
                                "inputs": {"time": [0.0, 0.5], "forse": [0.0, 1.0]}}))
-    text = _one_error(runner.invoke(app, ["simulate", str(up), str(bad), "--model", str(built),
-                                          "--out", str(tmp_path / "mixed")]), "scenario", "bad.json", "written before it")
-    assert "up.csv" in text and (tmp_path / "mixed" / "up.csv").is_file() and not (tmp_path / "mixed" / "bad.csv").exists()
+    _one_error(runner.invoke(app, ["simulate", str(up), str(bad), "--model", str(built), "--out", str(tmp_path / "mixed")]),
+               "bad.json", "forse")
+    assert not list((tmp_path / "mixed").iterdir())           # every file checked before the first ran
+    res = runner.invoke(app, ["simulate", str(up), str(down), "--model", "reference", "--study", str(STUDY),
+                              "--out", str(tmp_path / "refs")])
+    assert res.exit_code == 0, res.output
+    alone = tmp_path / "down-ref.csv"
+    assert runner.invoke(app, ["simulate", str(down), "--model", "reference", "--study", str(STUDY),
+                               "--out", str(alone)]).exit_code == 0
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "refs" / "down.csv"), pd.read_csv(alone))
+
+
+def test_a_scenario_failing_among_several_names_itself_and_what_was_written(tmp_path):
+    from surrosim.cli import _run_targets
+    from surrosim.errors import SurrosimError
+
+    targets = [(n, tmp_path / f"{n}.csv") for n in ("first", "second", "third")]
+
+    def frames():
+        yield pd.DataFrame({"time": [0.0, 0.1], "y": [1.0, 2.0]})
+        raise SurrosimError("the GSBM went non-finite")
+
+    with pytest.raises(SurrosimError, match=r"scenario 'second': the GSBM went non-finite \(written before it: .*first\.csv\)"):
+        _run_targets(targets, frames())
+    assert (tmp_path / "first.csv").is_file() and not (tmp_path / "second.csv").exists()
+    with pytest.raises(SurrosimError, match=r"^the GSBM went non-finite$"):   # one scenario: its own message
+        _run_targets(targets[1:2], _failing())
+
+
+def _failing():
+    from surrosim.errors import SurrosimError
+
+    raise SurrosimError("the GSBM went non-finite")
+    yield
